@@ -1,0 +1,330 @@
+"""``APGPlanner``: one tick of the paper's Algorithm 1, with its state carried across ticks.
+
+Each tick, from a snapshot of the vehicles in the cooperation zone:
+
+1. HDV preferences (Eq. 14, ``use_bp``): for every human-driven vehicle seen at the
+   previous tick, compare the reward of the action the APG estimated for it with the
+   action it was observed to take, and update its alpha and beta.
+2. Solve the weighted potential game (Eq. 13) for every vehicle's accelerations, HDVs
+   included (their part is the APG's estimate of what they will do; the CAVs' part is
+   the command), from two starts at least: the previous plan shifted by the elapsed
+   time, and the free-flow plan; keep the better (DESIGN.md section 2: one start alone
+   falls into the "everyone waits" optimum).
+3. Shapley weights (Eqs. 6-12, ``use_shapley``): on the new plan, the characteristic
+   game is the group part of the potential measured against its cap — each conflict
+   pair contributes ``sum_t gamma^t (r_g - C) <= 0`` — whose Shapley value has the
+   closed form of an equal split per pair.  Impacts map to weights of mean 1
+   (``shapley.weights_from_shapley``) and are smoothed across ticks; they weigh the
+   next tick's potential (Algorithm 1 takes phi of the last frame).
+
+Without ``use_shapley`` every phi stays 1; without ``use_bp`` every HDV keeps the
+initial alpha and beta: the four rows of the paper's ablation table.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Any, Protocol, runtime_checkable
+
+import numpy as np
+
+from solver.geometry import IntersectionMap
+from solver.model import Horizon, free_flow_plan, rollout, shift_plan
+from solver.optimize import OptimizeResult, solve_multistart
+from solver.preferences import PreferenceConfig, observed_features, update_preferences
+from solver.problem import Params, Problem, build_problem
+from solver.shapley import pairwise_shapley, weights_from_shapley
+from solver.utility import pair_group_rewards
+
+__all__ = ["KINDS", "APGPlanner", "Plan", "Planner", "PlannerConfig", "VehicleSnapshot"]
+
+KINDS = ("cav", "hdv", "chdv")
+
+
+@dataclass(frozen=True)
+class VehicleSnapshot:
+    """What the RSU knows of one vehicle at a tick, already map-matched to a path."""
+
+    vehicle_id: str
+    kind: str  # "cav" | "hdv" | "chdv"
+    path_index: int
+    s_m: float  # arc length along the path [m]
+    v_mps: float  # speed [m/s]
+    a_mps2: float = float("nan")  # reported acceleration [m/s^2], NaN if unknown
+
+    def __post_init__(self) -> None:
+        if self.kind not in KINDS:
+            raise ValueError(f"kind must be one of {KINDS}, got {self.kind!r}")
+        if not (np.isfinite(self.s_m) and np.isfinite(self.v_mps)):
+            raise ValueError(f"vehicle {self.vehicle_id}: state must be finite")
+
+
+@dataclass(frozen=True)
+class PlannerConfig:
+    """Everything a planner needs besides the map.
+
+    ``options`` go to the solver; ``time_budget_s`` bounds each start's wall clock (the
+    service sets it; experiments leave it None so a run replays from its seed).
+    ``phi_smoothing`` is the weight of the new Shapley weights in the running average.
+    """
+
+    horizon: Horizon = field(default_factory=Horizon)
+    params: Params = field(default_factory=Params)
+    preferences: PreferenceConfig = field(default_factory=PreferenceConfig)
+    method: str = "apg"
+    options: dict[str, Any] = field(default_factory=dict)
+    time_budget_s: float | None = None
+    phi_floor: float = 0.1
+    phi_smoothing: float = 0.5
+    prune: bool = True
+
+
+@dataclass(frozen=True)
+class Plan:
+    """One tick's outcome, rows in the order of ``vehicle_ids``.
+
+    ``accel`` (N, T) [m/s^2]: the plan; row i's first step is CAV i's command and, for an
+    HDV, its estimated action.  ``s_m``/``v_mps`` (N, T): planned arc length and speed at
+    the step ends.  ``shapley`` (N,) Shapley values of the risk game on this plan,
+    ``weight`` (N,) their raw normalisation (null player -> 0), ``phi`` (N,) the weights
+    this plan was solved with, ``alpha`` (N, 3) / ``beta`` (N,) the preferences used.
+    """
+
+    tick: int
+    t_s: float
+    vehicle_ids: tuple[str, ...]
+    kinds: tuple[str, ...]
+    accel: np.ndarray
+    s_m: np.ndarray
+    v_mps: np.ndarray
+    phi: np.ndarray
+    shapley: np.ndarray
+    weight: np.ndarray
+    alpha: np.ndarray
+    beta: np.ndarray
+    result: OptimizeResult
+    n_zone_pairs: int
+    n_follow_pairs: int
+    elapsed_s: float
+
+    @property
+    def first_accel(self) -> np.ndarray:
+        return self.accel[:, 0] if self.accel.size else np.zeros(0)
+
+    def row(self, vehicle_id: str) -> int:
+        return self.vehicle_ids.index(vehicle_id)
+
+
+@runtime_checkable
+class Planner(Protocol):
+    """What the service's ticker and the simulator call; baselines implement it too."""
+
+    def plan(self, vehicles: Sequence[VehicleSnapshot], t_s: float) -> Plan: ...
+
+    def reset(self) -> None: ...
+
+
+@dataclass
+class _Memory:
+    """What the planner carries from one tick to the next, per vehicle id."""
+
+    t_s: float
+    problem: Problem
+    ids: tuple[str, ...]
+    accel: dict[str, np.ndarray]
+    phi: dict[str, float]
+    alpha: dict[str, np.ndarray]
+    beta: dict[str, float]
+    hess_inv: np.ndarray | None  # final BFGS matrix, rows in the order of ids
+
+
+class APGPlanner:
+    """The Adaptive Potential Game planner (Algorithm 1); one instance per intersection."""
+
+    def __init__(
+        self,
+        imap: IntersectionMap,
+        config: PlannerConfig | None = None,
+        *,
+        use_shapley: bool = True,
+        use_bp: bool = True,
+    ) -> None:
+        self.map = imap
+        self.config = config or PlannerConfig()
+        self.use_shapley = use_shapley
+        self.use_bp = use_bp
+        self._mem: _Memory | None = None
+        self._tick = 0
+        # the last tick's solver inputs, for benchmarks and diagnostics
+        self.last_problem: Problem | None = None
+        self.last_starts: dict[str, np.ndarray] = {}
+        self.last_start_options: dict[str, dict[str, Any]] = {}
+
+    def reset(self) -> None:
+        self._mem = None
+        self._tick = 0
+
+    # -- Algorithm 1 -------------------------------------------------------------------
+    def plan(self, vehicles: Sequence[VehicleSnapshot], t_s: float) -> Plan:
+        t0 = time.perf_counter()
+        cfg, h = self.config, self.config.horizon
+        ids = tuple(v.vehicle_id for v in vehicles)
+        if len(set(ids)) != len(ids):
+            raise ValueError("duplicate vehicle ids in snapshot")
+        n = len(vehicles)
+        path = np.array([v.path_index for v in vehicles], dtype=np.intp)
+        s0 = np.array([v.s_m for v in vehicles], dtype=float)
+        v0 = np.array([v.v_mps for v in vehicles], dtype=float)
+        mem = self._mem
+        pref = cfg.preferences
+        alpha = np.tile(np.asarray(pref.alpha0, dtype=float), (n, 1))
+        beta = np.full(n, pref.beta0)
+        phi = np.ones(n)
+        a_prev = np.array(
+            [v.a_mps2 if np.isfinite(v.a_mps2) else 0.0 for v in vehicles], dtype=float
+        )
+        if mem is not None:
+            for k, vid in enumerate(ids):
+                if vid in mem.alpha:
+                    alpha[k], beta[k] = mem.alpha[vid], mem.beta[vid]
+                if self.use_shapley and vid in mem.phi:
+                    phi[k] = mem.phi[vid]
+                if vehicles[k].kind == "cav" and vid in mem.accel:
+                    a_prev[k] = mem.accel[vid][0]  # the command it was given
+            if self.use_bp:
+                alpha, beta = self._update_preferences(vehicles, mem, t_s, alpha, beta)
+
+        problem = build_problem(
+            self.map,
+            path,
+            s0,
+            v0,
+            a_prev,
+            phi=phi,
+            alpha=alpha,
+            beta=beta,
+            horizon=h,
+            params=cfg.params,
+            prune=cfg.prune,
+        )
+        free = free_flow_plan(v0, h, cfg.params.a_max_mps2, cfg.params.v_max_mps)
+        starts = {"free_flow": free}
+        if mem is not None and any(vid in mem.accel for vid in ids):
+            shifted = free.copy()
+            for k, vid in enumerate(ids):
+                if vid in mem.accel:
+                    shifted[k] = mem.accel[vid]
+            starts = {"shifted": shift_plan(shifted, t_s - mem.t_s, h), **starts}
+        options = dict(cfg.options)
+        if cfg.time_budget_s is not None:
+            options["time_budget_s"] = cfg.time_budget_s
+        start_options: dict[str, dict[str, Any]] = {}
+        if "shifted" in starts and mem is not None and mem.hess_inv is not None:
+            start_options["shifted"] = {"hess_inv0": _carry_hessian(mem, ids, h.steps)}
+        self.last_problem, self.last_starts = problem, starts
+        self.last_start_options = start_options
+        result, _ = solve_multistart(problem, starts, cfg.method, options, start_options)
+        a = np.asarray(result.x)
+        ro = rollout(s0, v0, a, h)
+
+        # Shapley weights of the risk game on this plan (for the next tick)
+        w_pairs = np.zeros((n, n))
+        if problem.n_zone_rows:
+            risk = pair_group_rewards(problem, a) - cfg.params.ttcp_cap_s * float(h.discount.sum())
+            np.add.at(w_pairs, (problem.zi, problem.zj), risk)
+            w_pairs = w_pairs + w_pairs.T
+        shap = pairwise_shapley(w_pairs) if n else np.zeros(0)
+        weight, phi_new = weights_from_shapley(shap, cfg.phi_floor) if n else (shap, shap)
+        if self.use_shapley:
+            phi_next = (1 - cfg.phi_smoothing) * phi + cfg.phi_smoothing * phi_new
+        else:
+            phi_next = np.ones(n)
+
+        self._mem = _Memory(
+            t_s=t_s,
+            problem=problem,
+            ids=ids,
+            accel={vid: a[k].copy() for k, vid in enumerate(ids)},
+            phi={vid: float(phi_next[k]) for k, vid in enumerate(ids)},
+            alpha={vid: alpha[k].copy() for k, vid in enumerate(ids)},
+            beta={vid: float(beta[k]) for k, vid in enumerate(ids)},
+            hess_inv=result.hess_inv,
+        )
+        self._tick += 1
+        return Plan(
+            tick=self._tick,
+            t_s=t_s,
+            vehicle_ids=ids,
+            kinds=tuple(v.kind for v in vehicles),
+            accel=a,
+            s_m=ro.s_end,
+            v_mps=ro.v_end,
+            phi=phi,
+            shapley=shap,
+            weight=weight,
+            alpha=alpha,
+            beta=beta,
+            result=result,
+            n_zone_pairs=problem.n_zone_rows,
+            n_follow_pairs=problem.n_follow_rows,
+            elapsed_s=time.perf_counter() - t0,
+        )
+
+    def _update_preferences(
+        self,
+        vehicles: Sequence[VehicleSnapshot],
+        mem: _Memory,
+        t_s: float,
+        alpha: np.ndarray,
+        beta: np.ndarray,
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Eq. 14 for the HDVs seen at both ticks, on the previous tick's pairs."""
+        dt = t_s - mem.t_s
+        if dt <= 0:
+            return alpha, beta
+        prev = mem.problem
+        now = {v.vehicle_id: v for v in vehicles}
+        pos = {vid: k for k, vid in enumerate(mem.ids)}
+        # observed actions of everyone seen twice; others keep the estimate
+        a_hat = np.array([mem.accel[vid][0] for vid in mem.ids])
+        a_obs = a_hat.copy()
+        for vid, k in pos.items():
+            v = now.get(vid)
+            if v is not None:
+                a_obs[k] = v.a_mps2 if np.isfinite(v.a_mps2) else (v.v_mps - prev.v0[k]) / dt
+        hdv = [vid for vid in mem.ids if vid in now and now[vid].kind != "cav"]
+        if not hdv:
+            return alpha, beta
+        idx = np.array([pos[vid] for vid in hdv])
+        # estimated: the HDV did what the APG estimated, the others what they did
+        est = a_obs.copy()
+        est[idx] = a_hat[idx]
+        f_hat, g_hat = observed_features(prev, idx, est, dt)
+        f_obs, g_obs = observed_features(prev, idx, a_obs, dt)
+        row = {vid: k for k, vid in enumerate(v.vehicle_id for v in vehicles)}
+        rows = np.array([row[vid] for vid in hdv])
+        new_a, new_b = update_preferences(
+            alpha[rows], beta[rows], f_hat, f_obs, g_hat, g_obs, self.config.preferences
+        )
+        alpha, beta = alpha.copy(), beta.copy()
+        alpha[rows], beta[rows] = new_a, new_b
+        return alpha, beta
+
+
+def _carry_hessian(mem: _Memory, ids: tuple[str, ...], steps: int) -> np.ndarray | None:
+    """Last tick's BFGS matrix re-indexed to this tick's vehicles: the blocks of vehicles
+    seen at both ticks are kept, a new vehicle gets an empty block (the solver then
+    seeds nothing for it, so it falls back to the structured seed)."""
+    assert mem.hess_inv is not None
+    old = {vid: k for k, vid in enumerate(mem.ids)}
+    keep = [(k, old[vid]) for k, vid in enumerate(ids) if vid in old]
+    if len(keep) != len(ids):
+        return None
+    n_old = len(mem.ids)
+    h_old = mem.hess_inv.reshape(n_old, steps, n_old, steps)
+    order = np.array([o for _, o in keep])
+    return np.asarray(h_old[np.ix_(order, np.arange(steps), order, np.arange(steps))]).reshape(
+        len(ids) * steps, len(ids) * steps
+    )

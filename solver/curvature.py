@@ -1,0 +1,183 @@
+"""Second derivatives of the objective ``F = -S + penalty`` for the Newton-type solver.
+
+The Hessian is assembled from the problem's structure in a (N, N, T, T) block layout,
+with every sum over samples done as one matrix product against precomputed tables of
+outer products of the kinematic rows:
+
+* self terms (comfort, smoothness): exact and constant per vehicle;
+* speed and zone residuals: exact — each residual is linear in ``a`` on its piece
+  (a zone residual at a sub-sample follows the one vehicle whose clearance is the
+  minimum), so ``2 rho grad r grad r^T`` is its whole curvature;
+* follow residuals: Gauss-Newton (the curvature of the soft window gate is dropped);
+* the group reward (TTCP, Eq. 3): exact second derivatives of ``r(d_i, v_i, d_j, v_j)``
+  at every step end, mapped through the kinematics.  This part is indefinite — near
+  equal arrival times the potential rewards moving apart either way — so the solver
+  shifts the matrix to positive definite before solving.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.special import expit
+
+from solver.model import Horizon
+from solver.problem import Problem
+
+__all__ = ["hessian"]
+
+
+@dataclass(frozen=True)
+class _Tables:
+    q_sub: np.ndarray  # (K, T*T): outer(ms_sub[k], ms_sub[k])
+    q_v: np.ndarray  # (T, T*T): outer(mv_end[t], mv_end[t])
+    p_ss: np.ndarray  # (T, T*T): outer(ms_end[t], ms_end[t])
+    p_sv_sym: np.ndarray  # (T, T*T): outer(ms, mv) + outer(mv, ms)
+    cross: np.ndarray  # (4T, T*T): [ss; sv; vs; vv] for the (i, j) blocks
+
+
+_CACHE: dict[int, tuple[Horizon, _Tables]] = {}
+
+
+def _tables(h: Horizon) -> _Tables:
+    hit = _CACHE.get(id(h))
+    if hit is not None and hit[0] is h:
+        return hit[1]
+    t = h.steps
+
+    def outer(u: np.ndarray, w: np.ndarray) -> np.ndarray:
+        return np.einsum("ka,kb->kab", u, w).reshape(u.shape[0], t * t)
+
+    ms, mv = h.ms_end, h.mv_end
+    p_sv = outer(ms, mv)
+    p_vs = outer(mv, ms)
+    tab = _Tables(
+        q_sub=outer(h.ms_sub, h.ms_sub),
+        q_v=outer(mv, mv),
+        p_ss=outer(ms, ms),
+        p_sv_sym=p_sv + p_vs,
+        cross=np.concatenate([outer(ms, ms), p_sv, p_vs, outer(mv, mv)]),
+    )
+    _CACHE[id(h)] = (h, tab)
+    return tab
+
+
+def hessian(problem: Problem, a: np.ndarray) -> np.ndarray:
+    """The (N*T, N*T) Hessian of ``F`` at ``a`` (exact but for the follow gates)."""
+    p, h = problem.params, problem.horizon
+    n, t = problem.n_vehicles, h.steps
+    a = np.asarray(a, dtype=float).reshape(n, t)
+    z, f = problem.n_zone_rows, problem.n_follow_rows
+    tab = _tables(h)
+    s_sub = problem.base_sub + a @ h.ms_sub.T
+    v_end = problem.base_v + a @ h.mv_end.T
+    two_rho = 2.0 * p.penalty
+    w_v = two_rho * ((v_end > p.v_max_mps) | (v_end < 0.0))
+    diag = w_v @ tab.q_v + problem.self_hessian.reshape(n, t * t)
+    hb = np.zeros((n, n, t * t))
+    if z or f:
+        rows = s_sub[problem.rows_sub]
+        coef = np.zeros_like(rows)  # per row and sub-sample: 2 rho (d r / d s)^2
+        if z:
+            u = rows[: 2 * z] - problem.z_mid2
+            m2 = problem.z_half2 - np.abs(u)
+            m_i, m_j = m2[:z], m2[z:]
+            act = np.minimum(m_i, m_j) > problem.z_slack_col
+            pick = m_i <= m_j
+            coef[:z] = two_rho * (act & pick)
+            coef[z : 2 * z] = two_rho * (act & ~pick)
+        if f:
+            ci = rows[2 * z : 2 * z + f] - problem.f_off_i_col
+            cj = rows[2 * z + f :] - problem.f_off_j_col
+            delta = ci - cj
+            lead = np.maximum(ci, cj)
+            e1 = expit((lead - problem.f_lo_col) * problem.inv_gate)
+            e2 = expit((problem.f_hi_col - lead) * problem.inv_gate)
+            gate = e1 * e2
+            short = np.maximum(p.follow_gap_m - np.abs(delta), 0.0)
+            act_f = gate * short > problem.f_slack_col
+            sg = np.sign(delta) * (short > 0)
+            d_lead = short * gate * (e2 - e1) * problem.inv_gate
+            lead_i = ci >= cj
+            r_i = act_f * (d_lead * lead_i - gate * sg)
+            r_j = act_f * (gate * sg + d_lead * ~lead_i)
+            coef[2 * z : 2 * z + f] = two_rho * r_i * r_i
+            coef[2 * z + f :] = two_rho * r_j * r_j
+            fc = (two_rho * r_i * r_j) @ tab.q_sub  # (F, T*T) for the (i, j) blocks
+            np.add.at(hb, (problem.fi, problem.fj), fc)
+            np.add.at(hb, (problem.fj, problem.fi), _transpose_blocks(fc, t))
+        diag += (problem.inc_sub @ coef) @ tab.q_sub
+        if z:
+            ci_ss, ci_sv, ci_vv, cross = _ttcp_coefficients(problem, rows, v_end)
+            inc = problem.inc_zone  # (N, 2Z)
+            diag += (inc @ ci_ss) @ tab.p_ss + (inc @ ci_sv) @ tab.p_sv_sym
+            diag += (inc @ ci_vv) @ tab.q_v
+            xc = cross @ tab.cross  # (Z, T*T)
+            np.add.at(hb, (problem.zi, problem.zj), xc)
+            np.add.at(hb, (problem.zj, problem.zi), _transpose_blocks(xc, t))
+    idx = np.arange(n)
+    hb[idx, idx] += diag
+    return hb.reshape(n, n, t, t).transpose(0, 2, 1, 3).reshape(n * t, n * t)
+
+
+def _transpose_blocks(blocks: np.ndarray, t: int) -> np.ndarray:
+    return blocks.reshape(-1, t, t).transpose(0, 2, 1).reshape(-1, t * t)
+
+
+def _ttcp_coefficients(
+    problem: Problem, rows: np.ndarray, v_end: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Second derivatives of ``-w gamma^t r_g`` per zone row and step end.
+
+    Returns, for the stacked [i; j] rows (2Z, T), the (s, s), (s, v) and (v, v)
+    coefficients of each vehicle's own block, and (Z, 4T) coefficients of the (i, j)
+    block in the order (s_i s_j, s_i v_j, v_i s_j, v_i v_j).
+    """
+    p, h = problem.params, problem.horizon
+    ss, z = h.substeps, problem.n_zone_rows
+    C, dl, wg, ve2 = p.ttcp_cap_s, p.abs_delta_s, p.pass_gate_m, p.v_eps_mps**2
+    d = problem.z_cp2 - rows[: 2 * z, ss - 1 :: ss]  # (2Z, T), [i; j]
+    v = v_end[problem.rows_sub[: 2 * z]]
+    den2 = v * v + ve2
+    den = np.sqrt(den2)
+    den3 = den2 * den
+    # T_k = d_k / den_k and its derivatives, signed so that x = T_i - T_j
+    sgn = np.concatenate([np.ones((z, 1)), -np.ones((z, 1))])
+    x_d = sgn / den
+    x_v = -sgn * d * v / den3
+    x_dv = -sgn * v / den3
+    x_vv = -sgn * d * (ve2 - 2.0 * v * v) / (den3 * den2)
+    tt = d / den
+    x = tt[:z] - tt[z:]
+    sa = np.sqrt(x * x + dl * dl)
+    th = np.tanh((sa - dl) / C)
+    phi1 = 1.0 - th * th
+    psi = C * th - C
+    y1 = x / sa
+    psi1 = phi1 * y1
+    psi2 = (-2.0 * th * phi1 / C) * y1 * y1 + phi1 * dl * dl / (sa * sa * sa)
+    g = expit(d / wg)
+    g1 = g * (1.0 - g) / wg
+    g2 = g1 * (1.0 - 2.0 * g) / wg
+    other = np.concatenate([g[z:], g[:z]])  # the partner's gate, stacked like g
+    gg = g[:z] * g[z:]
+    gg2 = np.concatenate([gg, gg])
+    psi_2, psi1_2, psi2_2 = (np.concatenate([q, q]) for q in (psi, psi1, psi2))
+    gu_d = g1 * other  # dG/dd_k; dG/dv_k = 0
+    w = -np.concatenate([problem.w_pair_disc, problem.w_pair_disc])  # F = -S
+    # own block of vehicle k (k = i rows, then j rows); d = cp - s flips the s sign once
+    h_dd = gg2 * psi2_2 * x_d * x_d + psi_2 * g2 * other + 2.0 * psi1_2 * gu_d * x_d
+    h_dv = gg2 * psi2_2 * x_d * x_v + gg2 * psi1_2 * x_dv + psi1_2 * gu_d * x_v
+    h_vv = gg2 * psi2_2 * x_v * x_v + gg2 * psi1_2 * x_vv
+    own_ss, own_sv, own_vv = w * h_dd, -w * h_dv, w * h_vv
+    # cross block (i, j)
+    xdi, xdj, xvi, xvj = x_d[:z], x_d[z:], x_v[:z], x_v[z:]
+    gdi, gdj = gu_d[:z], gu_d[z:]
+    c_dd = gg * psi2 * xdi * xdj + psi * g1[:z] * g1[z:] + psi1 * (gdi * xdj + gdj * xdi)
+    c_dv = gg * psi2 * xdi * xvj + psi1 * gdi * xvj
+    c_vd = gg * psi2 * xvi * xdj + psi1 * gdj * xvi
+    c_vv = gg * psi2 * xvi * xvj
+    wz = -problem.w_pair_disc
+    cross = np.concatenate([wz * c_dd, -wz * c_dv, -wz * c_vd, wz * c_vv], axis=1)
+    return own_ss, own_sv, own_vv, cross

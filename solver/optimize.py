@@ -1,0 +1,389 @@
+"""The paper's solver for one tick, and SLSQP on the same problem as baseline and oracle.
+
+:func:`minimize` is shaped like ``scipy.optimize.minimize``: a problem, a start,
+``method=``, ``options=``, ``callback=``, and a frozen :class:`OptimizeResult`.
+
+``method="apg"`` (the paper's, Eqs. 15-18): the constraints enter as squared residuals
+with weight ``Params.penalty`` (Eq. 15); a quasi-Newton direction from a BFGS inverse
+Hessian (Eq. 17) restricted to the variables not held at a bound (the bounded,
+projected variant in the L-BFGS-B style: better conditioned here than the paper's
+unbounded form); projected Armijo backtracking (Eq. 16, written for minimisation); the
+stopping test of Eq. 18 on the projected gradient's infinity norm, an iteration cap and
+a wall-clock budget.  ``converged=False`` is the normal case: the problem is badly
+conditioned and its optimum sits on a vertex, so the best iterate is returned.
+
+``method="slsqp"``: scipy's SLSQP maximising S under the same constraints as hard
+inequalities (``utility.constraint_jacobian``), the same bounds and the same gradients.
+
+:func:`solve_multistart` runs one method from several starts (the tick uses the shifted
+previous plan and the free-flow plan) and keeps the best by the penalised objective.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field, replace
+from typing import Any
+
+import numpy as np
+from scipy import optimize as sopt
+from scipy.linalg import cho_factor, cho_solve
+
+from solver.curvature import hessian
+from solver.problem import Problem
+from solver.utility import constraint_jacobian, evaluate, objective
+
+__all__ = ["DEFAULT_OPTIONS", "OptimizeResult", "minimize", "solve_multistart"]
+
+DEFAULT_OPTIONS: dict[str, Any] = {
+    "maxiter": 40,  # iteration cap per start (in a race: for the leading start in all)
+    "gtol": 1e-3,  # Eq. 18: projected-gradient infinity norm
+    "ftol": 1e-7,  # relative decrease over `stall_window` iterations below which it stalled
+    "stall_window": 5,
+    "time_budget_s": None,  # wall clock per start; None = iterations alone (replayable)
+    "c1": 1e-4,  # Armijo constant
+    "max_backtracks": 12,
+    "hessian": "exact",  # "exact": structured Newton; "bfgs": the paper's Eq. 17 updates
+    "max_step_mps2": 6.0,  # largest change of any acceleration in one iteration
+    "damping": 1e-3,  # smallest eigenvalue of the BFGS seed blocks
+    "hess_inv0": None,  # a BFGS matrix to start from (the planner carries it across ticks)
+}
+
+STATUS = {
+    0: "converged: projected gradient below gtol (Eq. 18)",
+    1: "iteration cap reached",
+    2: "wall-clock budget reached",
+    3: "stalled: no further decrease",
+    4: "line search failed",
+}
+
+
+@dataclass(frozen=True)
+class OptimizeResult:
+    """Outcome of one solve.  ``objective`` is the potential S at ``x`` (maximised);
+    ``penalised`` the minimised ``-S + penalty``; ``max_violation`` [m or m/s]."""
+
+    x: np.ndarray
+    objective: float
+    penalised: float
+    max_violation: float
+    nit: int
+    nfev: int
+    converged: bool
+    status: int
+    message: str
+    elapsed_s: float
+    method: str
+    start: str = ""
+    terms: dict[str, float] = field(default_factory=dict)
+    hess_inv: np.ndarray | None = field(default=None, repr=False)  # final BFGS matrix (apg)
+
+
+def _result(
+    problem: Problem,
+    x: np.ndarray,
+    nit: int,
+    nfev: int,
+    status: int,
+    message: str,
+    t0: float,
+    method: str,
+) -> OptimizeResult:
+    ev = evaluate(problem, x, grad=False)
+    x = x.reshape(problem.n_vehicles, problem.horizon.steps).copy()
+    x.setflags(write=False)
+    return OptimizeResult(
+        x=x,
+        objective=ev.potential,
+        penalised=ev.objective,
+        max_violation=ev.max_violation,
+        nit=nit,
+        nfev=nfev,
+        converged=status == 0,
+        status=status,
+        message=message,
+        elapsed_s=time.perf_counter() - t0,
+        method=method,
+        terms=ev.terms,
+    )
+
+
+def _modified_cholesky(
+    hf: np.ndarray, shift0: float
+) -> tuple[tuple[np.ndarray, bool], float]:
+    """Cholesky factor of ``hf + shift I``, with the smallest shift (x4 steps from
+    ``shift0``) that makes it positive definite."""
+    scale = max(float(np.mean(np.abs(np.diag(hf)))), 1e-8)
+    shift = shift0
+    eye = np.eye(hf.shape[0])
+    for _ in range(60):
+        try:
+            return cho_factor(hf + shift * eye, check_finite=False), shift
+        except np.linalg.LinAlgError:
+            shift = max(4.0 * shift, 1e-6 * scale)
+    raise np.linalg.LinAlgError("could not make the Hessian positive definite")
+
+
+def _block_seed(problem: Problem, x: np.ndarray, damping: float) -> np.ndarray:
+    """Inverse of the Hessian's per-vehicle diagonal blocks, eigenvalues clipped positive:
+    the structured start of the BFGS matrix."""
+    nv, nt = problem.n_vehicles, problem.horizon.steps
+    hb = hessian(problem, x).reshape(nv, nt, nv, nt)
+    diag = np.arange(nv)
+    blocks = hb[diag, :, diag, :]  # (N, T, T)
+    w, q = np.linalg.eigh(blocks)
+    w = np.maximum(w, damping)
+    inv = np.einsum("nab,nb,ncb->nac", q, 1.0 / w, q)
+    full = np.zeros((nv, nt, nv, nt))
+    full[diag, :, diag, :] = inv
+    return full.reshape(nv * nt, nv * nt)
+
+
+def _line_search(
+    problem: Problem,
+    x: np.ndarray,
+    f: float,
+    g: np.ndarray,
+    d: np.ndarray,
+    lo: np.ndarray,
+    hi: np.ndarray,
+    opts: Mapping[str, Any],
+) -> tuple[np.ndarray, float, np.ndarray, int] | None:
+    """Armijo backtracking along the projected path (Eq. 16, written for minimisation)."""
+    big = float(np.max(np.abs(d), initial=0.0))
+    if big == 0.0:
+        return None
+    if big > opts["max_step_mps2"]:
+        d = d * (opts["max_step_mps2"] / big)
+    step = 1.0
+    for k in range(int(opts["max_backtracks"])):
+        xn = np.clip(x + step * d, lo, hi)
+        decrease = float(g @ (xn - x))
+        if decrease >= 0.0:
+            return None
+        fn, gn = objective(problem, xn)
+        if fn <= f + opts["c1"] * decrease:
+            return xn, fn, gn, k + 1
+        step *= 0.5
+    return None
+
+
+def _apg(
+    problem: Problem,
+    x0: np.ndarray,
+    opts: Mapping[str, Any],
+    callback: Callable[[np.ndarray], None] | None,
+) -> OptimizeResult:
+    t0 = time.perf_counter()
+    lo, hi = problem.lower.ravel(), problem.upper.ravel()
+    budget = opts["time_budget_s"]
+    deadline = None if budget is None else t0 + float(budget)
+    x = np.clip(np.asarray(x0, dtype=float).ravel(), lo, hi)
+    exact = opts["hessian"] == "exact"
+    if opts["hessian"] not in ("exact", "bfgs"):
+        raise ValueError("option hessian must be 'exact' or 'bfgs'")
+    f, g = objective(problem, x)
+    nfev = 1
+    n = x.size
+    hinv: np.ndarray | None = None
+    if not exact:
+        warm = opts.get("hess_inv0")
+        hinv = (
+            np.array(warm, dtype=float)
+            if warm is not None and np.shape(warm) == (n, n)
+            else _block_seed(problem, x, opts["damping"])
+        )
+    history = [f]
+    shift = 0.0
+    status, nit = 1, 0
+    for nit in range(1, int(opts["maxiter"]) + 1):  # noqa: B007 - nit is reported
+        pg = x - np.clip(x - g, lo, hi)
+        if np.max(np.abs(pg), initial=0.0) <= opts["gtol"]:  # Eq. 18
+            status = 0
+            break
+        free = ~(((x <= lo) & (g > 0)) | ((x >= hi) & (g < 0)))
+        d = np.zeros(n)
+        scale = np.ones(n)
+        if exact:
+            hfull = hessian(problem, x)
+            hf = hfull[np.ix_(free, free)]
+            factor, shift = _modified_cholesky(hf, 0.25 * shift)
+            d[free] = cho_solve(factor, -g[free], check_finite=False)
+            scale = np.maximum(np.diag(hfull), 1e-8)
+        else:
+            assert hinv is not None
+            d = np.where(free, -(hinv @ np.where(free, g, 0.0)), 0.0)
+            if d @ g >= 0:  # not a descent direction: restart from the structured seed
+                hinv = _block_seed(problem, x, opts["damping"])
+                d = np.where(free, -(hinv @ np.where(free, g, 0.0)), 0.0)
+        found = _line_search(problem, x, f, g, d, lo, hi, opts)
+        if found is None:
+            # the projection bent the quasi-Newton step into an ascent (a free variable
+            # pushed against its bound): fall back to the diagonally scaled gradient
+            found = _line_search(problem, x, f, g, np.where(free, -g / scale, 0.0), lo, hi, opts)
+        if found is None:
+            status = 4
+            break
+        xn, fn, gn, evals = found
+        nfev += evals
+        if hinv is not None:  # BFGS update of the inverse Hessian (Eq. 17)
+            s, y = xn - x, gn - g
+            sy = float(s @ y)
+            if sy > 1e-10 * np.linalg.norm(s) * np.linalg.norm(y):
+                hy = hinv @ y
+                rho = 1.0 / sy
+                hinv += (rho * rho * (sy + float(y @ hy))) * np.outer(s, s) - rho * (
+                    np.outer(hy, s) + np.outer(s, hy)
+                )
+        history.append(fn)
+        window = int(opts["stall_window"])
+        stalled = len(history) > window and history[-window - 1] - fn <= opts["ftol"] * max(
+            1.0, abs(fn)
+        )
+        x, f, g = xn, fn, gn
+        if callback is not None:
+            callback(x.reshape(problem.n_vehicles, problem.horizon.steps))
+        if stalled:
+            status = 3
+            break
+        if deadline is not None and time.perf_counter() >= deadline:
+            status = 2
+            break
+    res = _result(problem, x, nit, nfev, status, STATUS[status], t0, "apg")
+    return replace(res, hess_inv=hinv)
+
+
+def _slsqp(
+    problem: Problem,
+    x0: np.ndarray,
+    opts: Mapping[str, Any],
+    callback: Callable[[np.ndarray], None] | None,
+) -> OptimizeResult:
+    t0 = time.perf_counter()
+    lo, hi = problem.lower.ravel(), problem.upper.ravel()
+    x0 = np.clip(np.asarray(x0, dtype=float).ravel(), lo, hi)
+    nfev = 0
+
+    def fun(v: np.ndarray) -> tuple[float, np.ndarray]:
+        nonlocal nfev
+        nfev += 1
+        return objective(problem, v, constraints=False)
+
+    cache: dict[bytes, tuple[np.ndarray, np.ndarray]] = {}
+
+    def cons(v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        key = v.tobytes()
+        if key not in cache:
+            cache.clear()
+            cache[key] = constraint_jacobian(problem, v)
+        return cache[key]
+
+    res = sopt.minimize(
+        fun,
+        x0,
+        jac=True,
+        method="SLSQP",
+        bounds=sopt.Bounds(lo, hi),
+        constraints=[{"type": "ineq", "fun": lambda v: cons(v)[0], "jac": lambda v: cons(v)[1]}],
+        callback=None
+        if callback is None
+        else (lambda v: callback(v.reshape(problem.n_vehicles, problem.horizon.steps))),
+        options={"maxiter": int(opts.get("maxiter", 100)), "ftol": float(opts.get("ftol", 1e-8))},
+    )
+    status = 0 if res.success else (1 if res.status == 9 else 4)
+    return _result(
+        problem, np.clip(res.x, lo, hi), int(res.nit), nfev, status, str(res.message), t0, "slsqp"
+    )
+
+
+def minimize(
+    problem: Problem,
+    x0: np.ndarray,
+    method: str = "apg",
+    options: Mapping[str, Any] | None = None,
+    callback: Callable[[np.ndarray], None] | None = None,
+) -> OptimizeResult:
+    """Maximise the potential of ``problem`` from ``x0`` (N, T) accelerations [m/s^2].
+
+    Running out of iterations or time is returned in ``status``, never raised; only a
+    malformed start or an unknown method raises ``ValueError``.
+    """
+    x0 = np.asarray(x0, dtype=float)
+    if x0.size != problem.n_vars or not np.all(np.isfinite(x0)):
+        raise ValueError(f"x0 must hold {problem.n_vars} finite accelerations")
+    if problem.n_vars == 0:
+        return _result(
+            problem,
+            x0.reshape(0, problem.horizon.steps),
+            0,
+            0,
+            0,
+            STATUS[0],
+            time.perf_counter(),
+            method,
+        )
+    if method == "apg":
+        opts = {**DEFAULT_OPTIONS, **(options or {})}
+        return _apg(problem, x0, opts, callback)
+    if method == "slsqp":
+        slsqp_opts = {"maxiter": 100, "ftol": 1e-8, **(options or {})}
+        return _slsqp(problem, x0, slsqp_opts, callback)
+    raise ValueError(f"unknown method {method!r}: use 'apg' or 'slsqp'")
+
+
+def solve_multistart(
+    problem: Problem,
+    starts: Mapping[str, np.ndarray],
+    method: str = "apg",
+    options: Mapping[str, Any] | None = None,
+    start_options: Mapping[str, Mapping[str, Any]] | None = None,
+) -> tuple[OptimizeResult, dict[str, OptimizeResult]]:
+    """Solve from every named start and keep the best by penalised objective.
+
+    With ``method="apg"`` the starts race: each runs ``race_iter`` iterations (option,
+    default 8), then only the best continues up to ``maxiter`` iterations in all, so a
+    second start costs a few iterations rather than a whole solve.  A time budget in
+    the options bounds the whole call.  Returns the best result and each start's own.
+    """
+    if not starts:
+        raise ValueError("at least one start is needed")
+    start_options = start_options or {}
+    t0 = time.perf_counter()
+    opts = dict(options or {})
+    if method == "apg" and len(starts) > 1:
+        full = {**DEFAULT_OPTIONS, **opts}
+        race = min(int(opts.pop("race_iter", 8)), int(full["maxiter"]))
+        budget = full["time_budget_s"]
+        heat = {**opts, "maxiter": race}
+        if budget is not None:
+            heat["time_budget_s"] = budget / (2 * len(starts))
+        runs = {
+            name: minimize(problem, x0, method, {**heat, **start_options.get(name, {})})
+            for name, x0 in starts.items()
+        }
+        lead = min(runs, key=lambda k: runs[k].penalised)
+        first = runs[lead]
+        rest = {**opts, "maxiter": int(full["maxiter"]) - race, "hess_inv0": first.hess_inv}
+        if budget is not None:
+            rest["time_budget_s"] = max(budget - (time.perf_counter() - t0), 0.0)
+        if first.status not in (0, 3) and rest["maxiter"] > 0:
+            more = minimize(problem, first.x, method, rest)
+            if more.penalised <= first.penalised:
+                runs[lead] = replace(more, nit=first.nit + more.nit, nfev=first.nfev + more.nfev)
+    else:
+        opts.pop("race_iter", None)
+        runs = {
+            name: minimize(problem, x0, method, {**opts, **start_options.get(name, {})})
+            for name, x0 in starts.items()
+        }
+    best_name = min(runs, key=lambda k: runs[k].penalised)
+    best = runs[best_name]
+    merged = replace(
+        best,
+        nit=sum(r.nit for r in runs.values()),
+        nfev=sum(r.nfev for r in runs.values()),
+        elapsed_s=time.perf_counter() - t0,
+        start=best_name,
+    )
+    return merged, runs
