@@ -50,26 +50,31 @@ def sample_scenario(
     if len(kinds) != n_vehicles:
         raise ValueError("kinds must name every vehicle")
     paths = imap.paths
-    lane_key = np.array([hash((p.entry, p.lane_in)) for p in paths])
-    for _ in range(max_tries):
-        route = rng.integers(0, len(paths), n_vehicles)
-        up = rng.uniform(*upstream_m, n_vehicles)
-        v = rng.uniform(*speed_mps, n_vehicles)
-        s = np.array([paths[r].stop_line_s for r in route]) - up
-        ok = True
-        key = lane_key[route]
-        for k in np.unique(key):
-            idx = np.flatnonzero(key == k)
-            order = idx[np.argsort(-s[idx])]  # leader first
-            lead, fol = order[:-1], order[1:]
-            need = min_gap_m + np.maximum(v[fol] ** 2 - v[lead] ** 2, 0.0) / (2 * decel_mps2)
-            if np.any(s[lead] - s[fol] < need):
-                ok = False
+    lanes = [(p.entry, p.lane_in) for p in paths]
+    placed: list[tuple[int, float, float]] = []  # (route, s, v)
+
+    def fits(route: int, s: float, v: float) -> bool:
+        for r2, s2, v2 in placed:
+            if lanes[r2] != lanes[route]:
+                continue
+            (s_l, v_l), (s_f, v_f) = ((s, v), (s2, v2)) if s >= s2 else ((s2, v2), (s, v))
+            need = min_gap_m + max(v_f**2 - v_l**2, 0.0) / (2 * decel_mps2)
+            if s_l - s_f < need:
+                return False
+        return True
+
+    # vehicle by vehicle, each drawn until it fits the ones already placed in its lane
+    for _ in range(n_vehicles):
+        for _ in range(max_tries):
+            route = int(rng.integers(0, len(paths)))
+            s = paths[route].stop_line_s - float(rng.uniform(*upstream_m))
+            v = float(rng.uniform(*speed_mps))
+            if fits(route, s, v):
+                placed.append((route, s, v))
                 break
-        if ok:
-            vehicles = tuple(
-                ScenarioVehicle(f"v{k}", kinds[k], int(route[k]), float(s[k]), float(v[k]))
-                for k in range(n_vehicles)
-            )
-            return Scenario(seed=seed, vehicles=vehicles)
-    raise RuntimeError(f"no valid scenario after {max_tries} draws (seed {seed})")
+        else:
+            raise RuntimeError(f"no valid placement after {max_tries} draws (seed {seed})")
+    vehicles = tuple(
+        ScenarioVehicle(f"v{k}", kinds[k], r, s, v) for k, (r, s, v) in enumerate(placed)
+    )
+    return Scenario(seed=seed, vehicles=vehicles)

@@ -5,9 +5,10 @@ with every sum over samples done as one matrix product against precomputed table
 outer products of the kinematic rows:
 
 * self terms (comfort, smoothness): exact and constant per vehicle;
-* speed and zone residuals: exact — each residual is linear in ``a`` on its piece
-  (a zone residual at a sub-sample follows the one vehicle whose clearance is the
-  minimum), so ``2 rho grad r grad r^T`` is its whole curvature;
+* speed residuals: exact (linear in ``a`` on each piece, so ``2 rho grad r grad r^T``
+  is their whole curvature); zone residuals likewise with the hard minimum, and
+  Gauss-Newton with the smooth one (``utility.zone_depth``: its own concave curvature
+  is dropped);
 * follow residuals: Gauss-Newton (the curvature of the soft window gate is dropped);
 * the group reward (TTCP, Eq. 3): exact second derivatives of ``r(d_i, v_i, d_j, v_j)``
   at every step end, mapped through the kinematics.  This part is indefinite — near
@@ -24,6 +25,7 @@ from scipy.special import expit
 
 from solver.model import Horizon
 from solver.problem import Problem
+from solver.utility import zone_clearance, zone_depth
 
 __all__ = ["hessian"]
 
@@ -80,13 +82,16 @@ def hessian(problem: Problem, a: np.ndarray) -> np.ndarray:
         rows = s_sub[problem.rows_sub]
         coef = np.zeros_like(rows)  # per row and sub-sample: 2 rho (d r / d s)^2
         if z:
-            u = rows[: 2 * z] - problem.z_mid2
-            m2 = problem.z_half2 - np.abs(u)
+            m2, slope = zone_clearance(rows[: 2 * z] - problem.z_mid2, problem.z_half2)
             m_i, m_j = m2[:z], m2[z:]
-            act = np.minimum(m_i, m_j) > problem.z_slack_col
-            pick = m_i <= m_j
-            coef[:z] = two_rho * (act & pick)
-            coef[z : 2 * z] = two_rho * (act & ~pick)
+            m, w_i = zone_depth(m_i, m_j, p.zone_softmin_m)
+            act = two_rho * (m > problem.z_slack_col)
+            w_j = 1.0 - w_i
+            coef[:z] = act * (w_i * slope[:z]) ** 2
+            coef[z : 2 * z] = act * (w_j * slope[z:]) ** 2
+            zc = (act * w_i * w_j * slope[:z] * slope[z:]) @ tab.q_sub
+            np.add.at(hb, (problem.zi, problem.zj), zc)
+            np.add.at(hb, (problem.zj, problem.zi), _transpose_blocks(zc, t))
         if f:
             ci = rows[2 * z : 2 * z + f] - problem.f_off_i_col
             cj = rows[2 * z + f :] - problem.f_off_j_col

@@ -37,7 +37,7 @@ from solver.utility import constraint_jacobian, evaluate, objective
 __all__ = ["DEFAULT_OPTIONS", "OptimizeResult", "minimize", "solve_multistart"]
 
 DEFAULT_OPTIONS: dict[str, Any] = {
-    "maxiter": 40,  # iteration cap per start (in a race: for the leading start in all)
+    "maxiter": 25,  # iteration cap per start (in a race: for the leading start in all)
     "gtol": 1e-3,  # Eq. 18: projected-gradient infinity norm
     "ftol": 1e-7,  # relative decrease over `stall_window` iterations below which it stalled
     "stall_window": 5,
@@ -109,9 +109,7 @@ def _result(
     )
 
 
-def _modified_cholesky(
-    hf: np.ndarray, shift0: float
-) -> tuple[tuple[np.ndarray, bool], float]:
+def _modified_cholesky(hf: np.ndarray, shift0: float) -> tuple[tuple[np.ndarray, bool], float]:
     """Cholesky factor of ``hf + shift I``, with the smallest shift (x4 steps from
     ``shift0``) that makes it positive definite."""
     scale = max(float(np.mean(np.abs(np.diag(hf)))), 1e-8)
@@ -148,15 +146,16 @@ def _line_search(
     d: np.ndarray,
     lo: np.ndarray,
     hi: np.ndarray,
+    radius: float,
     opts: Mapping[str, Any],
-) -> tuple[np.ndarray, float, np.ndarray, int] | None:
-    """Armijo backtracking along the projected path (Eq. 16, written for minimisation)."""
+) -> tuple[np.ndarray, float, np.ndarray, int, float] | None:
+    """Armijo backtracking along the projected path (Eq. 16, written for minimisation),
+    the step first shortened to ``radius`` [m/s^2] in its largest component.  Returns the
+    new point, its value and gradient, the evaluations spent and the step's length."""
     big = float(np.max(np.abs(d), initial=0.0))
     if big == 0.0:
         return None
-    if big > opts["max_step_mps2"]:
-        d = d * (opts["max_step_mps2"] / big)
-    step = 1.0
+    step = min(1.0, radius / big)
     for k in range(int(opts["max_backtracks"])):
         xn = np.clip(x + step * d, lo, hi)
         decrease = float(g @ (xn - x))
@@ -164,7 +163,7 @@ def _line_search(
             return None
         fn, gn = objective(problem, xn)
         if fn <= f + opts["c1"] * decrease:
-            return xn, fn, gn, k + 1
+            return xn, fn, gn, k + 1, step * big
         step *= 0.5
     return None
 
@@ -195,7 +194,8 @@ def _apg(
             else _block_seed(problem, x, opts["damping"])
         )
     history = [f]
-    shift = 0.0
+    shift = damp = 0.0
+    radius = float(opts["max_step_mps2"])
     status, nit = 1, 0
     for nit in range(1, int(opts["maxiter"]) + 1):  # noqa: B007 - nit is reported
         pg = x - np.clip(x - g, lo, hi)
@@ -208,7 +208,7 @@ def _apg(
         if exact:
             hfull = hessian(problem, x)
             hf = hfull[np.ix_(free, free)]
-            factor, shift = _modified_cholesky(hf, 0.25 * shift)
+            factor, shift = _modified_cholesky(hf, damp)
             d[free] = cho_solve(factor, -g[free], check_finite=False)
             scale = np.maximum(np.diag(hfull), 1e-8)
         else:
@@ -217,16 +217,20 @@ def _apg(
             if d @ g >= 0:  # not a descent direction: restart from the structured seed
                 hinv = _block_seed(problem, x, opts["damping"])
                 d = np.where(free, -(hinv @ np.where(free, g, 0.0)), 0.0)
-        found = _line_search(problem, x, f, g, d, lo, hi, opts)
+        found = _line_search(problem, x, f, g, d, lo, hi, radius, opts)
         if found is None:
             # the projection bent the quasi-Newton step into an ascent (a free variable
             # pushed against its bound): fall back to the diagonally scaled gradient
-            found = _line_search(problem, x, f, g, np.where(free, -g / scale, 0.0), lo, hi, opts)
+            sd = np.where(free, -g / scale, 0.0)
+            found = _line_search(problem, x, f, g, sd, lo, hi, opts["max_step_mps2"], opts)
         if found is None:
             status = 4
             break
-        xn, fn, gn, evals = found
+        xn, fn, gn, evals, _ = found
         nfev += evals
+        # Levenberg-Marquardt damping of the Newton model: relax it after a full step,
+        # stiffen it when the step had to be cut back (the model overreached)
+        damp = 0.25 * shift if evals == 1 else 4.0 * max(shift, 1e-3)
         if hinv is not None:  # BFGS update of the inverse Hessian (Eq. 17)
             s, y = xn - x, gn - g
             sy = float(s @ y)
@@ -342,7 +346,7 @@ def solve_multistart(
     """Solve from every named start and keep the best by penalised objective.
 
     With ``method="apg"`` the starts race: each runs ``race_iter`` iterations (option,
-    default 8), then only the best continues up to ``maxiter`` iterations in all, so a
+    default 4), then only the best continues up to ``maxiter`` iterations in all, so a
     second start costs a few iterations rather than a whole solve.  A time budget in
     the options bounds the whole call.  Returns the best result and each start's own.
     """
@@ -353,7 +357,7 @@ def solve_multistart(
     opts = dict(options or {})
     if method == "apg" and len(starts) > 1:
         full = {**DEFAULT_OPTIONS, **opts}
-        race = min(int(opts.pop("race_iter", 8)), int(full["maxiter"]))
+        race = min(int(opts.pop("race_iter", 4)), int(full["maxiter"]))
         budget = full["time_budget_s"]
         heat = {**opts, "maxiter": race}
         if budget is not None:

@@ -55,6 +55,7 @@ class Params:
     penalty: float = 1e3  # weight of squared constraint residuals (Eq. 15)
     follow_gap_m: float = 6.0  # car length + 2 m
     gate_width_m: float = 0.5  # softness of the follow windows
+    zone_softmin_m: float = 0.5  # smooth min of the two clearances (utility.zone_depth)
 
     def __post_init__(self) -> None:
         if not self.a_min_mps2 < 0 < self.a_max_mps2:

@@ -183,6 +183,36 @@ def _core(
     return obj, g_a, pot, pen, maxv, ttcp
 
 
+def zone_clearance(u: np.ndarray, half: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """How far inside its zone a vehicle is [m], and its slope d m / d s.
+
+    ``u`` is the position relative to the zone's middle, ``half`` the half length.  The
+    parabola ``(half^2 - u^2) / (2 half)`` is zero at both ends with slope 1 there, like
+    the distance to the nearer end, but smooth in the middle, where the distance to the
+    nearer end has a kink that makes a vehicle caught mid-zone zigzag between "out
+    forward" and "out backward" from one iteration to the next.
+    """
+    return (half * half - u * u) / (2.0 * half), -u / half
+
+
+def zone_depth(m_i: np.ndarray, m_j: np.ndarray, tau_m: float) -> tuple[np.ndarray, np.ndarray]:
+    """Co-occupancy depth of a zone from both vehicles' clearances [m] and the weight of
+    vehicle i in its gradient.
+
+    ``tau_m = 0`` is the literal ``min(m_i, m_j)``: only the vehicle with the smaller
+    clearance is pushed, so when that one cannot move (its accelerations at a bound) the
+    solver gets no signal to move the other and crawls.  ``tau_m > 0`` is the smooth
+    minimum ``-tau log(exp(-m_i/tau) + exp(-m_j/tau))``: never above the min, so it only
+    errs on the safe side, by at most ``tau log 2``, and both vehicles feel the
+    constraint.
+    """
+    if tau_m <= 0.0:
+        return np.minimum(m_i, m_j), (m_i <= m_j).astype(float)
+    dm = m_i - m_j
+    m = np.minimum(m_i, m_j) - tau_m * np.log1p(np.exp(-np.abs(dm) / tau_m))
+    return m, expit(-dm / tau_m)
+
+
 def _zone_terms(
     problem: Problem,
     rows: np.ndarray,
@@ -197,10 +227,10 @@ def _zone_terms(
     p = problem.params
     ss, z = problem.horizon.substeps, problem.n_zone_rows
     # clearance to the nearer end of the zone on each path; co-occupied when both > 0
-    u = rows[: 2 * z] - problem.z_mid2
-    m2 = problem.z_half2 - np.abs(u)
+    m2, slope = zone_clearance(rows[: 2 * z] - problem.z_mid2, problem.z_half2)
     m_i, m_j = m2[:z], m2[z:]
-    zres = np.maximum(np.minimum(m_i, m_j) - problem.z_slack_col, 0.0)
+    m, w_i = zone_depth(m_i, m_j, p.zone_softmin_m)
+    zres = np.maximum(m - problem.z_slack_col, 0.0)
     sq = float(np.vdot(zres, zres))
     zmax = float(zres.max()) if want_max else -1.0
     # group reward at step ends (Eq. 3, regularised), rows [i; j] stacked
@@ -219,10 +249,9 @@ def _zone_terms(
     ttcp = float(np.vdot(wt, gg * capm)) + problem.ttcp_const
     if g_rows is None:
         return sq, zmax, ttcp, None
-    # co-occupancy: only the argmin clearance carries the gradient
-    pick = m_i <= m_j
+    # co-occupancy: the (soft) argmin clearance carries the gradient
     gz = 2.0 * rho * zres
-    g_rows[: 2 * z] = -np.sign(u) * np.concatenate([gz * pick, gz * ~pick])
+    g_rows[: 2 * z] = slope * np.concatenate([gz * w_i, gz * (1.0 - w_i)])
     # group reward: d(-w r_g)/d(s, v) through the TTCP gap and through the passed gates
     dr_dx = wt * gg * (1.0 - th * th) * (x / sa)
     dx2 = np.concatenate([dr_dx, -dr_dx]) / den2
@@ -322,7 +351,7 @@ def individual_utility(problem: Problem, a: np.ndarray, i: int) -> float:
 def constraint_jacobian(problem: Problem, a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Hard-constraint form for SLSQP: values ``c(a) >= 0`` and their Jacobian (m, N*T).
 
-    The same rows as the penalty: per zone row and sub-sample ``slack - min clearance``,
+    The same rows as the penalty: per zone row and sub-sample ``slack - depth``,
     per follow row and sub-sample ``slack - gate * (gap_min - gap)``, per vehicle and step
     ``v_max - v`` and ``v``.
     """
@@ -337,22 +366,15 @@ def constraint_jacobian(problem: Problem, a: np.ndarray) -> tuple[np.ndarray, np
     jacs: list[np.ndarray] = []
     ms = h.ms_sub  # (K, T)
     if z:
-        si, sj = s_sub[problem.zi], s_sub[problem.zj]
-        c = np.stack(
-            [
-                si - problem.z_in_i[:, None],
-                problem.z_out_i[:, None] - si,
-                sj - problem.z_in_j[:, None],
-                problem.z_out_j[:, None] - sj,
-            ]
+        m2, slope = zone_clearance(
+            s_sub[problem.rows_sub[: 2 * z]] - problem.z_mid2, problem.z_half2
         )
-        arg = np.argmin(c, axis=0)  # (Z, K)
-        blocks.append((problem.z_slack[:, None] - np.min(c, axis=0)).ravel())
-        sign = np.array([1.0, -1.0, 1.0, -1.0])[arg]  # d clearance / d s of the chosen one
-        veh = np.where(arg < 2, problem.zi[:, None], problem.zj[:, None])
-        jac = np.zeros((z * k, n, t))
-        rows = np.arange(z * k)
-        jac[rows, veh.ravel()] = -(sign[..., None] * ms[None, :, :]).reshape(z * k, t)
+        m, w_i = zone_depth(m2[:z], m2[z:], p.zone_softmin_m)
+        blocks.append((problem.z_slack_col - m).ravel())
+        jac = np.zeros((z, k, n, t))
+        zr = np.arange(z)
+        jac[zr, :, problem.zi, :] -= (w_i * slope[:z])[:, :, None] * ms[None, :, :]
+        jac[zr, :, problem.zj, :] -= ((1.0 - w_i) * slope[z:])[:, :, None] * ms[None, :, :]
         jacs.append(jac.reshape(z * k, n * t))
     if f:
         ci = s_sub[problem.fi] - problem.f_off_i[:, None]

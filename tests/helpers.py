@@ -1,0 +1,33 @@
+"""Small builders shared by the solver tests."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from solver.geometry import IntersectionMap
+from solver.problem import Problem, build_problem
+
+
+def random_problem(
+    imap: IntersectionMap,
+    rng: np.random.Generator,
+    n: int,
+    *,
+    near: bool = True,
+    equal_weights: bool = True,
+    prune: bool = False,
+) -> Problem:
+    """N vehicles on random routes; with ``near`` they start close enough to the box
+    that conflict and follow rows exist."""
+    paths = rng.integers(0, len(imap.paths), n)
+    box = np.array([imap.paths[p].box_entry_s for p in paths])
+    s0 = box - (rng.uniform(-5.0, 25.0, n) if near else rng.uniform(30.0, 50.0, n))
+    v0 = rng.uniform(2.0, 10.0, n)
+    kw: dict[str, np.ndarray] = {}
+    if not equal_weights:
+        kw = {
+            "phi": rng.uniform(0.2, 2.0, n),
+            "alpha": rng.uniform(0.5, 3.0, (n, 3)) * [1.0, 1.0, 0.05],
+            "beta": rng.uniform(3.0, 20.0, n),
+        }
+    return build_problem(imap, paths, s0, v0, rng.uniform(-2.0, 2.0, n), prune=prune, **kw)

@@ -1,0 +1,85 @@
+"""The planner: closed loop, Shapley behaviour, vehicles entering and leaving, ablations."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from bench.closed_loop import run_ideal
+from clients.scenario import sample_scenario
+from solver.apg import APGPlanner, Planner, VehicleSnapshot
+from solver.geometry import default_map
+
+MAP = default_map()
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2, 3])
+def test_closed_loop_all_cav_cases_clear_without_zone_conflicts(seed: int) -> None:
+    """Every vehicle obeys its planned first step each 0.1 s tick.  The literal reading
+    of the paper (a passed pair scores 0, one start) deadlocks here (DESIGN.md 2)."""
+    res = run_ideal(MAP, sample_scenario(MAP, seed), APGPlanner(MAP))
+    assert res.cleared, f"seed {seed}: not cleared within 40 s"
+    assert res.time_s < 40.0
+    assert res.zone_conflicts == 0 and res.max_depth_m <= 0.05
+
+
+def test_the_planner_meets_the_protocol() -> None:
+    assert isinstance(APGPlanner(MAP), Planner)
+
+
+def snap(vid: str, route: str, s: float, v: float, kind: str = "cav") -> VehicleSnapshot:
+    entry, exit_ = route.split("-")
+    return VehicleSnapshot(vid, kind, MAP.route_index(entry, exit_[0]), s, v)
+
+
+def test_vehicles_entering_and_leaving() -> None:
+    pl = APGPlanner(MAP)
+    p1 = pl.plan([snap("a", "S-N", 60, 8), snap("b", "E-W", 60, 8)], 0.0)
+    assert p1.vehicle_ids == ("a", "b") and p1.accel.shape == (2, 8)
+    p2 = pl.plan([snap("b", "E-W", 60.8, 8), snap("c", "N-S", 40, 9)], 0.1)
+    assert p2.vehicle_ids == ("b", "c") and p2.result.start in ("shifted", "free_flow")
+    assert pl.plan([], 0.2).accel.shape == (0, 8)
+    with pytest.raises(ValueError):
+        pl.plan([snap("a", "S-N", 60, 8), snap("a", "E-W", 60, 8)], 0.3)
+
+
+def test_shapley_weights_behave() -> None:
+    """Contested vehicles weigh more than far ones; a vehicle that has passed every
+    conflict is a null player; symmetric vehicles get equal weights."""
+    pl = APGPlanner(MAP)
+    box = MAP.paths[MAP.route_index("S", "N")].box_entry_s
+    vehicles = [
+        snap("s", "S-N", box - 6, 8),  # S and E arrive together: contested
+        snap("e", "E-W", box - 6, 8),
+        snap("n", "N-S", box - 60, 6),  # far upstream
+        snap("w", "W-E", box + 40, 10),  # long past its conflicts
+    ]
+    plan = pl.plan(vehicles, 0.0)
+    w = dict(zip(plan.vehicle_ids, plan.weight, strict=True))
+    assert w["s"] > w["n"] and w["e"] > w["n"]
+    assert w["w"] == 0.0
+    assert w["s"] == pytest.approx(w["e"], rel=0.05)
+    assert np.mean(plan.weight) == pytest.approx(1.0)
+    nxt = pl.plan(vehicles, 0.1)
+    assert nxt.phi[3] < 1.0 and nxt.phi[0] > 1.0  # the next tick is solved with them
+
+
+def test_ablation_switches() -> None:
+    vehicles = [
+        snap("s", "S-N", 80, 8, "hdv"),
+        snap("e", "E-W", 80, 8),
+    ]
+    off = APGPlanner(MAP, use_shapley=False, use_bp=False)
+    off.plan(vehicles, 0.0)
+    moved = [
+        VehicleSnapshot("s", "hdv", vehicles[0].path_index, 80.85, 8.2, 2.0),
+        VehicleSnapshot("e", "cav", vehicles[1].path_index, 80.8, 8.0, 0.0),
+    ]
+    p = off.plan(moved, 0.1)
+    np.testing.assert_array_equal(p.phi, [1.0, 1.0])
+    np.testing.assert_array_equal(p.alpha[0], [2.0, 1.0, 0.05])
+    on = APGPlanner(MAP)
+    on.plan(vehicles, 0.0)
+    q = on.plan(moved, 0.1)
+    assert not np.array_equal(q.alpha[0], [2.0, 1.0, 0.05])  # the HDV was re-estimated
+    np.testing.assert_array_equal(q.alpha[1], [2.0, 1.0, 0.05])  # a CAV never is

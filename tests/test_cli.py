@@ -1,0 +1,48 @@
+"""The `apg` command: the benchmark's JSON document has the documented shape."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from service.cli import main
+
+
+def test_bench_solver_json_document(capsys: pytest.CaptureFixture[str]) -> None:
+    assert (
+        main(
+            [
+                "bench",
+                "solver",
+                "--vehicles",
+                "4",
+                "--trials",
+                "2",
+                "--closed-loop-cases",
+                "1",
+                "--json",
+            ]
+        )
+        == 0
+    )
+    doc = json.loads(capsys.readouterr().out)
+    (case,) = doc["cases"]
+    assert case["vehicles"] == 4 and case["horizon"] == 8 and case["trials"] == 2
+    for side in ("ours", "slsqp"):
+        assert set(case[side]) == {"median_ms", "p90_ms", "objective", "max_violation"}
+    assert case["speedup"] > 0 and "objective_gap" in case
+    cl = doc["closed_loop"]
+    assert cl["cases"] == 1 and cl["cleared_all"] == 1 and cl["zone_conflicts"] == 0
+    assert cl["median_tick_ms"] > 0
+
+
+def test_bench_solver_table_and_bad_arguments(capsys: pytest.CaptureFixture[str]) -> None:
+    assert (
+        main(["bench", "solver", "--vehicles", "4", "--trials", "1", "--closed-loop-cases", "0"])
+        == 0
+    )
+    assert "| vehicles |" in capsys.readouterr().out
+    with pytest.raises(SystemExit):
+        main(["bench", "solver", "--vehicles", "four"])
+    assert main(["bench", "solver", "--trials", "0"]) == 2

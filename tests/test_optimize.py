@@ -1,0 +1,94 @@
+"""The solver on seeded ticks of the paper's distribution, and SLSQP as its oracle."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from bench.solver import Tick, collect_ticks
+from solver.apg import PlannerConfig
+from solver.geometry import default_map
+from solver.model import rollout
+from solver.optimize import minimize, solve_multistart
+from solver.utility import zone_clearance
+
+MAP = default_map()
+TOL = 0.05  # m or m/s: the 1 m zone margin absorbs it
+
+
+@pytest.fixture(scope="module")
+def ticks() -> list[Tick]:
+    """Interacting ticks of receding-horizon runs: 8 vehicles 30-50 m upstream at 6-10 m/s."""
+    out: list[Tick] = []
+    for seed in (11, 12, 13):
+        out += collect_ticks(MAP, 8, 4, seed, PlannerConfig())
+    return out
+
+
+def hard_overlap(tk: Tick, a: np.ndarray) -> float:
+    """Deepest co-occupancy [m] of any zone on the plan's sub-grid: the literal min of
+    the distances to the zone ends, beyond what the current state already had."""
+    pr = tk.problem
+    s = rollout(pr.s0, pr.v0, a, pr.horizon).s_sub
+    if not pr.n_zone_rows:
+        return 0.0
+    ui, uj = s[pr.zi] - pr.z_mid2[: pr.n_zone_rows], s[pr.zj] - pr.z_mid2[pr.n_zone_rows :]
+    hi_, hj = pr.z_half2[: pr.n_zone_rows], pr.z_half2[pr.n_zone_rows :]
+    depth = np.minimum(hi_ - np.abs(ui), hj - np.abs(uj)) - pr.z_slack[:, None]
+    return float(depth.max())
+
+
+def test_plans_respect_bounds_constraints_and_zones(ticks: list[Tick]) -> None:
+    assert any(t.problem.n_zone_rows for t in ticks)
+    for tk in ticks:
+        best, _ = solve_multistart(tk.problem, tk.starts, "apg", {}, tk.start_options)
+        p = tk.problem.params
+        assert np.all(best.x >= p.a_min_mps2) and np.all(best.x <= p.a_max_mps2)
+        assert best.max_violation <= TOL, best.message
+        assert hard_overlap(tk, best.x) <= TOL
+
+
+def test_slsqp_solves_the_same_problem_and_agrees(ticks: list[Tick]) -> None:
+    gaps = []
+    for tk in ticks[::3]:
+        ours, _ = solve_multistart(tk.problem, tk.starts, "apg", {}, tk.start_options)
+        sl = minimize(tk.problem, tk.starts["shifted"], "slsqp")
+        assert sl.method == "slsqp" and sl.max_violation <= TOL
+        gaps.append((sl.objective - ours.objective) / max(1.0, abs(sl.objective)))
+    assert float(np.median(gaps)) <= 1e-3
+
+
+def test_bfgs_variant_runs_and_improves(ticks: list[Tick]) -> None:
+    tk = ticks[-1]
+    x0 = tk.starts["free_flow"]
+    start = minimize(tk.problem, x0, options={"maxiter": 0})
+    res = minimize(tk.problem, x0, options={"hessian": "bfgs", "maxiter": 30})
+    assert res.penalised <= start.penalised
+    assert res.hess_inv is not None and res.hess_inv.shape == (x0.size, x0.size)
+
+
+def test_running_out_is_returned_not_raised(ticks: list[Tick]) -> None:
+    tk = ticks[0]
+    res = minimize(tk.problem, tk.starts["free_flow"], options={"maxiter": 1, "gtol": 0.0})
+    assert not res.converged and res.nit == 1
+    timed = minimize(tk.problem, tk.starts["free_flow"], options={"time_budget_s": 0.0})
+    assert timed.nit >= 1 and timed.status in (0, 2, 3)
+
+
+def test_malformed_input_raises(ticks: list[Tick]) -> None:
+    pr = ticks[0].problem
+    with pytest.raises(ValueError):
+        minimize(pr, np.zeros(3))
+    with pytest.raises(ValueError):
+        minimize(pr, np.full(pr.n_vars, np.nan))
+    with pytest.raises(ValueError):
+        minimize(pr, np.zeros(pr.n_vars), method="nelder-mead")
+    with pytest.raises(ValueError):
+        solve_multistart(pr, {})
+
+
+def test_zone_clearance_is_the_end_distance_near_the_ends() -> None:
+    half = np.array([7.0])
+    m, slope = zone_clearance(np.array([6.9]), half)
+    assert m[0] == pytest.approx(0.1, abs=2e-3) and slope[0] == pytest.approx(-6.9 / 7.0)
+    assert zone_clearance(np.array([7.0]), half)[0][0] == 0.0
