@@ -1,1 +1,3 @@
-"""bench."""
+"""Benchmarks behind `apg bench` (not tests)."""
+
+__all__: list[str] = []

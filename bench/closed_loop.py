@@ -64,8 +64,10 @@ def run_ideal(
     v_desired_mps: float = 10.0,
     tol_m: float = 0.05,
     on_plan: Callable[[Plan], None] | None = None,
+    stop: Callable[[], bool] | None = None,
 ) -> ClosedLoopResult:
-    """Run ``scenario`` until every vehicle has left the junction box or the time limit."""
+    """Run ``scenario`` until every vehicle has left the junction box, the time limit, or
+    ``stop()`` says so (the run is then reported as not cleared)."""
     planner.reset()
     veh = scenario.vehicles
     n = len(veh)
@@ -120,7 +122,7 @@ def run_ideal(
             )
             max_depth = max(max_depth, float(depth.max()))
             conflicted |= depth > tol_m
-        if not np.any(np.isnan(exit_time)):
+        if not np.any(np.isnan(exit_time)) or (stop is not None and stop()):
             break
     cleared = bool(not np.any(np.isnan(exit_time)))
     free_time = (box_exit - s_start) / v_desired_mps

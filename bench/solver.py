@@ -64,7 +64,15 @@ def collect_ticks(
                 window.append(Tick(pr, dict(planner.last_starts), dict(planner.last_start_options)))
 
         scenario = sample_scenario(imap, scen_seed, n_vehicles, upstream_m=upstream_for(n_vehicles))
-        run_ideal(imap, scenario, planner, on_plan=grab, time_limit_s=20.0)
+        need = trials - len(ticks)
+        run_ideal(
+            imap,
+            scenario,
+            planner,
+            on_plan=grab,
+            time_limit_s=20.0,
+            stop=lambda window=window, need=need: len(window) >= need,
+        )
         ticks.extend(window)
         scen_seed += 1000
     return ticks[:trials]

@@ -1,1 +1,3 @@
-"""clients."""
+"""The vehicles' side: scenarios, simulator, drivers, fleet."""
+
+__all__: list[str] = []

@@ -1,1 +1,3 @@
-"""service."""
+"""The RSU daemon and the `apg` command: everything with I/O."""
+
+__all__: list[str] = []

@@ -65,8 +65,16 @@ def _tables(h: Horizon) -> _Tables:
     return tab
 
 
-def hessian(problem: Problem, a: np.ndarray) -> np.ndarray:
-    """The (N*T, N*T) Hessian of ``F`` at ``a`` (exact but for the follow gates)."""
+def hessian(problem: Problem, a: np.ndarray, convex: bool = False) -> np.ndarray:
+    """The (N*T, N*T) Hessian of ``F`` at ``a`` (exact but for the Gauss-Newton parts).
+
+    With ``convex`` every pair's TTCP curvature (a 4 x 4 matrix per step end in
+    ``(s_i, v_i, s_j, v_j)``) is clipped to its positive eigen-part, so the whole matrix
+    is positive semidefinite.  The indefinite part is concentrated: near a slow vehicle
+    far from its conflict point the TTCP is very sensitive to speed, and one such pair
+    can put an eigenvalue of -1e4 into the matrix; a uniform shift large enough to
+    cover it would cripple the step in every other direction.
+    """
     p, h = problem.params, problem.horizon
     n, t = problem.n_vehicles, h.steps
     a = np.asarray(a, dtype=float).reshape(n, t)
@@ -78,6 +86,15 @@ def hessian(problem: Problem, a: np.ndarray) -> np.ndarray:
     w_v = two_rho * ((v_end > p.v_max_mps) | (v_end < 0.0))
     diag = w_v @ tab.q_v + problem.self_hessian.reshape(n, t * t)
     hb = np.zeros((n, n, t * t))
+    off_a: list[np.ndarray] = []  # off-diagonal blocks (a, b) += blk, scattered at the end
+    off_b: list[np.ndarray] = []
+    off_blk: list[np.ndarray] = []
+
+    def off(ia: np.ndarray, ib: np.ndarray, blk: np.ndarray) -> None:
+        off_a.extend((ia, ib))
+        off_b.extend((ib, ia))
+        off_blk.extend((blk, _transpose_blocks(blk, t)))
+
     if z or f:
         rows = s_sub[problem.rows_sub]
         coef = np.zeros_like(rows)  # per row and sub-sample: 2 rho (d r / d s)^2
@@ -89,9 +106,7 @@ def hessian(problem: Problem, a: np.ndarray) -> np.ndarray:
             w_j = 1.0 - w_i
             coef[:z] = act * (w_i * slope[:z]) ** 2
             coef[z : 2 * z] = act * (w_j * slope[z:]) ** 2
-            zc = (act * w_i * w_j * slope[:z] * slope[z:]) @ tab.q_sub
-            np.add.at(hb, (problem.zi, problem.zj), zc)
-            np.add.at(hb, (problem.zj, problem.zi), _transpose_blocks(zc, t))
+            off(problem.zi, problem.zj, (act * w_i * w_j * slope[:z] * slope[z:]) @ tab.q_sub)
         if f:
             ci = rows[2 * z : 2 * z + f] - problem.f_off_i_col
             cj = rows[2 * z + f :] - problem.f_off_j_col
@@ -109,18 +124,16 @@ def hessian(problem: Problem, a: np.ndarray) -> np.ndarray:
             r_j = act_f * (gate * sg + d_lead * ~lead_i)
             coef[2 * z : 2 * z + f] = two_rho * r_i * r_i
             coef[2 * z + f :] = two_rho * r_j * r_j
-            fc = (two_rho * r_i * r_j) @ tab.q_sub  # (F, T*T) for the (i, j) blocks
-            np.add.at(hb, (problem.fi, problem.fj), fc)
-            np.add.at(hb, (problem.fj, problem.fi), _transpose_blocks(fc, t))
+            off(problem.fi, problem.fj, (two_rho * r_i * r_j) @ tab.q_sub)
         diag += (problem.inc_sub @ coef) @ tab.q_sub
         if z:
-            ci_ss, ci_sv, ci_vv, cross = _ttcp_coefficients(problem, rows, v_end)
+            ci_ss, ci_sv, ci_vv, cross = _ttcp_coefficients(problem, rows, v_end, convex)
             inc = problem.inc_zone  # (N, 2Z)
             diag += (inc @ ci_ss) @ tab.p_ss + (inc @ ci_sv) @ tab.p_sv_sym
             diag += (inc @ ci_vv) @ tab.q_v
-            xc = cross @ tab.cross  # (Z, T*T)
-            np.add.at(hb, (problem.zi, problem.zj), xc)
-            np.add.at(hb, (problem.zj, problem.zi), _transpose_blocks(xc, t))
+            off(problem.zi, problem.zj, cross @ tab.cross)
+    if off_a:
+        np.add.at(hb, (np.concatenate(off_a), np.concatenate(off_b)), np.concatenate(off_blk))
     idx = np.arange(n)
     hb[idx, idx] += diag
     return hb.reshape(n, n, t, t).transpose(0, 2, 1, 3).reshape(n * t, n * t)
@@ -131,7 +144,7 @@ def _transpose_blocks(blocks: np.ndarray, t: int) -> np.ndarray:
 
 
 def _ttcp_coefficients(
-    problem: Problem, rows: np.ndarray, v_end: np.ndarray
+    problem: Problem, rows: np.ndarray, v_end: np.ndarray, convex: bool = False
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Second derivatives of ``-w gamma^t r_g`` per zone row and step end.
 
@@ -184,5 +197,23 @@ def _ttcp_coefficients(
     c_vd = gg * psi2 * xvi * xdj + psi1 * gdj * xvi
     c_vv = gg * psi2 * xvi * xvj
     wz = -problem.w_pair_disc
-    cross = np.concatenate([wz * c_dd, -wz * c_dv, -wz * c_vd, wz * c_vv], axis=1)
+    x_ss, x_sv, x_vs, x_vv = wz * c_dd, -wz * c_dv, -wz * c_vd, wz * c_vv
+    if convex:
+        # per (row, step): the 4 x 4 matrix in (s_i, v_i, s_j, v_j), clipped to PSD
+        m = np.empty((z, own_ss.shape[1], 4, 4))
+        ii, jj = slice(None, z), slice(z, None)
+        entries = {
+            (0, 0): own_ss[ii], (0, 1): own_sv[ii], (1, 1): own_vv[ii],
+            (2, 2): own_ss[jj], (2, 3): own_sv[jj], (3, 3): own_vv[jj],
+            (0, 2): x_ss, (0, 3): x_sv, (1, 2): x_vs, (1, 3): x_vv,
+        }  # fmt: skip
+        for (r, c), val in entries.items():
+            m[..., r, c] = m[..., c, r] = val
+        lam, vec = np.linalg.eigh(m)
+        m = np.einsum("...ab,...b,...cb->...ac", vec, np.maximum(lam, 0.0), vec)
+        own_ss = np.concatenate([m[..., 0, 0], m[..., 2, 2]])
+        own_sv = np.concatenate([m[..., 0, 1], m[..., 2, 3]])
+        own_vv = np.concatenate([m[..., 1, 1], m[..., 3, 3]])
+        x_ss, x_sv, x_vs, x_vv = m[..., 0, 2], m[..., 0, 3], m[..., 1, 2], m[..., 1, 3]
+    cross = np.concatenate([x_ss, x_sv, x_vs, x_vv], axis=1)
     return own_ss, own_sv, own_vv, cross

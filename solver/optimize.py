@@ -28,7 +28,7 @@ from typing import Any
 
 import numpy as np
 from scipy import optimize as sopt
-from scipy.linalg import cho_factor, cho_solve
+from scipy.linalg.lapack import dpotrf, dpotrs
 
 from solver.curvature import hessian
 from solver.problem import Problem
@@ -38,6 +38,7 @@ __all__ = ["DEFAULT_OPTIONS", "OptimizeResult", "minimize", "solve_multistart"]
 
 DEFAULT_OPTIONS: dict[str, Any] = {
     "maxiter": 25,  # iteration cap per start (in a race: for the leading start in all)
+    "race_iter": 4,  # solve_multistart: iterations every start gets before the best goes on
     "gtol": 1e-3,  # Eq. 18: projected-gradient infinity norm
     "ftol": 1e-7,  # relative decrease over `stall_window` iterations below which it stalled
     "stall_window": 5,
@@ -46,6 +47,11 @@ DEFAULT_OPTIONS: dict[str, Any] = {
     "max_backtracks": 12,
     "hessian": "exact",  # "exact": structured Newton; "bfgs": the paper's Eq. 17 updates
     "max_step_mps2": 6.0,  # largest change of any acceleration in one iteration
+    "convex": True,  # clip each pair's TTCP curvature to PSD (curvature.hessian)
+    "damp0": 0.0,  # starting shift of the Newton model (a solve continued passes its own)
+    "hessian_every": 1,  # exact Hessian every k iterations, chord steps between
+    "polish_iter": 25,  # extra iterations for a plan still violating a constraint (race only)
+    "polish_tol": 0.05,  # [m or m/s] what "violating" means there
     "damping": 1e-3,  # smallest eigenvalue of the BFGS seed blocks
     "hess_inv0": None,  # a BFGS matrix to start from (the planner carries it across ticks)
 }
@@ -78,6 +84,7 @@ class OptimizeResult:
     start: str = ""
     terms: dict[str, float] = field(default_factory=dict)
     hess_inv: np.ndarray | None = field(default=None, repr=False)  # final BFGS matrix (apg)
+    damping: float = 0.0  # final Levenberg-Marquardt shift of the Newton model (apg)
 
 
 def _result(
@@ -109,18 +116,72 @@ def _result(
     )
 
 
-def _modified_cholesky(hf: np.ndarray, shift0: float) -> tuple[tuple[np.ndarray, bool], float]:
-    """Cholesky factor of ``hf + shift I``, with the smallest shift (x4 steps from
-    ``shift0``) that makes it positive definite."""
+def _modified_cholesky(hf: np.ndarray, shift0: float) -> tuple[np.ndarray, float]:
+    """Cholesky factor (LAPACK ``potrf``, lower) of ``hf + shift I`` with the smallest
+    shift, in x4 steps from ``shift0``, that makes it positive definite."""
     scale = max(float(np.mean(np.abs(np.diag(hf)))), 1e-8)
     shift = shift0
-    eye = np.eye(hf.shape[0])
+    n = hf.shape[0]
     for _ in range(60):
-        try:
-            return cho_factor(hf + shift * eye, check_finite=False), shift
-        except np.linalg.LinAlgError:
-            shift = max(4.0 * shift, 1e-6 * scale)
+        work = np.array(hf, order="F")  # LAPACK works in place on Fortran order
+        work.flat[:: n + 1] += shift
+        factor, info = dpotrf(work, lower=1, clean=0, overwrite_a=1)
+        if info == 0:
+            return factor, shift
+        shift = max(4.0 * shift, 1e-6 * scale)
     raise np.linalg.LinAlgError("could not make the Hessian positive definite")
+
+
+@dataclass(frozen=True)
+class _Factor:
+    """A factorised, shifted Hessian on the free variables, group by group."""
+
+    free: np.ndarray
+    singles: np.ndarray
+    single_blocks: np.ndarray  # (k, T, T), held variables as identity rows
+    single_free: np.ndarray  # (k, T)
+    groups: tuple[tuple[np.ndarray, np.ndarray], ...]  # (variable indices, Cholesky factor)
+    shift: float
+
+    def solve(self, g: np.ndarray, nv: int, nt: int) -> np.ndarray:
+        d = np.zeros(g.shape[0])
+        if self.singles.size:
+            rhs = np.where(self.single_free, -g.reshape(nv, nt)[self.singles], 0.0)
+            sol = np.linalg.solve(self.single_blocks, rhs[..., None])[..., 0]
+            d.reshape(nv, nt)[self.singles] = sol
+        for idx, factor in self.groups:
+            d[idx] = dpotrs(factor, -g[idx], lower=1)[0]
+        return d
+
+
+def _factorize(problem: Problem, hfull: np.ndarray, free: np.ndarray, shift0: float) -> _Factor:
+    """Factorise ``H + shift I`` on the free variables, group by group.
+
+    Vehicles coupled by no pair row have a positive definite Hessian block of their own
+    (self terms and speed residuals only): one batched solve does them all, a held
+    variable set to an identity row.  Each coupled group gets its own modified Cholesky
+    factorisation, so the cost follows the interacting clusters, not the vehicle count.
+    """
+    nt = problem.horizon.steps
+    nv = problem.n_vehicles
+    singles = problem.singles
+    blocks = np.zeros((0, nt, nt))
+    fr = np.zeros((0, nt), dtype=bool)
+    if singles.size:
+        h4 = hfull.reshape(nv, nt, nv, nt)
+        fr = free.reshape(nv, nt)[singles]
+        keep = fr[:, :, None] & fr[:, None, :]
+        blocks = np.where(keep, h4[singles, :, singles, :], np.eye(nt))
+    groups = []
+    shift = 0.0
+    for grp in problem.groups:
+        idx = (grp[:, None] * nt + np.arange(nt)).ravel()
+        idx = idx[free[idx]]
+        if idx.size:
+            factor, sh = _modified_cholesky(hfull[np.ix_(idx, idx)], shift0)
+            groups.append((idx, factor))
+            shift = max(shift, sh)
+    return _Factor(free, singles, blocks, fr, tuple(groups), shift)
 
 
 def _block_seed(problem: Problem, x: np.ndarray, damping: float) -> np.ndarray:
@@ -146,16 +207,16 @@ def _line_search(
     d: np.ndarray,
     lo: np.ndarray,
     hi: np.ndarray,
-    radius: float,
     opts: Mapping[str, Any],
-) -> tuple[np.ndarray, float, np.ndarray, int, float] | None:
+) -> tuple[np.ndarray, float, np.ndarray, int, int] | None:
     """Armijo backtracking along the projected path (Eq. 16, written for minimisation),
-    the step first shortened to ``radius`` [m/s^2] in its largest component.  Returns the
-    new point, its value and gradient, the evaluations spent and the step's length."""
+    the step first shortened to ``max_step_mps2`` in its largest component.  Returns the
+    new point, its value and gradient, the evaluations spent and how often the step was
+    halved."""
     big = float(np.max(np.abs(d), initial=0.0))
     if big == 0.0:
         return None
-    step = min(1.0, radius / big)
+    step = min(1.0, float(opts["max_step_mps2"]) / big)
     for k in range(int(opts["max_backtracks"])):
         xn = np.clip(x + step * d, lo, hi)
         decrease = float(g @ (xn - x))
@@ -163,7 +224,7 @@ def _line_search(
             return None
         fn, gn = objective(problem, xn)
         if fn <= f + opts["c1"] * decrease:
-            return xn, fn, gn, k + 1, step * big
+            return xn, fn, gn, k + 1, k
         step *= 0.5
     return None
 
@@ -194,43 +255,59 @@ def _apg(
             else _block_seed(problem, x, opts["damping"])
         )
     history = [f]
-    shift = damp = 0.0
-    radius = float(opts["max_step_mps2"])
+    shift = damp = float(opts["damp0"])
+    factor: _Factor | None = None
+    age, last_full = 0, True
+    scale = np.ones(n)
     status, nit = 1, 0
     for nit in range(1, int(opts["maxiter"]) + 1):  # noqa: B007 - nit is reported
         pg = x - np.clip(x - g, lo, hi)
         if np.max(np.abs(pg), initial=0.0) <= opts["gtol"]:  # Eq. 18
             status = 0
             break
+        # the working set: variables at a bound the gradient pushes against are held
         free = ~(((x <= lo) & (g > 0)) | ((x >= hi) & (g < 0)))
-        d = np.zeros(n)
-        scale = np.ones(n)
         if exact:
-            hfull = hessian(problem, x)
-            hf = hfull[np.ix_(free, free)]
-            factor, shift = _modified_cholesky(hf, damp)
-            d[free] = cho_solve(factor, -g[free], check_finite=False)
-            scale = np.maximum(np.diag(hfull), 1e-8)
+            # a fresh Hessian every `hessian_every` iterations; in between the last
+            # factorisation is reused (a chord step) while the free set stays the same
+            # and the last step was taken whole
+            stale = (
+                factor is None
+                or age >= int(opts["hessian_every"])
+                or not np.array_equal(free, factor.free)
+                or not last_full
+            )
+            if stale:
+                hfull = hessian(problem, x, convex=bool(opts["convex"]))
+                factor = _factorize(problem, hfull, free, damp)
+                scale = np.maximum(np.diag(hfull), 1e-8)
+                age = 0
+            assert factor is not None
+            d = factor.solve(g, problem.n_vehicles, problem.horizon.steps)
+            shift = factor.shift
+            age += 1
         else:
             assert hinv is not None
             d = np.where(free, -(hinv @ np.where(free, g, 0.0)), 0.0)
             if d @ g >= 0:  # not a descent direction: restart from the structured seed
                 hinv = _block_seed(problem, x, opts["damping"])
                 d = np.where(free, -(hinv @ np.where(free, g, 0.0)), 0.0)
-        found = _line_search(problem, x, f, g, d, lo, hi, radius, opts)
+        found = _line_search(problem, x, f, g, d, lo, hi, opts)
         if found is None:
             # the projection bent the quasi-Newton step into an ascent (a free variable
             # pushed against its bound): fall back to the diagonally scaled gradient
             sd = np.where(free, -g / scale, 0.0)
-            found = _line_search(problem, x, f, g, sd, lo, hi, opts["max_step_mps2"], opts)
+            found = _line_search(problem, x, f, g, sd, lo, hi, opts)
         if found is None:
             status = 4
             break
-        xn, fn, gn, evals, _ = found
+        xn, fn, gn, evals, cuts = found
         nfev += evals
         # Levenberg-Marquardt damping of the Newton model: relax it after a full step,
         # stiffen it when the step had to be cut back (the model overreached)
-        damp = 0.25 * shift if evals == 1 else 4.0 * max(shift, 1e-3)
+        if age == 1:
+            damp = 0.7 * shift if cuts == 0 else max(shift, 1e-3) * 2.0**cuts
+        last_full = cuts == 0
         if hinv is not None:  # BFGS update of the inverse Hessian (Eq. 17)
             s, y = xn - x, gn - g
             sy = float(s @ y)
@@ -255,7 +332,7 @@ def _apg(
             status = 2
             break
     res = _result(problem, x, nit, nfev, status, STATUS[status], t0, "apg")
-    return replace(res, hess_inv=hinv)
+    return replace(res, hess_inv=hinv, damping=damp)
 
 
 def _slsqp(
@@ -345,8 +422,8 @@ def solve_multistart(
 ) -> tuple[OptimizeResult, dict[str, OptimizeResult]]:
     """Solve from every named start and keep the best by penalised objective.
 
-    With ``method="apg"`` the starts race: each runs ``race_iter`` iterations (option,
-    default 4), then only the best continues up to ``maxiter`` iterations in all, so a
+    With ``method="apg"`` the starts race: each runs ``race_iter`` iterations, then only
+    the best continues up to ``maxiter`` iterations in all, so a
     second start costs a few iterations rather than a whole solve.  A time budget in
     the options bounds the whole call.  Returns the best result and each start's own.
     """
@@ -357,7 +434,7 @@ def solve_multistart(
     opts = dict(options or {})
     if method == "apg" and len(starts) > 1:
         full = {**DEFAULT_OPTIONS, **opts}
-        race = min(int(opts.pop("race_iter", 4)), int(full["maxiter"]))
+        race = min(int(full["race_iter"]), int(full["maxiter"]))
         budget = full["time_budget_s"]
         heat = {**opts, "maxiter": race}
         if budget is not None:
@@ -368,15 +445,29 @@ def solve_multistart(
         }
         lead = min(runs, key=lambda k: runs[k].penalised)
         first = runs[lead]
-        rest = {**opts, "maxiter": int(full["maxiter"]) - race, "hess_inv0": first.hess_inv}
+        rest = {
+            **opts,
+            "maxiter": int(full["maxiter"]) - race,
+            "hess_inv0": first.hess_inv,
+            "damp0": first.damping,
+        }
         if budget is not None:
             rest["time_budget_s"] = max(budget - (time.perf_counter() - t0), 0.0)
         if first.status not in (0, 3) and rest["maxiter"] > 0:
             more = minimize(problem, first.x, method, rest)
             if more.penalised <= first.penalised:
                 runs[lead] = replace(more, nit=first.nit + more.nit, nfev=first.nfev + more.nfev)
+        # safety first: a plan that still violates a constraint gets more iterations
+        cur = runs[lead]
+        polish = int(full["polish_iter"])
+        if cur.max_violation > full["polish_tol"] and polish > 0 and cur.status != 2:
+            extra = {**rest, "maxiter": polish, "damp0": cur.damping, "hess_inv0": cur.hess_inv}
+            if budget is not None:
+                extra["time_budget_s"] = max(budget - (time.perf_counter() - t0), 0.0)
+            more = minimize(problem, cur.x, method, extra)
+            if more.max_violation < cur.max_violation or more.penalised <= cur.penalised:
+                runs[lead] = replace(more, nit=cur.nit + more.nit, nfev=cur.nfev + more.nfev)
     else:
-        opts.pop("race_iter", None)
         runs = {
             name: minimize(problem, x0, method, {**opts, **start_options.get(name, {})})
             for name, x0 in starts.items()

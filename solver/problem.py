@@ -26,6 +26,8 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
 
 from solver.geometry import ConflictTable, IntersectionMap
 from solver.model import Horizon, reach_m
@@ -136,6 +138,8 @@ class Problem:
     f_hi_col: np.ndarray = field(init=False, repr=False)
     f_slack_col: np.ndarray = field(init=False, repr=False)
     inv_gate: float = field(init=False, repr=False)
+    groups: tuple[np.ndarray, ...] = field(init=False, repr=False)
+    singles: np.ndarray = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
         n = self.s0.shape[0]
@@ -213,6 +217,18 @@ class Problem:
         set_(self, "f_hi_col", self.f_hi[:, None])
         set_(self, "f_slack_col", self.f_slack[:, None])
         set_(self, "inv_gate", 1.0 / p.gate_width_m)
+        # vehicles coupled through pair rows: the Hessian is block-diagonal over groups
+        pairs_i = np.concatenate([self.zi, self.fi]).astype(np.intp)
+        pairs_j = np.concatenate([self.zj, self.fj]).astype(np.intp)
+        graph = coo_matrix((np.ones(pairs_i.shape[0]), (pairs_i, pairs_j)), shape=(n, n))
+        _, label = connected_components(graph, directed=False)
+        sizes = np.bincount(label, minlength=n)
+        set_(self, "singles", np.flatnonzero(sizes[label] == 1))
+        set_(
+            self,
+            "groups",
+            tuple(np.flatnonzero(label == c) for c in np.flatnonzero(sizes > 1)),
+        )
         _frozen(self.lower, self.upper, self.base_sub, self.base_v, self.inc_sub, self.inc_zone)
 
     @property
@@ -242,13 +258,15 @@ class _DenseTable:
     follow_count: np.ndarray
     zone_order: np.ndarray
     follow_order: np.ndarray
+    lane_key: np.ndarray  # per path: its inbound lane, as an integer
 
 
 _TABLES: dict[int, tuple[ConflictTable, _DenseTable]] = {}
 
 
-def pair_table(conflicts: ConflictTable, n_paths: int) -> _DenseTable:
-    """Dense per-path-pair lookup of the conflict table, built once per table."""
+def pair_table(imap: IntersectionMap) -> _DenseTable:
+    """Dense per-path-pair lookup of the map's conflict table, built once per table."""
+    conflicts, n_paths = imap.conflicts, len(imap.paths)
     hit = _TABLES.get(id(conflicts))
     if hit is not None and hit[0] is conflicts:
         return hit[1]
@@ -262,7 +280,9 @@ def pair_table(conflicts: ConflictTable, n_paths: int) -> _DenseTable:
 
     zf, zc, zo = dense(conflicts.zone_pa, conflicts.zone_pb)
     ff, fc, fo = dense(conflicts.follow_pa, conflicts.follow_pb)
-    table = _DenseTable(zf, zc, ff, fc, zo, fo)
+    lanes = sorted({(p.entry, p.lane_in) for p in imap.paths})
+    lane_key = np.array([lanes.index((p.entry, p.lane_in)) for p in imap.paths])
+    table = _DenseTable(zf, zc, ff, fc, zo, fo, lane_key)
     _TABLES[id(conflicts)] = (conflicts, table)
     return table
 
@@ -276,6 +296,30 @@ def _expand(
     start = np.repeat(first[pi, pj], c)
     within = np.arange(pair.shape[0]) - np.repeat(np.cumsum(c) - c, c)
     return pair, order[start + within]
+
+
+def _screened(
+    lane_key: np.ndarray,
+    path: np.ndarray,
+    s0: np.ndarray,
+    fi: np.ndarray,
+    fj: np.ndarray,
+    lo: np.ndarray,
+) -> np.ndarray:
+    """Follow rows of one inbound lane made redundant by a vehicle queued between the
+    two that drives the path of one of them: its own two gaps imply theirs, and it
+    diverges from the other exactly where they do (so only neighbours in a queue need
+    a row: 8 lanes of 4 vehicles keep 24 rows instead of 48)."""
+    if fi.shape[0] == 0:
+        return np.zeros(0, dtype=bool)
+    lane = lane_key[path]
+    lo_s, hi_s = np.minimum(s0[fi], s0[fj]), np.maximum(s0[fi], s0[fj])
+    between = (s0[None, :] > lo_s[:, None]) & (s0[None, :] < hi_s[:, None])
+    same = (lane[None, :] == lane[fi][:, None]) & (
+        (path[None, :] == path[fi][:, None]) | (path[None, :] == path[fj][:, None])
+    )
+    inbound = lo <= -_BIG  # shared from the start of the paths: the inbound lane
+    return np.asarray(inbound & np.any(between & same, axis=1))
 
 
 def _sigmoid(x: np.ndarray) -> np.ndarray:
@@ -321,7 +365,7 @@ def build_problem(
     length = np.array([imap.paths[k].length_m for k in path_index], dtype=float)
 
     ct = imap.conflicts
-    dt = pair_table(ct, len(imap.paths))
+    dt = pair_table(imap)
     iu, ju = np.triu_indices(n, k=1)
     pi, pj = path_index[iu], path_index[ju]
     reach = reach_m(v0, horizon, params.a_max_mps2, params.v_max_mps)
@@ -352,6 +396,7 @@ def build_problem(
     if prune:
         r = np.maximum(reach[fi], reach[fj])
         fkeep = (lead <= hi) & (lead + r >= lo) & (gap - r < params.follow_gap_m)
+        fkeep &= ~_screened(dt.lane_key, path_index, s0, fi, fj, lo)
     fi, fj = fi[fkeep], fj[fkeep]
     off_i, off_j, lo, hi, lead, gap = (x[fkeep] for x in (off_i, off_j, lo, hi, lead, gap))
     w = params.gate_width_m
