@@ -35,8 +35,9 @@ __all__ = ["bench_solver", "collect_ticks", "main_table", "upstream_for"]
 
 def upstream_for(n_vehicles: int) -> tuple[float, float]:
     """Spawn range upstream of the stop line [m]: the paper's 30-50 m up to 8 vehicles;
-    denser cases use the whole approach (5-70 m) so 32 vehicles fit with valid gaps."""
-    return (30.0, 50.0) if n_vehicles <= 8 else (5.0, 70.0)
+    denser cases use 20-70 m of the approach, so 32 vehicles fit with valid gaps and
+    every vehicle can still stop before its first zone (12.5 m at 10 m/s, 4 m/s^2)."""
+    return (30.0, 50.0) if n_vehicles <= 8 else (20.0, 70.0)
 
 
 @dataclass(frozen=True)

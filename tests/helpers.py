@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable, Iterable
+
 import numpy as np
 
 from solver.geometry import IntersectionMap
@@ -31,3 +33,21 @@ def random_problem(
             "beta": rng.uniform(3.0, 20.0, n),
         }
     return build_problem(imap, paths, s0, v0, rng.uniform(-2.0, 2.0, n), prune=prune, **kw)
+
+
+def central_diff(
+    fn: Callable[[np.ndarray], np.ndarray | float],
+    x: np.ndarray,
+    columns: Iterable[int] | None = None,
+    h: float = 1e-6,
+) -> np.ndarray:
+    """Central finite differences of ``fn`` at the flat ``x``: one column per variable
+    (of ``columns``, default all), shape (len(fn(x)), len(columns))."""
+    x = np.asarray(x, dtype=float).ravel()
+    cols = list(range(x.size)) if columns is None else list(columns)
+    out = []
+    for k in cols:
+        e = np.zeros(x.size)
+        e[k] = h
+        out.append((np.atleast_1d(fn(x + e)) - np.atleast_1d(fn(x - e))) / (2 * h))
+    return np.stack(out, axis=1)

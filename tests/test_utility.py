@@ -19,7 +19,7 @@ from solver.utility import (
     potential_terms,
     ttcp_reward,
 )
-from tests.helpers import random_problem
+from tests.helpers import central_diff, random_problem
 
 MAP = default_map()
 seeds = st.integers(0, 2**32 - 1)
@@ -63,12 +63,7 @@ def test_gradient_matches_finite_differences(seed: int, n: int, equal: bool) -> 
     pr = random_problem(MAP, rng, n, equal_weights=equal)
     a = rng.uniform(-4, 2, (n, pr.horizon.steps))
     _, g = objective(pr, a)
-    h = 1e-6
-    num = np.zeros_like(a)
-    for idx in np.ndindex(a.shape):
-        e = np.zeros_like(a)
-        e[idx] = h
-        num[idx] = (objective(pr, a + e)[0] - objective(pr, a - e)[0]) / (2 * h)
+    num = central_diff(lambda v: objective(pr, v)[0], a)[0].reshape(a.shape)
     scale = max(1.0, float(np.max(np.abs(g))))
     assert np.max(np.abs(num - g)) / scale < 1e-6
 
@@ -84,14 +79,18 @@ def test_hessian_matches_finite_differences_of_the_gradient(seed: int, n: int) -
         pr = build_problem(MAP, np.zeros(1, dtype=int), np.array([10.0]), np.array([5.0]))
         a = rng.uniform(-1, 1, (1, pr.horizon.steps))
     hm = hessian(pr, a)
-    h = 1e-6
-    num = np.zeros_like(hm)
-    for k in range(a.size):
-        e = np.zeros(a.size)
-        e[k] = h
-        num[:, k] = (objective(pr, a.ravel() + e)[1] - objective(pr, a.ravel() - e)[1]) / (2 * h)
+    num = central_diff(lambda v: objective(pr, v)[1], a)
     assert np.max(np.abs(hm - hm.T)) < 1e-9
     assert np.max(np.abs(num - hm)) / max(1.0, float(np.max(np.abs(hm)))) < 1e-5
+
+
+@settings(max_examples=25)
+@given(seeds, st.integers(2, 8))
+def test_convexified_hessian_is_positive_semidefinite(seed: int, n: int) -> None:
+    rng = np.random.default_rng(seed)
+    pr = random_problem(MAP, rng, n)
+    hm = hessian(pr, rng.uniform(-4, 2, (n, pr.horizon.steps)), convex=True)
+    assert np.min(np.linalg.eigvalsh(hm)) >= -1e-8 * max(1.0, float(np.max(np.abs(hm))))
 
 
 @settings(max_examples=20)
@@ -101,12 +100,9 @@ def test_constraint_jacobian_matches_finite_differences(seed: int, n: int) -> No
     pr = random_problem(MAP, rng, n)
     a = rng.uniform(-4, 2, (n, pr.horizon.steps))
     c, jac = constraint_jacobian(pr, a)
-    h = 1e-6
-    for k in rng.choice(a.size, size=min(6, a.size), replace=False):
-        e = np.zeros(a.size)
-        e[k] = h
-        dc = constraint_jacobian(pr, a.ravel() + e)[0] - constraint_jacobian(pr, a.ravel() - e)[0]
-        np.testing.assert_allclose(dc / (2 * h), jac[:, k], atol=1e-5)
+    cols = rng.choice(a.size, size=min(6, a.size), replace=False)
+    num = central_diff(lambda v: constraint_jacobian(pr, v)[0], a, cols)
+    np.testing.assert_allclose(num, jac[:, cols], atol=1e-5)
     assert c.shape[0] == jac.shape[0]
 
 
