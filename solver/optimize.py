@@ -49,6 +49,7 @@ DEFAULT_OPTIONS: dict[str, Any] = {
     "max_step_mps2": 6.0,  # largest change of any acceleration in one iteration
     "convex": True,  # clip each pair's TTCP curvature to PSD (curvature.hessian)
     "damp0": 0.0,  # starting shift of the Newton model (a solve continued passes its own)
+    "lm_retries": 2,  # re-solves with a stiffer model before the gradient fallback
     "hessian_every": 1,  # exact Hessian every k iterations, chord steps between
     "polish_iter": 25,  # extra iterations for a plan still violating a constraint (race only)
     "polish_tol": 0.05,  # [m or m/s] what "violating" means there
@@ -208,25 +209,28 @@ def _line_search(
     lo: np.ndarray,
     hi: np.ndarray,
     opts: Mapping[str, Any],
-) -> tuple[np.ndarray, float, np.ndarray, int, int] | None:
+    cuts: int | None = None,
+) -> tuple[tuple[np.ndarray, float, np.ndarray, int] | None, int]:
     """Armijo backtracking along the projected path (Eq. 16, written for minimisation),
-    the step first shortened to ``max_step_mps2`` in its largest component.  Returns the
-    new point, its value and gradient, the evaluations spent and how often the step was
-    halved."""
+    the step first shortened to ``max_step_mps2`` in its largest component, halved at
+    most ``cuts`` times (default ``max_backtracks``).  Returns the new point, its value,
+    gradient and the number of halvings (None if none was good enough), and the number
+    of evaluations spent."""
     big = float(np.max(np.abs(d), initial=0.0))
     if big == 0.0:
-        return None
+        return None, 0
     step = min(1.0, float(opts["max_step_mps2"]) / big)
-    for k in range(int(opts["max_backtracks"])):
+    limit = int(opts["max_backtracks"]) if cuts is None else cuts + 1
+    for k in range(limit):
         xn = np.clip(x + step * d, lo, hi)
         decrease = float(g @ (xn - x))
         if decrease >= 0.0:
-            return None
+            return None, k
         fn, gn = objective(problem, xn)
         if fn <= f + opts["c1"] * decrease:
-            return xn, fn, gn, k + 1, k
+            return (xn, fn, gn, k), k + 1
         step *= 0.5
-    return None
+    return None, limit
 
 
 def _apg(
@@ -267,6 +271,7 @@ def _apg(
             break
         # the working set: variables at a bound the gradient pushes against are held
         free = ~(((x <= lo) & (g > 0)) | ((x >= hi) & (g < 0)))
+        found = None
         if exact:
             # a fresh Hessian every `hessian_every` iterations; in between the last
             # factorisation is reused (a chord step) while the free set stays the same
@@ -283,7 +288,16 @@ def _apg(
                 scale = np.maximum(np.diag(hfull), 1e-8)
                 age = 0
             assert factor is not None
-            d = factor.solve(g, problem.n_vehicles, problem.horizon.steps)
+            # Levenberg-Marquardt: when even a quarter of the step fails, the model is
+            # off; stiffen it and solve again rather than creep along a bad direction
+            for attempt in range(int(opts["lm_retries"]) + 1):
+                d = factor.solve(g, problem.n_vehicles, problem.horizon.steps)
+                found, spent = _line_search(problem, x, f, g, d, lo, hi, opts, cuts=2)
+                nfev += spent
+                if found is not None or attempt == int(opts["lm_retries"]):
+                    break
+                stiffer = max(4.0 * factor.shift, 1e-2 * float(np.mean(scale)))
+                factor = _factorize(problem, hfull, free, stiffer)
             shift = factor.shift
             age += 1
         else:
@@ -292,17 +306,18 @@ def _apg(
             if d @ g >= 0:  # not a descent direction: restart from the structured seed
                 hinv = _block_seed(problem, x, opts["damping"])
                 d = np.where(free, -(hinv @ np.where(free, g, 0.0)), 0.0)
-        found = _line_search(problem, x, f, g, d, lo, hi, opts)
+            found, spent = _line_search(problem, x, f, g, d, lo, hi, opts)
+            nfev += spent
         if found is None:
             # the projection bent the quasi-Newton step into an ascent (a free variable
             # pushed against its bound): fall back to the diagonally scaled gradient
             sd = np.where(free, -g / scale, 0.0)
-            found = _line_search(problem, x, f, g, sd, lo, hi, opts)
+            found, spent = _line_search(problem, x, f, g, sd, lo, hi, opts)
+            nfev += spent
         if found is None:
             status = 4
             break
-        xn, fn, gn, evals, cuts = found
-        nfev += evals
+        xn, fn, gn, cuts = found
         # Levenberg-Marquardt damping of the Newton model: relax it after a full step,
         # stiffen it when the step had to be cut back (the model overreached)
         if age == 1:
