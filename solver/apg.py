@@ -221,8 +221,13 @@ class APGPlanner:
         if cfg.time_budget_s is not None:
             options["time_budget_s"] = cfg.time_budget_s
         start_options: dict[str, dict[str, Any]] = {}
-        if "shifted" in starts and mem is not None and mem.hess_inv is not None:
-            start_options["shifted"] = {"hess_inv0": _carry_hessian(mem, ids, h.steps)}
+        carried = (
+            _carry_hessian(mem, ids, h.steps)
+            if "shifted" in starts and mem is not None and mem.hess_inv is not None
+            else None
+        )
+        if carried is not None:
+            start_options["shifted"] = {"hess_inv0": carried}
         self.last_problem, self.last_starts = problem, starts
         self.last_start_options = start_options
         result, _ = solve_multistart(problem, starts, cfg.method, options, start_options)

@@ -25,7 +25,7 @@ from scipy.special import expit
 
 from solver.model import Horizon
 from solver.problem import Problem
-from solver.utility import zone_clearance, zone_depth
+from solver.utility import follow_window, zone_clearance, zone_depth
 
 __all__ = ["hessian"]
 
@@ -108,18 +108,15 @@ def hessian(problem: Problem, a: np.ndarray, convex: bool = False) -> np.ndarray
             coef[z : 2 * z] = act * (w_j * slope[z:]) ** 2
             off(problem.zi, problem.zj, (act * w_i * w_j * slope[:z] * slope[z:]) @ tab.q_sub)
         if f:
-            ci = rows[2 * z : 2 * z + f] - problem.f_off_i_col
-            cj = rows[2 * z + f :] - problem.f_off_j_col
-            delta = ci - cj
-            lead = np.maximum(ci, cj)
-            e1 = expit((lead - problem.f_lo_col) * problem.inv_gate)
-            e2 = expit((problem.f_hi_col - lead) * problem.inv_gate)
-            gate = e1 * e2
+            delta, gate, dgate, lead_i = follow_window(
+                problem,
+                rows[2 * z : 2 * z + f] - problem.f_off_i_col,
+                rows[2 * z + f :] - problem.f_off_j_col,
+            )
             short = np.maximum(p.follow_gap_m - np.abs(delta), 0.0)
             act_f = gate * short > problem.f_slack_col
             sg = np.sign(delta) * (short > 0)
-            d_lead = short * gate * (e2 - e1) * problem.inv_gate
-            lead_i = ci >= cj
+            d_lead = short * dgate
             r_i = act_f * (d_lead * lead_i - gate * sg)
             r_j = act_f * (gate * sg + d_lead * ~lead_i)
             coef[2 * z : 2 * z + f] = two_rho * r_i * r_i

@@ -261,6 +261,18 @@ def _zone_terms(
     return sq, zmax, ttcp, dx2 * (d2 * v2 / (den2 * den2))
 
 
+def follow_window(
+    problem: Problem, ci: np.ndarray, cj: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Shared-coordinate geometry of follow rows: ``delta = c_i - c_j``, the soft window
+    gate on the leader's coordinate, its slope d gate / d c_leader, and whether i leads."""
+    lead = np.maximum(ci, cj)
+    e1 = expit((lead - problem.f_lo_col) * problem.inv_gate)
+    e2 = expit((problem.f_hi_col - lead) * problem.inv_gate)
+    gate = e1 * e2
+    return ci - cj, gate, gate * (e2 - e1) * problem.inv_gate, ci >= cj
+
+
 def _follow_terms(
     problem: Problem, rows: np.ndarray, g_rows: np.ndarray | None, rho: float, want_max: bool
 ) -> tuple[float, float]:
@@ -270,11 +282,7 @@ def _follow_terms(
     z, f = problem.n_zone_rows, problem.n_follow_rows
     ci = rows[2 * z : 2 * z + f] - problem.f_off_i_col
     cj = rows[2 * z + f :] - problem.f_off_j_col
-    delta = ci - cj
-    lead = np.maximum(ci, cj)
-    e1 = expit((lead - problem.f_lo_col) * problem.inv_gate)
-    e2 = expit((problem.f_hi_col - lead) * problem.inv_gate)
-    gate = e1 * e2
+    delta, gate, dgate, lead_i = follow_window(problem, ci, cj)
     short = np.maximum(p.follow_gap_m - np.abs(delta), 0.0)
     fres = np.maximum(gate * short - problem.f_slack_col, 0.0)
     sq = float(np.vdot(fres, fres))
@@ -282,8 +290,7 @@ def _follow_terms(
     if g_rows is not None:
         gf = 2.0 * rho * fres
         g_gap = gf * gate * (short > 0) * np.sign(delta)
-        g_lead = gf * short * gate * (e2 - e1) * problem.inv_gate
-        lead_i = ci >= cj
+        g_lead = gf * short * dgate
         g_rows[2 * z : 2 * z + f] = g_lead * lead_i - g_gap
         g_rows[2 * z + f :] = g_gap + g_lead * ~lead_i
     return sq, fmax
@@ -377,25 +384,19 @@ def constraint_jacobian(problem: Problem, a: np.ndarray) -> tuple[np.ndarray, np
         jac[zr, :, problem.zj, :] -= ((1.0 - w_i) * slope[z:])[:, :, None] * ms[None, :, :]
         jacs.append(jac.reshape(z * k, n * t))
     if f:
-        ci = s_sub[problem.fi] - problem.f_off_i[:, None]
-        cj = s_sub[problem.fj] - problem.f_off_j[:, None]
-        lw = p.gate_width_m
-        lead = np.maximum(ci, cj)
-        e1 = _sig((lead - problem.f_lo[:, None]) / lw)
-        e2 = _sig((problem.f_hi[:, None] - lead) / lw)
-        gate = e1 * e2
-        delta = ci - cj
-        raw = gate * (p.follow_gap_m - np.abs(delta))
-        blocks.append((problem.f_slack[:, None] - raw).ravel())
-        d_lead = (p.follow_gap_m - np.abs(delta)) * gate * (e2 - e1) / lw
+        delta, gate, dgate, lead_i = follow_window(
+            problem,
+            s_sub[problem.fi] - problem.f_off_i_col,
+            s_sub[problem.fj] - problem.f_off_j_col,
+        )
+        margin = p.follow_gap_m - np.abs(delta)
+        blocks.append((problem.f_slack_col - gate * margin).ravel())
         sg = np.sign(delta)
-        lead_i = ci >= cj
-        d_ci = -(gate * -sg + np.where(lead_i, d_lead, 0.0))
-        d_cj = -(gate * sg + np.where(lead_i, 0.0, d_lead))
+        d_lead = margin * dgate
         jac = np.zeros((f, k, n, t))
-        for side, idx, d in ((0, problem.fi, d_ci), (1, problem.fj, d_cj)):
-            del side
-            jac[np.arange(f), :, idx, :] += d[:, :, None] * ms[None, :, :]
+        fr = np.arange(f)
+        jac[fr, :, problem.fi, :] -= (d_lead * lead_i - gate * sg)[:, :, None] * ms[None, :, :]
+        jac[fr, :, problem.fj, :] -= (gate * sg + d_lead * ~lead_i)[:, :, None] * ms[None, :, :]
         jacs.append(jac.reshape(f * k, n * t))
     eye = np.eye(n)
     mv = np.einsum("ni,tj->ntij", eye, h.mv_end).reshape(n * t, n * t)

@@ -35,6 +35,15 @@ def random_problem(
     return build_problem(imap, paths, s0, v0, rng.uniform(-2.0, 2.0, n), prune=prune, **kw)
 
 
+def random_case(
+    imap: IntersectionMap, seed: int, n: int, a_range: tuple[float, float] = (-4.0, 2.0)
+) -> tuple[Problem, np.ndarray, np.random.Generator]:
+    """A seeded random problem near the box and random accelerations for it."""
+    rng = np.random.default_rng(seed)
+    pr = random_problem(imap, rng, n)
+    return pr, rng.uniform(*a_range, (n, pr.horizon.steps)), rng
+
+
 def central_diff(
     fn: Callable[[np.ndarray], np.ndarray | float],
     x: np.ndarray,

@@ -83,3 +83,18 @@ def test_ablation_switches() -> None:
     q = on.plan(moved, 0.1)
     assert not np.array_equal(q.alpha[0], [2.0, 1.0, 0.05])  # the HDV was re-estimated
     np.testing.assert_array_equal(q.alpha[1], [2.0, 1.0, 0.05])  # a CAV never is
+
+
+def test_bfgs_planner_carries_its_matrix_across_ticks() -> None:
+    from solver.apg import PlannerConfig
+
+    pl = APGPlanner(MAP, PlannerConfig(options={"hessian": "bfgs"}))
+    vehicles = [snap("s", "S-N", 75, 8), snap("e", "E-W", 75, 8)]
+    first = pl.plan(vehicles, 0.0)
+    assert first.result.hess_inv is not None
+    moved = [snap("s", "S-N", 75.8, 8), snap("e", "E-W", 75.8, 8)]
+    pl.plan(moved, 0.1)
+    carried = pl.last_start_options["shifted"]["hess_inv0"]
+    assert carried is not None and carried.shape == (16, 16)
+    pl.plan([*moved, snap("n", "N-S", 40, 8)], 0.2)  # a newcomer: no matrix to carry
+    assert "shifted" not in pl.last_start_options  # falls back to the structured seed

@@ -19,7 +19,7 @@ from solver.utility import (
     potential_terms,
     ttcp_reward,
 )
-from tests.helpers import central_diff, random_problem
+from tests.helpers import central_diff, random_case, random_problem
 
 MAP = default_map()
 seeds = st.integers(0, 2**32 - 1)
@@ -72,9 +72,7 @@ def test_gradient_matches_finite_differences(seed: int, n: int, equal: bool) -> 
 @given(seeds, st.integers(1, 6))
 def test_hessian_matches_finite_differences_of_the_gradient(seed: int, n: int) -> None:
     """Exact where the residuals are inactive (the Gauss-Newton parts vanish there)."""
-    rng = np.random.default_rng(seed)
-    pr = random_problem(MAP, rng, n)
-    a = rng.uniform(-1, 1, (n, pr.horizon.steps))
+    pr, a, rng = random_case(MAP, seed, n, (-1.0, 1.0))
     if evaluate(pr, a).penalty > 0:
         pr = build_problem(MAP, np.zeros(1, dtype=int), np.array([10.0]), np.array([5.0]))
         a = rng.uniform(-1, 1, (1, pr.horizon.steps))
@@ -87,18 +85,15 @@ def test_hessian_matches_finite_differences_of_the_gradient(seed: int, n: int) -
 @settings(max_examples=25)
 @given(seeds, st.integers(2, 8))
 def test_convexified_hessian_is_positive_semidefinite(seed: int, n: int) -> None:
-    rng = np.random.default_rng(seed)
-    pr = random_problem(MAP, rng, n)
-    hm = hessian(pr, rng.uniform(-4, 2, (n, pr.horizon.steps)), convex=True)
+    pr, a, _ = random_case(MAP, seed, n)
+    hm = hessian(pr, a, convex=True)
     assert np.min(np.linalg.eigvalsh(hm)) >= -1e-8 * max(1.0, float(np.max(np.abs(hm))))
 
 
 @settings(max_examples=20)
 @given(seeds, st.integers(2, 6))
 def test_constraint_jacobian_matches_finite_differences(seed: int, n: int) -> None:
-    rng = np.random.default_rng(seed)
-    pr = random_problem(MAP, rng, n)
-    a = rng.uniform(-4, 2, (n, pr.horizon.steps))
+    pr, a, rng = random_case(MAP, seed, n)
     c, jac = constraint_jacobian(pr, a)
     cols = rng.choice(a.size, size=min(6, a.size), replace=False)
     num = central_diff(lambda v: constraint_jacobian(pr, v)[0], a, cols)
