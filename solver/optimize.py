@@ -50,8 +50,6 @@ DEFAULT_OPTIONS: dict[str, Any] = {
     "convex": True,  # clip each pair's TTCP curvature to PSD (curvature.hessian)
     "damp0": 0.0,  # starting shift of the Newton model (a solve continued passes its own)
     "lm_retries": 2,  # re-solves with a stiffer model before the gradient fallback
-    "lm_floor": 1.0,  # smallest shift a retry uses (Hessian units, 1 / (m/s^2)^2 of F)
-    "lm_relax": 0.5,  # shift factor after a whole step
     "hessian_every": 1,  # exact Hessian every k iterations, chord steps between
     "polish_iter": 25,  # extra iterations for a plan still violating a constraint (race only)
     "polish_tol": 0.05,  # [m or m/s] what "violating" means there
@@ -298,7 +296,7 @@ def _apg(
                 nfev += spent
                 if found is not None or attempt == int(opts["lm_retries"]):
                     break
-                stiffer = max(4.0 * factor.shift, float(opts["lm_floor"]))
+                stiffer = max(4.0 * factor.shift, 1e-2 * float(np.mean(scale)))
                 factor = _factorize(problem, hfull, free, stiffer)
             shift = factor.shift
             age += 1
@@ -323,7 +321,7 @@ def _apg(
         # Levenberg-Marquardt damping of the Newton model: relax it after a full step,
         # stiffen it when the step had to be cut back (the model overreached)
         if age == 1:
-            damp = opts["lm_relax"] * shift if cuts == 0 else max(shift, 1e-3) * 2.0**cuts
+            damp = 0.7 * shift if cuts == 0 else max(shift, 1e-3) * 2.0**cuts
         last_full = cuts == 0
         if hinv is not None:  # BFGS update of the inverse Hessian (Eq. 17)
             s, y = xn - x, gn - g
