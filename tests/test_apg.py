@@ -98,3 +98,20 @@ def test_bfgs_planner_carries_its_matrix_across_ticks() -> None:
     assert carried is not None and carried.shape == (16, 16)
     pl.plan([*moved, snap("n", "N-S", 40, 8)], 0.2)  # a newcomer: no matrix to carry
     assert "shifted" not in pl.last_start_options  # falls back to the structured seed
+
+
+def test_a_wall_clock_budget_still_returns_a_plan() -> None:
+    from solver.apg import PlannerConfig
+
+    pl = APGPlanner(MAP, PlannerConfig(time_budget_s=1e-4))
+    vehicles = [snap("s", "S-N", 80, 8), snap("e", "E-W", 80, 8), snap("n", "N-S", 78, 9)]
+    plan = pl.plan(vehicles, 0.0)
+    assert plan.accel.shape == (3, 8) and np.all(np.isfinite(plan.accel))
+    assert plan.result.status in (0, 2, 3, 4)
+
+
+def test_snapshots_are_validated() -> None:
+    with pytest.raises(ValueError):
+        VehicleSnapshot("x", "truck", 0, 10.0, 5.0)
+    with pytest.raises(ValueError):
+        VehicleSnapshot("x", "cav", 0, float("nan"), 5.0)
