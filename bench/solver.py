@@ -30,7 +30,7 @@ from solver.geometry import IntersectionMap, default_map
 from solver.optimize import minimize, solve_multistart
 from solver.problem import Problem
 
-__all__ = ["bench_solver", "collect_ticks", "main_table", "upstream_for"]
+__all__ = ["bench_solver", "collect_ticks", "main_table", "plot_doc", "upstream_for"]
 
 
 def upstream_for(n_vehicles: int) -> tuple[float, float]:
@@ -186,6 +186,39 @@ def main_table(doc: dict[str, Any]) -> str:
             f"(p90 {cl['p90_tick_ms']:.1f}), mean delay {cl['mean_delay_s']:.2f} s"
         )
     return "\n".join(lines)
+
+
+def plot_doc(doc: dict[str, Any], path: str) -> None:
+    """The document as a PNG: solve time against vehicle count for both solvers (median
+    and p90, log scale, the 100 ms tick marked), and the objective gap per size."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    cases = doc["cases"]
+    n = [c["vehicles"] for c in cases]
+    fig, (ax_t, ax_g) = plt.subplots(1, 2, figsize=(10, 4))
+    for key, label, colour in (("ours", "APG solver (ours)", "C0"), ("slsqp", "scipy SLSQP", "C3")):
+        ax_t.plot(
+            n, [c[key]["median_ms"] for c in cases], "o-", color=colour, label=f"{label} median"
+        )
+        ax_t.plot(n, [c[key]["p90_ms"] for c in cases], "o--", color=colour, alpha=0.6, label="p90")
+    ax_t.axhline(100.0, color="grey", lw=1, ls=":", label="100 ms tick")
+    ax_t.set_xscale("log", base=2)
+    ax_t.set(yscale="log", xlabel="vehicles", ylabel="solve time per tick [ms]")
+    ax_t.minorticks_off()
+    ax_t.set_xticks(n, [str(v) for v in n])
+    ax_t.legend(fontsize=8)
+    ax_g.bar([str(v) for v in n], [c["objective_gap"] for c in cases], color="C0")
+    ax_g.axhline(1e-3, color="grey", lw=1, ls=":", label="1e-3")
+    ax_g.axhline(0.0, color="black", lw=0.8)
+    ax_g.set(xlabel="vehicles", ylabel="(S_slsqp - S_ours) / |S_slsqp|", title="objective gap")
+    ax_g.legend(fontsize=8)
+    fig.suptitle(f"apg bench solver, {cases[0]['trials']} ticks per size")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
 
 
 if __name__ == "__main__":  # pragma: no cover - convenience

@@ -49,6 +49,7 @@ def _parser() -> argparse.ArgumentParser:
         "--closed-loop-cases", type=int, default=30, help="all-CAV closed-loop cases (0: skip)"
     )
     solver.add_argument("--json", action="store_true", help="print one JSON document on stdout")
+    solver.add_argument("--plot", metavar="PNG", help="also write the results as a PNG plot")
     return parser
 
 
@@ -56,7 +57,7 @@ def _bench_solver(args: argparse.Namespace) -> int:
     from rich.console import Console
     from rich.progress import Progress
 
-    from bench.solver import bench_solver, main_table
+    from bench.solver import bench_solver, main_table, plot_doc
 
     if args.trials < 1:
         print("apg: --trials must be at least 1", file=sys.stderr)
@@ -72,6 +73,8 @@ def _bench_solver(args: argparse.Namespace) -> int:
             closed_loop_cases=args.closed_loop_cases,
             progress=lambda: progress.advance(task),
         )
+    if args.plot:
+        plot_doc(doc, args.plot)
     if args.json:
         print(json.dumps(doc, indent=2))
     else:

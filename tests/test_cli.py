@@ -3,29 +3,20 @@
 from __future__ import annotations
 
 import json
+import pathlib
 
 import pytest
 
 from service.cli import main
 
 
-def test_bench_solver_json_document(capsys: pytest.CaptureFixture[str]) -> None:
-    assert (
-        main(
-            [
-                "bench",
-                "solver",
-                "--vehicles",
-                "4",
-                "--trials",
-                "2",
-                "--closed-loop-cases",
-                "1",
-                "--json",
-            ]
-        )
-        == 0
-    )
+def test_bench_solver_json_document(
+    capsys: pytest.CaptureFixture[str], tmp_path: pathlib.Path
+) -> None:
+    png = tmp_path / "bench.png"
+    argv = ["bench", "solver", "--vehicles", "4", "--trials", "2", "--closed-loop-cases", "1"]
+    assert main([*argv, "--json", "--plot", str(png)]) == 0
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     doc = json.loads(capsys.readouterr().out)
     (case,) = doc["cases"]
     assert case["vehicles"] == 4 and case["horizon"] == 8 and case["trials"] == 2
