@@ -115,3 +115,20 @@ def test_snapshots_are_validated() -> None:
         VehicleSnapshot("x", "truck", 0, 10.0, 5.0)
     with pytest.raises(ValueError):
         VehicleSnapshot("x", "cav", 0, float("nan"), 5.0)
+
+
+def test_odd_but_legal_states_get_finite_plans() -> None:
+    """Stopped queues at the stop line, a vehicle over the speed limit, one past its
+    path's end: the planner returns finite accelerations within the bounds."""
+    stop = MAP.paths[MAP.route_index("S", "N")].stop_line_s
+    end = MAP.paths[MAP.route_index("W", "E")].length_m
+    vehicles = [
+        snap("a", "S-N", stop - 1, 0.0),
+        snap("b", "S-N", stop - 8, 0.0),
+        snap("c", "E-W", stop - 20, 14.0),
+        snap("d", "W-E", end + 2, 10.0),
+    ]
+    plan = APGPlanner(MAP).plan(vehicles, 0.0)
+    assert np.all(np.isfinite(plan.accel))
+    assert np.all(plan.accel >= -4.0) and np.all(plan.accel <= 2.0)
+    assert plan.accel[2, 0] < 0.0  # the speeder slows down first
