@@ -151,7 +151,7 @@ class Problem:
         if not np.all(np.isfinite(self.s0)) or not np.all(np.isfinite(self.v0)):
             raise ValueError("vehicle states must be finite")
         z = self.zi.shape[0]
-        if np.any(self.zi >= n) or np.any(self.zj >= n) or np.any(self.fi >= n):
+        if any(np.any(r >= n) for r in (self.zi, self.zj, self.fi, self.fj)):
             raise ValueError("pair index out of range")
         h, p = self.horizon, self.params
         shape = (n, h.steps)
