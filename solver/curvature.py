@@ -24,8 +24,8 @@ import numpy as np
 from scipy.special import expit
 
 from solver.model import Horizon
-from solver.problem import Problem
-from solver.utility import follow_window, zone_clearance, zone_depth
+from solver.problem import Problem, zone_clearance, zone_depth
+from solver.utility import follow_window
 
 __all__ = ["hessian"]
 

@@ -28,11 +28,12 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
+from scipy.special import expit
 
 from solver.geometry import ConflictTable, IntersectionMap
 from solver.model import Horizon, reach_m
 
-__all__ = ["Params", "Problem", "build_problem", "pair_table"]
+__all__ = ["Params", "Problem", "build_problem", "pair_table", "zone_clearance", "zone_depth"]
 
 _BIG = 1e9  # stands for an infinite window bound in follow rows [m]
 
@@ -322,6 +323,36 @@ def _screened(
     return np.asarray(inbound & np.any(between & same, axis=1))
 
 
+def zone_clearance(u: np.ndarray, half: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """How far inside its zone a vehicle is [m], and its slope d m / d s.
+
+    ``u`` is the position relative to the zone's middle, ``half`` the half length.  The
+    parabola ``(half^2 - u^2) / (2 half)`` is zero at both ends with slope 1 there, like
+    the distance to the nearer end, but smooth in the middle, where the distance to the
+    nearer end has a kink that makes a vehicle caught mid-zone zigzag between "out
+    forward" and "out backward" from one iteration to the next.
+    """
+    return (half * half - u * u) / (2.0 * half), -u / half
+
+
+def zone_depth(m_i: np.ndarray, m_j: np.ndarray, tau_m: float) -> tuple[np.ndarray, np.ndarray]:
+    """Co-occupancy depth of a zone from both vehicles' clearances [m] and the weight of
+    vehicle i in its gradient.
+
+    ``tau_m = 0`` is the literal ``min(m_i, m_j)``: only the vehicle with the smaller
+    clearance is pushed, so when that one cannot move (its accelerations at a bound) the
+    solver gets no signal to move the other and crawls.  ``tau_m > 0`` is the smooth
+    minimum ``-tau log(exp(-m_i/tau) + exp(-m_j/tau))``: never above the min, so it only
+    errs on the safe side, by at most ``tau log 2``, and both vehicles feel the
+    constraint.
+    """
+    if tau_m <= 0.0:
+        return np.minimum(m_i, m_j), (m_i <= m_j).astype(float)
+    dm = m_i - m_j
+    m = np.minimum(m_i, m_j) - tau_m * np.log1p(np.exp(-np.abs(dm) / tau_m))
+    return m, expit(-dm / tau_m)
+
+
 def _sigmoid(x: np.ndarray) -> np.ndarray:
     return np.asarray(0.5 * (1.0 + np.tanh(0.5 * x)))
 
@@ -381,7 +412,13 @@ def build_problem(
         keep = (si + reach[zi] >= in_i) & (sj + reach[zj] >= in_j) & (si <= out_i) & (sj <= out_j)
     zi, zj, zrow = zi[keep], zj[keep], zrow[keep]
     in_i, out_i, in_j, out_j, si, sj = (x[keep] for x in (in_i, out_i, in_j, out_j, si, sj))
-    depth0 = np.minimum(np.minimum(si - in_i, out_i - si), np.minimum(sj - in_j, out_j - sj))
+    # the co-occupancy already present, in the residual's own measure (utility._zone_terms)
+    half_i, half_j = 0.5 * (out_i - in_i), 0.5 * (out_j - in_j)
+    depth0, _ = zone_depth(
+        zone_clearance(si - 0.5 * (in_i + out_i), half_i)[0],
+        zone_clearance(sj - 0.5 * (in_j + out_j), half_j)[0],
+        params.zone_softmin_m,
+    )
 
     # follow rows
     fpair, frow = _expand(dt.follow_first, dt.follow_count, dt.follow_order, pi, pj)

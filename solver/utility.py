@@ -32,7 +32,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.special import expit
 
-from solver.problem import Params, Problem
+from solver.problem import Params, Problem, zone_clearance, zone_depth
 
 __all__ = [
     "Evaluation",
@@ -181,36 +181,6 @@ def _core(
     if g_rows is not None:
         g_a += (problem.inc_sub @ g_rows) @ h.ms_sub
     return obj, g_a, pot, pen, maxv, ttcp
-
-
-def zone_clearance(u: np.ndarray, half: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """How far inside its zone a vehicle is [m], and its slope d m / d s.
-
-    ``u`` is the position relative to the zone's middle, ``half`` the half length.  The
-    parabola ``(half^2 - u^2) / (2 half)`` is zero at both ends with slope 1 there, like
-    the distance to the nearer end, but smooth in the middle, where the distance to the
-    nearer end has a kink that makes a vehicle caught mid-zone zigzag between "out
-    forward" and "out backward" from one iteration to the next.
-    """
-    return (half * half - u * u) / (2.0 * half), -u / half
-
-
-def zone_depth(m_i: np.ndarray, m_j: np.ndarray, tau_m: float) -> tuple[np.ndarray, np.ndarray]:
-    """Co-occupancy depth of a zone from both vehicles' clearances [m] and the weight of
-    vehicle i in its gradient.
-
-    ``tau_m = 0`` is the literal ``min(m_i, m_j)``: only the vehicle with the smaller
-    clearance is pushed, so when that one cannot move (its accelerations at a bound) the
-    solver gets no signal to move the other and crawls.  ``tau_m > 0`` is the smooth
-    minimum ``-tau log(exp(-m_i/tau) + exp(-m_j/tau))``: never above the min, so it only
-    errs on the safe side, by at most ``tau log 2``, and both vehicles feel the
-    constraint.
-    """
-    if tau_m <= 0.0:
-        return np.minimum(m_i, m_j), (m_i <= m_j).astype(float)
-    dm = m_i - m_j
-    m = np.minimum(m_i, m_j) - tau_m * np.log1p(np.exp(-np.abs(dm) / tau_m))
-    return m, expit(-dm / tau_m)
 
 
 def _zone_terms(

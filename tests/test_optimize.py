@@ -10,7 +10,7 @@ from solver.apg import PlannerConfig
 from solver.geometry import default_map
 from solver.model import rollout
 from solver.optimize import minimize, solve_multistart
-from solver.utility import zone_clearance
+from solver.problem import zone_clearance
 
 MAP = default_map()
 TOL = 0.05  # m or m/s: the 1 m zone margin absorbs it
