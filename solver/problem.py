@@ -353,10 +353,6 @@ def zone_depth(m_i: np.ndarray, m_j: np.ndarray, tau_m: float) -> tuple[np.ndarr
     return m, expit(-dm / tau_m)
 
 
-def _sigmoid(x: np.ndarray) -> np.ndarray:
-    return np.asarray(0.5 * (1.0 + np.tanh(0.5 * x)))
-
-
 def build_problem(
     imap: IntersectionMap,
     path_index: np.ndarray,
@@ -437,7 +433,7 @@ def build_problem(
     fi, fj = fi[fkeep], fj[fkeep]
     off_i, off_j, lo, hi, lead, gap = (x[fkeep] for x in (off_i, off_j, lo, hi, lead, gap))
     w = params.gate_width_m
-    gate0 = _sigmoid((lead - lo) / w) * _sigmoid((hi - lead) / w)
+    gate0 = expit((lead - lo) / w) * expit((hi - lead) / w)
     deficit0 = gate0 * np.maximum(params.follow_gap_m - gap, 0.0)
 
     return Problem(

@@ -48,10 +48,6 @@ __all__ = [
 ]
 
 
-def _sig(x: np.ndarray) -> np.ndarray:
-    return 0.5 * (1.0 + np.tanh(0.5 * x))
-
-
 def ttcp_reward(
     d_i: np.ndarray, v_i: np.ndarray, d_j: np.ndarray, v_j: np.ndarray, params: Params
 ) -> np.ndarray:
@@ -62,7 +58,7 @@ def ttcp_reward(
     t_j = d_j / np.sqrt(v_j * v_j + p.v_eps_mps**2)
     gap = np.sqrt((t_i - t_j) ** 2 + p.abs_delta_s**2) - p.abs_delta_s
     capped = p.ttcp_cap_s * np.tanh(gap / p.ttcp_cap_s)
-    gate = _sig(d_i / p.pass_gate_m) * _sig(d_j / p.pass_gate_m)
+    gate = expit(d_i / p.pass_gate_m) * expit(d_j / p.pass_gate_m)
     return np.asarray(p.ttcp_cap_s + gate * (capped - p.ttcp_cap_s))
 
 
