@@ -428,6 +428,26 @@ def minimize(
     raise ValueError(f"unknown method {method!r}: use 'apg' or 'slsqp'")
 
 
+def _continue(
+    problem: Problem,
+    prev: OptimizeResult,
+    method: str,
+    opts: Mapping[str, Any],
+    maxiter: int,
+    budget: float | None,
+    t0: float,
+) -> OptimizeResult | None:
+    """Go on from ``prev`` for ``maxiter`` more iterations with its damping and BFGS
+    matrix, inside what is left of ``budget``; the result counts ``prev``'s work too."""
+    if maxiter <= 0:
+        return None
+    more_opts = {**opts, "maxiter": maxiter, "hess_inv0": prev.hess_inv, "damp0": prev.damping}
+    if budget is not None:
+        more_opts["time_budget_s"] = max(budget - (time.perf_counter() - t0), 0.0)
+    more = minimize(problem, prev.x, method, more_opts)
+    return replace(more, nit=prev.nit + more.nit, nfev=prev.nfev + more.nfev)
+
+
 def solve_multistart(
     problem: Problem,
     starts: Mapping[str, np.ndarray],
@@ -460,28 +480,19 @@ def solve_multistart(
         }
         lead = min(runs, key=lambda k: runs[k].penalised)
         first = runs[lead]
-        rest = {
-            **opts,
-            "maxiter": int(full["maxiter"]) - race,
-            "hess_inv0": first.hess_inv,
-            "damp0": first.damping,
-        }
-        if budget is not None:
-            rest["time_budget_s"] = max(budget - (time.perf_counter() - t0), 0.0)
-        if first.status not in (0, 3) and rest["maxiter"] > 0:
-            more = minimize(problem, first.x, method, rest)
-            if more.penalised <= first.penalised:
-                runs[lead] = replace(more, nit=first.nit + more.nit, nfev=first.nfev + more.nfev)
-        # safety first: a plan that still violates a constraint gets more iterations
+        # the leader goes on to the cap; a plan still violating a constraint gets
+        # `polish_iter` more (safety first)
+        if first.status not in (0, 3):  # converged or stalled: nothing to gain
+            more = _continue(problem, first, method, opts, int(full["maxiter"]) - race, budget, t0)
+            if more is not None and more.penalised <= first.penalised:
+                runs[lead] = more
         cur = runs[lead]
-        polish = int(full["polish_iter"])
-        if cur.max_violation > full["polish_tol"] and polish > 0 and cur.status != 2:
-            extra = {**rest, "maxiter": polish, "damp0": cur.damping, "hess_inv0": cur.hess_inv}
-            if budget is not None:
-                extra["time_budget_s"] = max(budget - (time.perf_counter() - t0), 0.0)
-            more = minimize(problem, cur.x, method, extra)
-            if more.max_violation < cur.max_violation or more.penalised <= cur.penalised:
-                runs[lead] = replace(more, nit=cur.nit + more.nit, nfev=cur.nfev + more.nfev)
+        if cur.max_violation > full["polish_tol"] and cur.status != 2:
+            more = _continue(problem, cur, method, opts, int(full["polish_iter"]), budget, t0)
+            if more is not None and (
+                more.max_violation < cur.max_violation or more.penalised <= cur.penalised
+            ):
+                runs[lead] = more
     else:
         runs = {
             name: minimize(problem, x0, method, {**opts, **start_options.get(name, {})})
