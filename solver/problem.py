@@ -323,6 +323,9 @@ def _screened(
     return np.asarray(inbound & np.any(between & same, axis=1))
 
 
+_LOG2 = float(np.log(2.0))
+
+
 def zone_clearance(u: np.ndarray, half: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """How far inside its zone a vehicle is [m], and its slope d m / d s.
 
@@ -341,15 +344,18 @@ def zone_depth(m_i: np.ndarray, m_j: np.ndarray, tau_m: float) -> tuple[np.ndarr
 
     ``tau_m = 0`` is the literal ``min(m_i, m_j)``: only the vehicle with the smaller
     clearance is pushed, so when that one cannot move (its accelerations at a bound) the
-    solver gets no signal to move the other and crawls.  ``tau_m > 0`` is the smooth
-    minimum ``-tau log(exp(-m_i/tau) + exp(-m_j/tau))``: never above the min, so it only
-    errs on the safe side, by at most ``tau log 2``, and both vehicles feel the
-    constraint.
+    solver gets no signal to move the other and crawls.  ``tau_m > 0`` is a smooth
+    minimum that both vehicles feel and that is never below the min:
+    ``tau log 2 - tau log(exp(-m_i/tau) + exp(-m_j/tau))``, equal to the min when the
+    clearances are equal and at most ``tau log 2`` above it when they differ.  Erring
+    high keeps the constraint conservative; the plain log-sum-exp (never *above* the
+    min) lets a vehicle enter while the other is still ``tau log 2`` inside (0.35 m at
+    0.5 m): the planner then saw a 0.33 m co-occupancy as 0.02 m and let it happen.
     """
     if tau_m <= 0.0:
         return np.minimum(m_i, m_j), (m_i <= m_j).astype(float)
     dm = m_i - m_j
-    m = np.minimum(m_i, m_j) - tau_m * np.log1p(np.exp(-np.abs(dm) / tau_m))
+    m = np.minimum(m_i, m_j) + tau_m * (_LOG2 - np.log1p(np.exp(-np.abs(dm) / tau_m)))
     return m, expit(-dm / tau_m)
 
 

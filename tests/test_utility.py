@@ -9,7 +9,7 @@ from hypothesis import strategies as st
 
 from solver.curvature import hessian
 from solver.geometry import default_map
-from solver.problem import build_problem
+from solver.problem import build_problem, zone_depth
 from solver.utility import (
     constraint_jacobian,
     evaluate,
@@ -99,6 +99,23 @@ def test_constraint_jacobian_matches_finite_differences(seed: int, n: int) -> No
     num = central_diff(lambda v: constraint_jacobian(pr, v)[0], a, cols)
     np.testing.assert_allclose(num, jac[:, cols], atol=1e-5)
     assert c.shape[0] == jac.shape[0]
+
+
+finite_m = st.floats(-20.0, 20.0, allow_nan=False)
+
+
+@given(finite_m, finite_m, st.floats(0.05, 1.0))
+def test_zone_depth_never_reports_less_co_occupancy_than_there_is(
+    m_i: float, m_j: float, tau: float
+) -> None:
+    """The smooth min must err high: below the min, a real co-occupancy of up to
+    tau log 2 reads as none, and the planner lets two vehicles into one zone."""
+    depth, w_i = zone_depth(np.array([m_i]), np.array([m_j]), tau)
+    true = min(m_i, m_j)
+    assert true - 1e-12 <= depth[0] <= true + tau * np.log(2.0) + 1e-12
+    assert 0.0 <= w_i[0] <= 1.0
+    same, _ = zone_depth(np.array([m_i]), np.array([m_i]), tau)
+    assert same[0] == pytest.approx(m_i, abs=1e-12)
 
 
 def test_named_terms_sum_to_the_potential() -> None:
