@@ -50,9 +50,11 @@ DEFAULT_OPTIONS: dict[str, Any] = {
     "convex": True,  # clip each pair's TTCP curvature to PSD (curvature.hessian)
     "damp0": 0.0,  # starting shift of the Newton model (a solve continued passes its own)
     "lm_retries": 2,  # re-solves with a stiffer model before the gradient fallback
+    "lm_relax": 0.3,  # the Newton model's shift shrinks by this after a whole step
     "hessian_every": 1,  # exact Hessian every k iterations, chord steps between
-    "polish_iter": 25,  # extra iterations for a plan still violating a constraint (race only)
+    "polish_iter": 6,  # extra iterations for a plan still violating a constraint (race only)
     "polish_tol": 0.05,  # [m or m/s] what "violating" means there
+    "polish_penalty": 10.0,  # the polish runs with the penalty weight times this
     "damping": 1e-3,  # smallest eigenvalue of the BFGS seed blocks
     "hess_inv0": None,  # a BFGS matrix to start from (the planner carries it across ticks)
 }
@@ -272,6 +274,7 @@ def _apg(
         # the working set: variables at a bound the gradient pushes against are held
         free = ~(((x <= lo) & (g > 0)) | ((x >= hi) & (g < 0)))
         found = None
+        newton = False
         if exact:
             # a fresh Hessian every `hessian_every` iterations; in between the last
             # factorisation is reused (a chord step) while the free set stays the same
@@ -295,6 +298,7 @@ def _apg(
                 found, spent = _line_search(problem, x, f, g, d, lo, hi, opts, cuts=2)
                 nfev += spent
                 if found is not None or attempt == int(opts["lm_retries"]):
+                    newton = found is not None
                     break
                 stiffer = max(4.0 * factor.shift, 1e-2 * float(np.mean(scale)))
                 factor = _factorize(problem, hfull, free, stiffer)
@@ -320,8 +324,15 @@ def _apg(
         xn, fn, gn, cuts = found
         # Levenberg-Marquardt damping of the Newton model: relax it after a full step,
         # stiffen it when the step had to be cut back (the model overreached)
+        # (the Newton step's own cuts only: the gradient fallback's say nothing of the
+        # model, and counting them once blew the shift up 500-fold)
         if age == 1:
-            damp = 0.7 * shift if cuts == 0 else max(shift, 1e-3) * 2.0**cuts
+            if not newton:
+                damp = 4.0 * max(shift, 1e-3)
+            elif cuts == 0:
+                damp = float(opts["lm_relax"]) * shift
+            else:
+                damp = max(shift, 1e-3) * 2.0**cuts
         last_full = cuts == 0
         if hinv is not None:  # BFGS update of the inverse Hessian (Eq. 17)
             s, y = xn - x, gn - g
@@ -459,7 +470,10 @@ def solve_multistart(
 
     With ``method="apg"`` the starts race: each runs ``race_iter`` iterations, then only
     the best continues up to ``maxiter`` iterations in all, so a
-    second start costs a few iterations rather than a whole solve.  A time budget in
+    second start costs a few iterations rather than a whole solve.  A plan still
+    violating a constraint by more than ``polish_tol`` then gets ``polish_iter`` more
+    iterations with the penalty weight times ``polish_penalty`` (a penalty leaves a
+    residual of about gradient / (2 weight) however long it runs).  A time budget in
     the options bounds the whole call.  Returns the best result and each start's own.
     """
     if not starts:
@@ -488,11 +502,24 @@ def solve_multistart(
                 runs[lead] = more
         cur = runs[lead]
         if cur.max_violation > full["polish_tol"] and cur.status != 2:
-            more = _continue(problem, cur, method, opts, int(full["polish_iter"]), budget, t0)
-            if more is not None and (
-                more.max_violation < cur.max_violation or more.penalised <= cur.penalised
-            ):
-                runs[lead] = more
+            # a residual left at the end is where the reward's pull balances the
+            # penalty's (r ~ gradient / (2 penalty)); more iterations at the same weight
+            # cannot remove it, a stiffer penalty does
+            prm = problem.params
+            stiff = replace(
+                problem, params=replace(prm, penalty=prm.penalty * float(full["polish_penalty"]))
+            )
+            more = _continue(stiff, cur, method, opts, int(full["polish_iter"]), budget, t0)
+            if more is not None:
+                more = replace(
+                    _result(
+                        problem, more.x, more.nit, more.nfev, more.status, more.message, t0, method
+                    ),
+                    hess_inv=more.hess_inv,
+                    damping=more.damping,
+                )
+                if more.max_violation < cur.max_violation or more.penalised <= cur.penalised:
+                    runs[lead] = more
     else:
         runs = {
             name: minimize(problem, x0, method, {**opts, **start_options.get(name, {})})
