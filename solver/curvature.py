@@ -6,9 +6,8 @@ outer products of the kinematic rows:
 
 * self terms (comfort, smoothness): exact and constant per vehicle;
 * speed residuals: exact (linear in ``a`` on each piece, so ``2 rho grad r grad r^T``
-  is their whole curvature); zone residuals likewise with the hard minimum, and
-  Gauss-Newton with the smooth one (``utility.zone_depth``: its own concave curvature
-  is dropped);
+  is their whole curvature); zone residuals Gauss-Newton (the curvature of the
+  clearance parabola and of ``problem.zone_depth``'s harmonic mean is dropped);
 * follow residuals: Gauss-Newton (the curvature of the soft window gate is dropped);
 * the group reward (TTCP, Eq. 3): exact second derivatives of ``r(d_i, v_i, d_j, v_j)``
   at every step end, mapped through the kinematics.  This part is indefinite — near
@@ -85,7 +84,7 @@ def hessian(problem: Problem, a: np.ndarray, convex: bool = False) -> np.ndarray
     two_rho = 2.0 * p.penalty
     w_v = two_rho * ((v_end > p.v_max_mps) | (v_end < 0.0))
     diag = w_v @ tab.q_v + problem.self_hessian.reshape(n, t * t)
-    hb = np.zeros((n, n, t * t))
+    hb = np.zeros((n, t, n, t))  # the (N*T, N*T) matrix itself, viewed by vehicle
     off_a: list[np.ndarray] = []  # off-diagonal blocks (a, b) += blk, scattered at the end
     off_b: list[np.ndarray] = []
     off_blk: list[np.ndarray] = []
@@ -101,9 +100,8 @@ def hessian(problem: Problem, a: np.ndarray, convex: bool = False) -> np.ndarray
         if z:
             m2, slope = zone_clearance(rows[: 2 * z] - problem.z_mid2, problem.z_half2)
             m_i, m_j = m2[:z], m2[z:]
-            m, w_i = zone_depth(m_i, m_j, p.zone_softmin_m)
+            m, w_i, w_j = zone_depth(m_i, m_j)
             act = two_rho * (m > problem.z_slack_col)
-            w_j = 1.0 - w_i
             coef[:z] = act * (w_i * slope[:z]) ** 2
             coef[z : 2 * z] = act * (w_j * slope[z:]) ** 2
             off(problem.zi, problem.zj, (act * w_i * w_j * slope[:z] * slope[z:]) @ tab.q_sub)
@@ -130,10 +128,12 @@ def hessian(problem: Problem, a: np.ndarray, convex: bool = False) -> np.ndarray
             diag += (inc @ ci_vv) @ tab.q_v
             off(problem.zi, problem.zj, cross @ tab.cross)
     if off_a:
-        np.add.at(hb, (np.concatenate(off_a), np.concatenate(off_b)), np.concatenate(off_blk))
+        blocks = np.concatenate(off_blk).reshape(-1, t, t)
+        by_pair = hb.transpose(0, 2, 1, 3)  # (N, N, T, T) view: block (a, b) at [a, b]
+        np.add.at(by_pair, (np.concatenate(off_a), np.concatenate(off_b)), blocks)
     idx = np.arange(n)
-    hb[idx, idx] += diag
-    return hb.reshape(n, n, t, t).transpose(0, 2, 1, 3).reshape(n * t, n * t)
+    hb[idx, :, idx, :] += diag.reshape(n, t, t)
+    return hb.reshape(n * t, n * t)
 
 
 def _transpose_blocks(blocks: np.ndarray, t: int) -> np.ndarray:

@@ -58,7 +58,6 @@ class Params:
     penalty: float = 1e3  # weight of squared constraint residuals (Eq. 15)
     follow_gap_m: float = 6.0  # car length + 2 m
     gate_width_m: float = 0.5  # softness of the follow windows
-    zone_softmin_m: float = 0.5  # smooth min of the two clearances (utility.zone_depth)
 
     def __post_init__(self) -> None:
         if not self.a_min_mps2 < 0 < self.a_max_mps2:
@@ -323,9 +322,6 @@ def _screened(
     return np.asarray(inbound & np.any(between & same, axis=1))
 
 
-_LOG2 = float(np.log(2.0))
-
-
 def zone_clearance(u: np.ndarray, half: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """How far inside its zone a vehicle is [m], and its slope d m / d s.
 
@@ -338,25 +334,34 @@ def zone_clearance(u: np.ndarray, half: np.ndarray) -> tuple[np.ndarray, np.ndar
     return (half * half - u * u) / (2.0 * half), -u / half
 
 
-def zone_depth(m_i: np.ndarray, m_j: np.ndarray, tau_m: float) -> tuple[np.ndarray, np.ndarray]:
-    """Co-occupancy depth of a zone from both vehicles' clearances [m] and the weight of
-    vehicle i in its gradient.
+def zone_depth(m_i: np.ndarray, m_j: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Co-occupancy depth of a zone from both vehicles' clearances [m], and its slopes
+    ``d depth / d m_i`` and ``d depth / d m_j``.
 
-    ``tau_m = 0`` is the literal ``min(m_i, m_j)``: only the vehicle with the smaller
-    clearance is pushed, so when that one cannot move (its accelerations at a bound) the
-    solver gets no signal to move the other and crawls.  ``tau_m > 0`` is a smooth
-    minimum that both vehicles feel and that is never below the min:
-    ``tau log 2 - tau log(exp(-m_i/tau) + exp(-m_j/tau))``, equal to the min when the
-    clearances are equal and at most ``tau log 2`` above it when they differ.  Erring
-    high keeps the constraint conservative; the plain log-sum-exp (never *above* the
-    min) lets a vehicle enter while the other is still ``tau log 2`` inside (0.35 m at
-    0.5 m): the planner then saw a 0.33 m co-occupancy as 0.02 m and let it happen.
+    The harmonic mean of the two positive parts, ``2 a b / (a + b)``:
+
+    * zero exactly when either vehicle is outside its zone (``min <= 0``), so the
+      constraint's boundary is the true one;
+    * between the min and twice the min inside, so a co-occupancy is never read as
+      less than it is;
+    * both vehicles feel it, in proportion to the other's clearance: the one with the
+      smaller clearance at weight up to 2, the other at ``2 (a / (a + b))^2``.
+
+    The literal ``min`` pushes only the vehicle with the smaller clearance, and when
+    that one cannot move (its accelerations at a bound) the solver gets no signal to
+    move the other and crawls (a 0.66 m violation survived 150 Newton iterations).
+    Smooth minima of the log-sum-exp kind fix that but move the boundary: unshifted
+    they read a real 0.33 m co-occupancy as 0.02 m (and the closed loop let it
+    happen); shifted up to stay above the min they count a vehicle waiting 0.15 m
+    before its zone as inside, and the two vehicles waited for each other.
     """
-    if tau_m <= 0.0:
-        return np.minimum(m_i, m_j), (m_i <= m_j).astype(float)
-    dm = m_i - m_j
-    m = np.minimum(m_i, m_j) + tau_m * (_LOG2 - np.log1p(np.exp(-np.abs(dm) / tau_m)))
-    return m, expit(-dm / tau_m)
+    a = np.maximum(m_i, 0.0)
+    b = np.maximum(m_j, 0.0)
+    total = a + b
+    pos = total > 0.0
+    bi = np.divide(b, total, out=np.zeros_like(total), where=pos)
+    ai = np.divide(a, total, out=np.zeros_like(total), where=pos)
+    return 2.0 * a * bi, 2.0 * bi * bi * (m_i > 0.0), 2.0 * ai * ai * (m_j > 0.0)
 
 
 def build_problem(
@@ -416,10 +421,9 @@ def build_problem(
     in_i, out_i, in_j, out_j, si, sj = (x[keep] for x in (in_i, out_i, in_j, out_j, si, sj))
     # the co-occupancy already present, in the residual's own measure (utility._zone_terms)
     half_i, half_j = 0.5 * (out_i - in_i), 0.5 * (out_j - in_j)
-    depth0, _ = zone_depth(
+    depth0, _, _ = zone_depth(
         zone_clearance(si - 0.5 * (in_i + out_i), half_i)[0],
         zone_clearance(sj - 0.5 * (in_j + out_j), half_j)[0],
-        params.zone_softmin_m,
     )
 
     # follow rows

@@ -195,7 +195,7 @@ def _zone_terms(
     # clearance to the nearer end of the zone on each path; co-occupied when both > 0
     m2, slope = zone_clearance(rows[: 2 * z] - problem.z_mid2, problem.z_half2)
     m_i, m_j = m2[:z], m2[z:]
-    m, w_i = zone_depth(m_i, m_j, p.zone_softmin_m)
+    m, w_i, w_j = zone_depth(m_i, m_j)
     zres = np.maximum(m - problem.z_slack_col, 0.0)
     sq = float(np.vdot(zres, zres))
     zmax = float(zres.max()) if want_max else -1.0
@@ -217,7 +217,7 @@ def _zone_terms(
         return sq, zmax, ttcp, None
     # co-occupancy: the (soft) argmin clearance carries the gradient
     gz = 2.0 * rho * zres
-    g_rows[: 2 * z] = slope * np.concatenate([gz * w_i, gz * (1.0 - w_i)])
+    g_rows[: 2 * z] = slope * np.concatenate([gz * w_i, gz * w_j])
     # group reward: d(-w r_g)/d(s, v) through the TTCP gap and through the passed gates
     dr_dx = wt * gg * (1.0 - th * th) * (x / sa)
     dx2 = np.concatenate([dr_dx, -dr_dx]) / den2
@@ -342,12 +342,12 @@ def constraint_jacobian(problem: Problem, a: np.ndarray) -> tuple[np.ndarray, np
         m2, slope = zone_clearance(
             s_sub[problem.rows_sub[: 2 * z]] - problem.z_mid2, problem.z_half2
         )
-        m, w_i = zone_depth(m2[:z], m2[z:], p.zone_softmin_m)
+        m, w_i, w_j = zone_depth(m2[:z], m2[z:])
         blocks.append((problem.z_slack_col - m).ravel())
         jac = np.zeros((z, k, n, t))
         zr = np.arange(z)
         jac[zr, :, problem.zi, :] -= (w_i * slope[:z])[:, :, None] * ms[None, :, :]
-        jac[zr, :, problem.zj, :] -= ((1.0 - w_i) * slope[z:])[:, :, None] * ms[None, :, :]
+        jac[zr, :, problem.zj, :] -= (w_j * slope[z:])[:, :, None] * ms[None, :, :]
         jacs.append(jac.reshape(z * k, n * t))
     if f:
         delta, gate, dgate, lead_i = follow_window(

@@ -104,18 +104,30 @@ def test_constraint_jacobian_matches_finite_differences(seed: int, n: int) -> No
 finite_m = st.floats(-20.0, 20.0, allow_nan=False)
 
 
-@given(finite_m, finite_m, st.floats(0.05, 1.0))
-def test_zone_depth_never_reports_less_co_occupancy_than_there_is(
-    m_i: float, m_j: float, tau: float
-) -> None:
-    """The smooth min must err high: below the min, a real co-occupancy of up to
-    tau log 2 reads as none, and the planner lets two vehicles into one zone."""
-    depth, w_i = zone_depth(np.array([m_i]), np.array([m_j]), tau)
+@given(finite_m, finite_m)
+def test_zone_depth_has_the_true_boundary_and_never_reads_less(m_i: float, m_j: float) -> None:
+    """Zero exactly when a vehicle is outside (else a vehicle waiting just before its
+    zone counts as inside and the pair deadlocks), never below the min inside (else a
+    real co-occupancy reads as less and two vehicles share the zone), and both
+    vehicles pushed by it, with the exact slopes."""
+    depth, w_i, w_j = zone_depth(np.array([m_i]), np.array([m_j]))
     true = min(m_i, m_j)
-    assert true - 1e-12 <= depth[0] <= true + tau * np.log(2.0) + 1e-12
-    assert 0.0 <= w_i[0] <= 1.0
-    same, _ = zone_depth(np.array([m_i]), np.array([m_i]), tau)
-    assert same[0] == pytest.approx(m_i, abs=1e-12)
+    if true <= 0.0:
+        assert depth[0] == 0.0
+    else:
+        assert true - 1e-12 <= depth[0] <= 2.0 * true + 1e-12
+    if true > 1e-3:
+        assert w_i[0] > 0.0 and w_j[0] > 0.0
+        h = 1e-7 * max(1.0, true)
+        up_i, _, _ = zone_depth(np.array([m_i + h]), np.array([m_j]))
+        dn_i, _, _ = zone_depth(np.array([m_i - h]), np.array([m_j]))
+        up_j, _, _ = zone_depth(np.array([m_i]), np.array([m_j + h]))
+        dn_j, _, _ = zone_depth(np.array([m_i]), np.array([m_j - h]))
+        assert (up_i[0] - dn_i[0]) / (2 * h) == pytest.approx(w_i[0], rel=1e-5, abs=1e-7)
+        assert (up_j[0] - dn_j[0]) / (2 * h) == pytest.approx(w_j[0], rel=1e-5, abs=1e-7)
+    assert 0.0 <= w_i[0] <= 2.0 and 0.0 <= w_j[0] <= 2.0
+    same, _, _ = zone_depth(np.array([m_i]), np.array([m_i]))
+    assert same[0] == pytest.approx(max(m_i, 0.0), abs=1e-12)
 
 
 def test_named_terms_sum_to_the_potential() -> None:
