@@ -50,6 +50,7 @@ DEFAULT_OPTIONS: dict[str, Any] = {
     "convex": True,  # clip each pair's TTCP curvature to PSD (curvature.hessian)
     "damp0": 0.0,  # starting shift of the Newton model (a solve continued passes its own)
     "lm_retries": 2,  # re-solves with a stiffer model before the gradient fallback
+    "hold_outward": True,  # hold bound variables the Newton step pushes outward
     "lm_relax": 0.3,  # the Newton model's shift shrinks by this after a whole step
     "hessian_every": 1,  # exact Hessian every k iterations, chord steps between
     "polish_iter": 6,  # extra iterations for a plan still violating a constraint (race only)
@@ -143,17 +144,37 @@ class _Factor:
     singles: np.ndarray
     single_blocks: np.ndarray  # (k, T, T), held variables as identity rows
     single_free: np.ndarray  # (k, T)
+    single_raw: np.ndarray  # (k, T, T) their Hessian blocks, unmasked
     groups: tuple[tuple[np.ndarray, np.ndarray], ...]  # (variable indices, Cholesky factor)
     shift: float
 
-    def solve(self, g: np.ndarray, nv: int, nt: int) -> np.ndarray:
+    def solve(self, g: np.ndarray, nv: int, nt: int, hold: np.ndarray | None = None) -> np.ndarray:
+        """The Newton step ``-(H + shift I)^-1 g`` on the free variables; with ``hold``,
+        also with those (free) variables fixed at zero, without a new factorisation: the
+        bordered system ``x = y + W lam``, ``W = A^-1 E_hold``, ``lam`` such that
+        ``x_hold = 0`` (one extra triangular solve with a column per held variable)."""
         d = np.zeros(g.shape[0])
         if self.singles.size:
-            rhs = np.where(self.single_free, -g.reshape(nv, nt)[self.singles], 0.0)
-            sol = np.linalg.solve(self.single_blocks, rhs[..., None])[..., 0]
+            fr, blocks = self.single_free, self.single_blocks
+            if hold is not None:
+                held = hold.reshape(nv, nt)[self.singles]
+                if held.any():
+                    fr = fr & ~held
+                    keep = fr[:, :, None] & fr[:, None, :]
+                    blocks = np.where(keep, self.single_raw, np.eye(nt))
+            rhs = np.where(fr, -g.reshape(nv, nt)[self.singles], 0.0)
+            sol = np.linalg.solve(blocks, rhs[..., None])[..., 0]
             d.reshape(nv, nt)[self.singles] = sol
         for idx, factor in self.groups:
-            d[idx] = dpotrs(factor, -g[idx], lower=1)[0]
+            y = dpotrs(factor, -g[idx], lower=1)[0]
+            pos = np.flatnonzero(hold[idx]) if hold is not None else ()
+            if len(pos):
+                e = np.zeros((idx.size, len(pos)))
+                e[pos, np.arange(len(pos))] = 1.0
+                w = dpotrs(factor, e, lower=1)[0]
+                y = y - w @ np.linalg.solve(w[pos], y[pos])
+                y[pos] = 0.0
+            d[idx] = y
         return d
 
 
@@ -168,13 +189,14 @@ def _factorize(problem: Problem, hfull: np.ndarray, free: np.ndarray, shift0: fl
     nt = problem.horizon.steps
     nv = problem.n_vehicles
     singles = problem.singles
-    blocks = np.zeros((0, nt, nt))
+    raw = blocks = np.zeros((0, nt, nt))
     fr = np.zeros((0, nt), dtype=bool)
     if singles.size:
         h4 = hfull.reshape(nv, nt, nv, nt)
         fr = free.reshape(nv, nt)[singles]
         keep = fr[:, :, None] & fr[:, None, :]
-        blocks = np.where(keep, h4[singles, :, singles, :], np.eye(nt))
+        raw = h4[singles, :, singles, :]
+        blocks = np.where(keep, raw, np.eye(nt))
     groups = []
     shift = 0.0
     for grp in problem.groups:
@@ -184,7 +206,7 @@ def _factorize(problem: Problem, hfull: np.ndarray, free: np.ndarray, shift0: fl
             factor, sh = _modified_cholesky(hfull[np.ix_(idx, idx)], shift0)
             groups.append((idx, factor))
             shift = max(shift, sh)
-    return _Factor(free, singles, blocks, fr, tuple(groups), shift)
+    return _Factor(free, singles, blocks, fr, raw, tuple(groups), shift)
 
 
 def _block_seed(problem: Problem, x: np.ndarray, damping: float) -> np.ndarray:
@@ -295,6 +317,12 @@ def _apg(
             # off; stiffen it and solve again rather than creep along a bad direction
             for attempt in range(int(opts["lm_retries"]) + 1):
                 d = factor.solve(g, problem.n_vehicles, problem.horizon.steps)
+                # a variable at a bound released because its gradient points inward
+                # may still be pushed outward by the Newton step (the coupling): hold
+                # it, or the projection bends the step and the line search cuts it
+                out = factor.free & (((x <= lo) & (d < 0)) | ((x >= hi) & (d > 0)))
+                if opts["hold_outward"] and out.any():
+                    d = factor.solve(g, problem.n_vehicles, problem.horizon.steps, hold=out)
                 found, spent = _line_search(problem, x, f, g, d, lo, hi, opts, cuts=2)
                 nfev += spent
                 if found is not None or attempt == int(opts["lm_retries"]):
