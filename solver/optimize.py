@@ -40,8 +40,8 @@ DEFAULT_OPTIONS: dict[str, Any] = {
     "maxiter": 25,  # iteration cap per start (in a race: for the leading start in all)
     "race_iter": 4,  # solve_multistart: iterations every start gets before the best goes on
     "gtol": 1e-3,  # Eq. 18: projected-gradient infinity norm
-    "ftol": 1e-7,  # relative decrease over `stall_window` iterations below which it stalled
-    "stall_window": 5,
+    "ftol": 3e-5,  # relative decrease over `stall_window` iterations below which it stalled
+    "stall_window": 2,
     "time_budget_s": None,  # wall clock per start; None = iterations alone (replayable)
     "c1": 1e-4,  # Armijo constant
     "max_backtracks": 12,
