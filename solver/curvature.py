@@ -82,7 +82,7 @@ def hessian(problem: Problem, a: np.ndarray, convex: bool = False) -> np.ndarray
     s_sub = problem.base_sub + a @ h.ms_sub.T
     v_end = problem.base_v + a @ h.mv_end.T
     two_rho = 2.0 * p.penalty
-    w_v = two_rho * ((v_end > p.v_max_mps) | (v_end < 0.0))
+    w_v = two_rho * ((v_end > p.v_max_mps) + p.reverse_weight * (v_end < 0.0))
     diag = w_v @ tab.q_v + problem.self_hessian.reshape(n, t * t)
     hb = np.zeros((n, t, n, t))  # the (N*T, N*T) matrix itself, viewed by vehicle
     off_a: list[np.ndarray] = []  # off-diagonal blocks (a, b) += blk, scattered at the end

@@ -56,6 +56,9 @@ class Params:
     pass_gate_m: float = 0.5  # sigmoid(d_cp / 0.5 m): a passed pair scores the cap
     jerk_weight: float = 0.5  # per (m/s^2)^2 of change between consecutive steps
     penalty: float = 1e3  # weight of squared constraint residuals (Eq. 15)
+    # ... times this for a speed below zero: a plan that reverses a stopped vehicle out
+    # of a zone to let another through cannot be driven (speeding 0.1 m/s can)
+    reverse_weight: float = 100.0
     follow_gap_m: float = 6.0  # car length + 2 m
     gate_width_m: float = 0.5  # softness of the follow windows
 
@@ -65,8 +68,10 @@ class Params:
         for name in ("v_max_mps", "v_eps_mps", "abs_delta_s", "ttcp_cap_s", "pass_gate_m"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be positive")
-        if self.penalty <= 0 or self.jerk_weight < 0:
-            raise ValueError("penalty must be positive and jerk_weight non-negative")
+        if self.penalty <= 0 or self.jerk_weight < 0 or self.reverse_weight <= 0:
+            raise ValueError(
+                "penalty and reverse_weight must be positive, jerk_weight non-negative"
+            )
 
 
 def _frozen(*arrays: np.ndarray) -> None:

@@ -19,7 +19,8 @@ Everything is a function of the accelerations ``a`` (N, T) of one :class:`Proble
 * Constraints (Eq. 15) as residuals [m or m/s]: no co-occupancy of a conflict zone on
   the 0.1 s sub-grid (``relu(min of four signed clearances)``), the following gap in a
   shared lane, and ``0 <= v <= v_max`` at step ends.  Each row's residual is measured
-  beyond the slack it starts with.  The penalty is ``penalty * sum(residual^2)``.
+  beyond the slack it starts with.  The penalty is ``penalty * sum(residual^2)``, a
+  speed below zero weighted ``reverse_weight`` times more (it cannot be driven).
 
 The solver minimises ``F = -S + penalty``; :func:`objective` returns ``F`` and its exact
 gradient in one pass.
@@ -150,9 +151,10 @@ def _core(
     pot -= float(np.vdot(wjda, da))
     over = np.maximum(v_end - p.v_max_mps, 0.0)
     under = np.maximum(-v_end, 0.0)
-    pen = float(np.vdot(over, over) + np.vdot(under, under))
+    kr = p.reverse_weight
+    pen = float(np.vdot(over, over) + kr * np.vdot(under, under))
     maxv = max(float(over.max(initial=0.0)), float(under.max(initial=0.0))) if want_max else -1.0
-    g_v = 2.0 * rho * (over - under) if want_grad else None
+    g_v = 2.0 * rho * (over - kr * under) if want_grad else None
     ttcp = 0.0
     g_rows = None
     if z or f:

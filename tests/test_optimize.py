@@ -8,9 +8,9 @@ import pytest
 from bench.solver import Tick, collect_ticks
 from solver.apg import PlannerConfig
 from solver.geometry import default_map
-from solver.model import rollout
+from solver.model import free_flow_plan, rollout
 from solver.optimize import minimize, solve_multistart
-from solver.problem import zone_clearance
+from solver.problem import Params, build_problem, zone_clearance
 
 MAP = default_map()
 TOL = 0.05  # m or m/s: the 1 m zone margin absorbs it
@@ -92,3 +92,27 @@ def test_zone_clearance_is_the_end_distance_near_the_ends() -> None:
     m, slope = zone_clearance(np.array([6.9]), half)
     assert m[0] == pytest.approx(0.1, abs=2e-3) and slope[0] == pytest.approx(-6.9 / 7.0)
     assert zone_clearance(np.array([7.0]), half)[0][0] == 0.0
+
+
+@pytest.mark.parametrize("gap_m", [9.0, 15.0])
+def test_a_stopped_vehicle_is_not_planned_to_reverse(gap_m: float) -> None:
+    """A vehicle stopped 0.1 m inside a zone edge, another approaching that zone at
+    7 m/s: at the plain penalty weight the plan backs the stopped one out (speed
+    -0.06 to -0.09 m/s), which no vehicle will do, and the other drives in on it."""
+    imap = default_map()
+    ct = imap.conflicts
+    r = int(ct.zones_for(10, 4)[0])
+    s0 = np.array([ct.zone_a_in[r] - gap_m, ct.zone_b_in[r] + 0.1])
+    v0 = np.array([7.0, 0.0])
+
+    def min_speed(reverse_weight: float) -> float:
+        pr = build_problem(
+            imap, np.array([10, 4]), s0, v0, params=Params(reverse_weight=reverse_weight)
+        )
+        p = pr.params
+        ff = free_flow_plan(pr.v0, pr.horizon, p.a_max_mps2, p.v_max_mps)
+        best, _ = solve_multistart(pr, {"shifted": np.zeros((2, 8)), "free_flow": ff})
+        return float(np.min(pr.base_v + best.x @ pr.horizon.mv_end.T))
+
+    assert min_speed(1.0) < -0.04  # the case is one where reversing pays
+    assert min_speed(Params().reverse_weight) > -0.025
