@@ -22,11 +22,12 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.special import expit
 
+from solver.kernels import hessian_matrix
 from solver.model import Horizon
 from solver.problem import Problem, zone_clearance, zone_depth
 from solver.utility import follow_window
 
-__all__ = ["hessian"]
+__all__ = ["hessian", "hessian_reference"]
 
 
 @dataclass(frozen=True)
@@ -65,7 +66,8 @@ def _tables(h: Horizon) -> _Tables:
 
 
 def hessian(problem: Problem, a: np.ndarray, convex: bool = False) -> np.ndarray:
-    """The (N*T, N*T) Hessian of ``F`` at ``a`` (exact but for the Gauss-Newton parts).
+    """The (N*T, N*T) Hessian of ``F`` at ``a`` (exact but for the Gauss-Newton parts),
+    compiled (``solver.kernels``; :func:`hessian_reference` is its numpy reference).
 
     With ``convex`` every pair's TTCP curvature (a 4 x 4 matrix per step end in
     ``(s_i, v_i, s_j, v_j)``) is clipped to its positive eigen-part, so the whole matrix
@@ -74,6 +76,13 @@ def hessian(problem: Problem, a: np.ndarray, convex: bool = False) -> np.ndarray
     can put an eigenvalue of -1e4 into the matrix; a uniform shift large enough to
     cover it would cripple the step in every other direction.
     """
+    a2 = np.asarray(a, dtype=float).reshape(problem.n_vehicles, problem.horizon.steps)
+    return hessian_matrix(problem, a2, convex)
+
+
+def hessian_reference(problem: Problem, a: np.ndarray, convex: bool = False) -> np.ndarray:
+    """:func:`hessian` in vectorised numpy: every sum over samples one matrix product
+    against the tables of outer products (the compiled kernel's test oracle)."""
     p, h = problem.params, problem.horizon
     n, t = problem.n_vehicles, h.steps
     a = np.asarray(a, dtype=float).reshape(n, t)

@@ -33,6 +33,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.special import expit
 
+from solver.kernels import objective_and_gradient
 from solver.problem import Params, Problem, zone_clearance, zone_depth
 
 __all__ = [
@@ -268,10 +269,9 @@ def objective(
     problem: Problem, a: np.ndarray, constraints: bool = True
 ) -> tuple[float, np.ndarray]:
     """``F = -S + penalty`` (or ``-S`` alone) and its gradient, shaped like ``a``: the
-    solvers' hot path."""
+    solvers' hot path, compiled (``solver.kernels``; :func:`_core` is its reference)."""
     a2 = np.asarray(a, dtype=float).reshape(problem.n_vehicles, problem.horizon.steps)
-    obj, g, *_ = _core(problem, a2, True, constraints)
-    assert g is not None
+    obj, g = objective_and_gradient(problem, a2, constraints)
     return obj, g.reshape(np.shape(a))
 
 

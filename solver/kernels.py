@@ -1,0 +1,514 @@
+"""Compiled hot path: the objective and its gradient as one numba kernel.
+
+:func:`utility._core` is the reference: vectorised numpy, each line one or two numpy
+calls.  On this problem's small arrays (an 8-vehicle evaluation touches a few hundred
+numbers) its cost is the ~60 calls' overhead, not arithmetic: 137 us per evaluation at
+8 vehicles, 200 us at 32.  The same formulas written as loops and compiled take 11 us
+and 47 us, and the solver evaluates about three times per iteration.  The kernel
+reproduces the reference to rounding (``tests/test_kernels.py``), term by term: self
+reward, speed residuals (``reverse_weight`` below zero), zone co-occupancy (parabola
+clearances, harmonic-mean depth), the TTCP group reward at step ends, and the follow
+residuals with their soft windows.
+
+Compiled on first use and cached next to this file (``NUMBA_CACHE_DIR`` moves it).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from solver.problem import Problem
+
+__all__ = ["hessian_matrix", "objective_and_gradient"]
+
+
+@njit(cache=True, nogil=True)
+def _objective_kernel(  # the problem's arrays, flat for the compiler
+    a: np.ndarray,
+    base_sub: np.ndarray,
+    ms_sub: np.ndarray,
+    base_v: np.ndarray,
+    mv_end: np.ndarray,
+    a_prev: np.ndarray,
+    wj: np.ndarray,
+    w3: np.ndarray,
+    lin: np.ndarray,
+    self_const: float,
+    zi: np.ndarray,
+    zj: np.ndarray,
+    z_in_i: np.ndarray,
+    z_out_i: np.ndarray,
+    z_in_j: np.ndarray,
+    z_out_j: np.ndarray,
+    z_slack: np.ndarray,
+    z_cp_i: np.ndarray,
+    z_cp_j: np.ndarray,
+    w_pair: np.ndarray,
+    ttcp_const: float,
+    fi: np.ndarray,
+    fj: np.ndarray,
+    f_off_i: np.ndarray,
+    f_off_j: np.ndarray,
+    f_lo: np.ndarray,
+    f_hi: np.ndarray,
+    inv_gate: float,
+    f_slack: np.ndarray,
+    substeps: int,
+    v_max: float,
+    reverse_weight: float,
+    rho: float,
+    v_eps2: float,
+    abs_delta: float,
+    cap: float,
+    pass_gate: float,
+    follow_gap: float,
+) -> tuple[float, np.ndarray]:
+    n, t = a.shape
+    k_sub = ms_sub.shape[0]
+    s = base_sub.copy()
+    v = base_v.copy()
+    for i in range(n):
+        for k in range(k_sub):
+            acc = 0.0
+            for q in range(t):
+                acc += a[i, q] * ms_sub[k, q]
+            s[i, k] += acc
+        for p in range(t):
+            acc = 0.0
+            for q in range(t):
+                acc += a[i, q] * mv_end[p, q]
+            v[i, p] += acc
+    g = np.zeros((n, t))
+    gs = np.zeros((n, k_sub))  # d F / d s on the sub-grid
+    gv = np.zeros((n, t))  # d F / d v at step ends
+    pot = self_const
+    pen = 0.0
+    # self reward and speed residuals
+    for i in range(n):
+        for q in range(t):
+            da = a[i, q] - (a_prev[i] if q == 0 else a[i, q - 1])
+            pot += lin[i, q] * a[i, q] - w3[i, q] * a[i, q] * a[i, q] - wj[i, q] * da * da
+            g[i, q] += -lin[i, q] + 2.0 * w3[i, q] * a[i, q] + 2.0 * wj[i, q] * da
+            if q > 0:
+                g[i, q - 1] -= 2.0 * wj[i, q] * da
+            over = v[i, q] - v_max
+            if over > 0.0:
+                pen += over * over
+                gv[i, q] += 2.0 * rho * over
+            if v[i, q] < 0.0:
+                pen += reverse_weight * v[i, q] * v[i, q]
+                gv[i, q] += 2.0 * rho * reverse_weight * v[i, q]
+    # zone rows: co-occupancy on the sub-grid, group reward at step ends
+    ttcp = ttcp_const
+    for r in range(zi.shape[0]):
+        i, j = zi[r], zj[r]
+        mid_i, half_i = 0.5 * (z_in_i[r] + z_out_i[r]), 0.5 * (z_out_i[r] - z_in_i[r])
+        mid_j, half_j = 0.5 * (z_in_j[r] + z_out_j[r]), 0.5 * (z_out_j[r] - z_in_j[r])
+        for k in range(k_sub):
+            u_i = s[i, k] - mid_i
+            u_j = s[j, k] - mid_j
+            m_i = (half_i * half_i - u_i * u_i) / (2.0 * half_i)
+            m_j = (half_j * half_j - u_j * u_j) / (2.0 * half_j)
+            if m_i > 0.0 and m_j > 0.0:
+                total = m_i + m_j
+                res = 2.0 * m_i * m_j / total - z_slack[r]
+                if res > 0.0:
+                    pen += res * res
+                    gz = 2.0 * rho * res
+                    gs[i, k] += gz * 2.0 * (m_j / total) ** 2 * (-u_i / half_i)
+                    gs[j, k] += gz * 2.0 * (m_i / total) ** 2 * (-u_j / half_j)
+        for p in range(t):
+            k = substeps * (p + 1) - 1
+            d_i = z_cp_i[r] - s[i, k]
+            d_j = z_cp_j[r] - s[j, k]
+            v_i, v_j = v[i, p], v[j, p]
+            den_i = math.sqrt(v_i * v_i + v_eps2)
+            den_j = math.sqrt(v_j * v_j + v_eps2)
+            x = d_i / den_i - d_j / den_j
+            sa = math.sqrt(x * x + abs_delta * abs_delta)
+            th = math.tanh((sa - abs_delta) / cap)
+            gate_i = 1.0 / (1.0 + math.exp(-d_i / pass_gate))
+            gate_j = 1.0 / (1.0 + math.exp(-d_j / pass_gate))
+            gg = gate_i * gate_j
+            capm = cap * th - cap
+            wt = w_pair[r, p]
+            ttcp += wt * gg * capm
+            dr_dx = wt * gg * (1.0 - th * th) * (x / sa)
+            dx_i = dr_dx / den_i
+            dx_j = -dr_dx / den_j
+            wcap = wt * capm
+            gs[i, k] += dx_i + gate_j * wcap * gate_i * (1.0 - gate_i) / pass_gate
+            gs[j, k] += dx_j + gate_i * wcap * gate_j * (1.0 - gate_j) / pass_gate
+            gv[i, p] += dx_i * d_i * v_i / (den_i * den_i)
+            gv[j, p] += dx_j * d_j * v_j / (den_j * den_j)
+    # follow rows: the gap in the shared coordinate while the leader is in the window
+    for r in range(fi.shape[0]):
+        i, j = fi[r], fj[r]
+        for k in range(k_sub):
+            c_i = s[i, k] - f_off_i[r]
+            c_j = s[j, k] - f_off_j[r]
+            lead = max(c_i, c_j)
+            e1 = 1.0 / (1.0 + math.exp(-(lead - f_lo[r]) * inv_gate))
+            e2 = 1.0 / (1.0 + math.exp(-(f_hi[r] - lead) * inv_gate))
+            gate = e1 * e2
+            delta = c_i - c_j
+            short = max(follow_gap - abs(delta), 0.0)
+            res = gate * short - f_slack[r]
+            if res > 0.0:
+                pen += res * res
+                gf = 2.0 * rho * res
+                sign = 1.0 if delta > 0.0 else (-1.0 if delta < 0.0 else 0.0)
+                g_gap = gf * gate * (1.0 if short > 0.0 else 0.0) * sign
+                g_lead = gf * short * gate * (e2 - e1) * inv_gate
+                if c_i >= c_j:
+                    gs[i, k] += g_lead - g_gap
+                    gs[j, k] += g_gap
+                else:
+                    gs[i, k] -= g_gap
+                    gs[j, k] += g_gap + g_lead
+    # back to the accelerations through the (affine) kinematics
+    for i in range(n):
+        for q in range(t):
+            acc = 0.0
+            for p in range(t):
+                acc += gv[i, p] * mv_end[p, q]
+            for k in range(k_sub):
+                acc += gs[i, k] * ms_sub[k, q]
+            g[i, q] += acc
+    return -(pot + ttcp) + pen * rho, g
+
+
+def objective_and_gradient(
+    problem: Problem, a: np.ndarray, constraints: bool = True
+) -> tuple[float, np.ndarray]:
+    """``F = -S + penalty`` (or ``-S`` alone) and its gradient (N, T), compiled."""
+    p, h = problem.params, problem.horizon
+    f, g = _objective_kernel(
+        np.ascontiguousarray(a, dtype=float),
+        problem.base_sub,
+        h.ms_sub,
+        problem.base_v,
+        h.mv_end,
+        problem.a_prev,
+        problem.wj_disc,
+        problem.w3_disc,
+        problem.lin_self,
+        problem.self_const,
+        problem.zi,
+        problem.zj,
+        problem.z_in_i,
+        problem.z_out_i,
+        problem.z_in_j,
+        problem.z_out_j,
+        problem.z_slack,
+        problem.z_cp_i,
+        problem.z_cp_j,
+        problem.w_pair_disc,
+        problem.ttcp_const,
+        problem.fi,
+        problem.fj,
+        problem.f_off_i,
+        problem.f_off_j,
+        problem.f_lo,
+        problem.f_hi,
+        problem.inv_gate,
+        problem.f_slack,
+        h.substeps,
+        p.v_max_mps,
+        p.reverse_weight,
+        p.penalty if constraints else 0.0,
+        p.v_eps_mps**2,
+        p.abs_delta_s,
+        p.ttcp_cap_s,
+        p.pass_gate_m,
+        p.follow_gap_m,
+    )
+    return float(f), g
+
+
+@njit(cache=True, nogil=True)
+def _add_outer(h: np.ndarray, a: int, b: int, c: float, u: np.ndarray, w: np.ndarray) -> None:
+    """``H[a-block, b-block] += c * outer(u, w)`` in the (N*T, N*T) matrix."""
+    t = u.shape[0]
+    for x in range(t):
+        cu = c * u[x]
+        for y in range(t):
+            h[a * t + x, b * t + y] += cu * w[y]
+
+
+@njit(cache=True, nogil=True)
+def _clip_psd4(m: np.ndarray, work: np.ndarray, vec: np.ndarray) -> None:
+    """``m`` (4 x 4, symmetric) replaced by its positive eigen-part, in place.
+
+    Cyclic Jacobi rotations: for a 4 x 4 matrix a handful of sweeps reach rounding, and
+    without a LAPACK call per matrix (3 us each, about 40 per 8-vehicle Hessian).
+    """
+    scale = 0.0
+    for x in range(4):
+        for y in range(4):
+            work[x, y] = m[x, y]
+            vec[x, y] = 1.0 if x == y else 0.0
+            scale = max(scale, abs(m[x, y]))
+    if scale == 0.0:
+        return
+    for _ in range(30):
+        off = 0.0
+        for x in range(3):
+            for y in range(x + 1, 4):
+                off = max(off, abs(work[x, y]))
+        if off <= 1e-17 * scale:
+            break
+        for p in range(3):
+            for q in range(p + 1, 4):
+                apq = work[p, q]
+                if abs(apq) <= 1e-300:
+                    continue
+                theta = (work[q, q] - work[p, p]) / (2.0 * apq)
+                t = (1.0 if theta >= 0.0 else -1.0) / (abs(theta) + math.sqrt(theta * theta + 1.0))
+                c = 1.0 / math.sqrt(t * t + 1.0)
+                s = t * c
+                for k in range(4):
+                    wkp, wkq = work[k, p], work[k, q]
+                    work[k, p] = c * wkp - s * wkq
+                    work[k, q] = s * wkp + c * wkq
+                for k in range(4):
+                    wpk, wqk = work[p, k], work[q, k]
+                    work[p, k] = c * wpk - s * wqk
+                    work[q, k] = s * wpk + c * wqk
+                for k in range(4):
+                    vkp, vkq = vec[k, p], vec[k, q]
+                    vec[k, p] = c * vkp - s * vkq
+                    vec[k, q] = s * vkp + c * vkq
+    for x in range(4):
+        for y in range(4):
+            acc = 0.0
+            for e in range(4):
+                if work[e, e] > 0.0:
+                    acc += vec[x, e] * work[e, e] * vec[y, e]
+            m[x, y] = acc
+
+
+@njit(cache=True, nogil=True)
+def _hessian_kernel(  # the problem's arrays, flat for the compiler
+    a: np.ndarray,
+    base_sub: np.ndarray,
+    ms_sub: np.ndarray,
+    ms_end: np.ndarray,
+    base_v: np.ndarray,
+    mv_end: np.ndarray,
+    self_hessian: np.ndarray,
+    zi: np.ndarray,
+    zj: np.ndarray,
+    z_in_i: np.ndarray,
+    z_out_i: np.ndarray,
+    z_in_j: np.ndarray,
+    z_out_j: np.ndarray,
+    z_slack: np.ndarray,
+    z_cp_i: np.ndarray,
+    z_cp_j: np.ndarray,
+    w_pair: np.ndarray,
+    fi: np.ndarray,
+    fj: np.ndarray,
+    f_off_i: np.ndarray,
+    f_off_j: np.ndarray,
+    f_lo: np.ndarray,
+    f_hi: np.ndarray,
+    inv_gate: float,
+    f_slack: np.ndarray,
+    substeps: int,
+    v_max: float,
+    reverse_weight: float,
+    rho: float,
+    v_eps2: float,
+    abs_delta: float,
+    cap: float,
+    pass_gate: float,
+    follow_gap: float,
+    convex: bool,
+) -> np.ndarray:
+    n, t = a.shape
+    k_sub = ms_sub.shape[0]
+    s = base_sub.copy()
+    v = base_v.copy()
+    for i in range(n):
+        for k in range(k_sub):
+            acc = 0.0
+            for q in range(t):
+                acc += a[i, q] * ms_sub[k, q]
+            s[i, k] += acc
+        for p in range(t):
+            acc = 0.0
+            for q in range(t):
+                acc += a[i, q] * mv_end[p, q]
+            v[i, p] += acc
+    h = np.zeros((n * t, n * t))
+    two_rho = 2.0 * rho
+    # self terms (exact, constant) and speed residuals (exact)
+    for i in range(n):
+        for x in range(t):
+            for y in range(t):
+                h[i * t + x, i * t + y] += self_hessian[i, x, y]
+        for p in range(t):
+            w_v = (v[i, p] > v_max) + reverse_weight * (v[i, p] < 0.0)
+            if w_v > 0.0:
+                _add_outer(h, i, i, two_rho * w_v, mv_end[p], mv_end[p])
+    m4 = np.zeros((4, 4))
+    work4 = np.zeros((4, 4))
+    vec4 = np.zeros((4, 4))
+    for r in range(zi.shape[0]):
+        i, j = zi[r], zj[r]
+        mid_i, half_i = 0.5 * (z_in_i[r] + z_out_i[r]), 0.5 * (z_out_i[r] - z_in_i[r])
+        mid_j, half_j = 0.5 * (z_in_j[r] + z_out_j[r]), 0.5 * (z_out_j[r] - z_in_j[r])
+        # co-occupancy: Gauss-Newton on the harmonic-mean depth
+        for k in range(k_sub):
+            u_i = s[i, k] - mid_i
+            u_j = s[j, k] - mid_j
+            m_i = (half_i * half_i - u_i * u_i) / (2.0 * half_i)
+            m_j = (half_j * half_j - u_j * u_j) / (2.0 * half_j)
+            if m_i > 0.0 and m_j > 0.0:
+                total = m_i + m_j
+                if 2.0 * m_i * m_j / total > z_slack[r]:
+                    r_i = 2.0 * (m_j / total) ** 2 * (-u_i / half_i)
+                    r_j = 2.0 * (m_i / total) ** 2 * (-u_j / half_j)
+                    _add_outer(h, i, i, two_rho * r_i * r_i, ms_sub[k], ms_sub[k])
+                    _add_outer(h, j, j, two_rho * r_j * r_j, ms_sub[k], ms_sub[k])
+                    _add_outer(h, i, j, two_rho * r_i * r_j, ms_sub[k], ms_sub[k])
+                    _add_outer(h, j, i, two_rho * r_i * r_j, ms_sub[k], ms_sub[k])
+        # group reward: exact second derivatives in (s_i, v_i, s_j, v_j) at step ends
+        for p in range(t):
+            k = substeps * (p + 1) - 1
+            d_i = z_cp_i[r] - s[i, k]
+            d_j = z_cp_j[r] - s[j, k]
+            v_i, v_j = v[i, p], v[j, p]
+            den2_i, den2_j = v_i * v_i + v_eps2, v_j * v_j + v_eps2
+            den_i, den_j = math.sqrt(den2_i), math.sqrt(den2_j)
+            den3_i, den3_j = den2_i * den_i, den2_j * den_j
+            xd_i, xd_j = 1.0 / den_i, -1.0 / den_j
+            xv_i, xv_j = -d_i * v_i / den3_i, d_j * v_j / den3_j
+            xdv_i, xdv_j = -v_i / den3_i, v_j / den3_j
+            xvv_i = -d_i * (v_eps2 - 2.0 * v_i * v_i) / (den3_i * den2_i)
+            xvv_j = d_j * (v_eps2 - 2.0 * v_j * v_j) / (den3_j * den2_j)
+            x = d_i / den_i - d_j / den_j
+            sa = math.sqrt(x * x + abs_delta * abs_delta)
+            th = math.tanh((sa - abs_delta) / cap)
+            phi1 = 1.0 - th * th
+            psi = cap * th - cap
+            y1 = x / sa
+            psi1 = phi1 * y1
+            psi2 = (-2.0 * th * phi1 / cap) * y1 * y1 + phi1 * abs_delta**2 / (sa * sa * sa)
+            g_i = 1.0 / (1.0 + math.exp(-d_i / pass_gate))
+            g_j = 1.0 / (1.0 + math.exp(-d_j / pass_gate))
+            g1_i, g1_j = g_i * (1.0 - g_i) / pass_gate, g_j * (1.0 - g_j) / pass_gate
+            g2_i = g1_i * (1.0 - 2.0 * g_i) / pass_gate
+            g2_j = g1_j * (1.0 - 2.0 * g_j) / pass_gate
+            gg = g_i * g_j
+            gd_i, gd_j = g1_i * g_j, g1_j * g_i
+            w = -w_pair[r, p]  # F = -S
+            hdd_i = gg * psi2 * xd_i * xd_i + psi * g2_i * g_j + 2.0 * psi1 * gd_i * xd_i
+            hdv_i = gg * psi2 * xd_i * xv_i + gg * psi1 * xdv_i + psi1 * gd_i * xv_i
+            hvv_i = gg * psi2 * xv_i * xv_i + gg * psi1 * xvv_i
+            hdd_j = gg * psi2 * xd_j * xd_j + psi * g2_j * g_i + 2.0 * psi1 * gd_j * xd_j
+            hdv_j = gg * psi2 * xd_j * xv_j + gg * psi1 * xdv_j + psi1 * gd_j * xv_j
+            hvv_j = gg * psi2 * xv_j * xv_j + gg * psi1 * xvv_j
+            c_dd = gg * psi2 * xd_i * xd_j + psi * g1_i * g1_j + psi1 * (gd_i * xd_j + gd_j * xd_i)
+            c_dv = gg * psi2 * xd_i * xv_j + psi1 * gd_i * xv_j
+            c_vd = gg * psi2 * xv_i * xd_j + psi1 * gd_j * xv_i
+            c_vv = gg * psi2 * xv_i * xv_j
+            # (s, v) coordinates: d = cp - s flips the sign of every s derivative once
+            m4[0, 0], m4[0, 1], m4[1, 1] = w * hdd_i, -w * hdv_i, w * hvv_i
+            m4[2, 2], m4[2, 3], m4[3, 3] = w * hdd_j, -w * hdv_j, w * hvv_j
+            m4[0, 2], m4[0, 3], m4[1, 2], m4[1, 3] = w * c_dd, -w * c_dv, -w * c_vd, w * c_vv
+            m4[1, 0], m4[3, 2] = m4[0, 1], m4[2, 3]
+            m4[2, 0], m4[3, 0], m4[2, 1], m4[3, 1] = m4[0, 2], m4[0, 3], m4[1, 2], m4[1, 3]
+            if convex:  # the pair's curvature clipped to its positive eigen-part
+                _clip_psd4(m4, work4, vec4)
+            row_s, row_v = ms_end[p], mv_end[p]
+            _add_outer(h, i, i, m4[0, 0], row_s, row_s)
+            _add_outer(h, i, i, m4[0, 1], row_s, row_v)
+            _add_outer(h, i, i, m4[0, 1], row_v, row_s)
+            _add_outer(h, i, i, m4[1, 1], row_v, row_v)
+            _add_outer(h, j, j, m4[2, 2], row_s, row_s)
+            _add_outer(h, j, j, m4[2, 3], row_s, row_v)
+            _add_outer(h, j, j, m4[2, 3], row_v, row_s)
+            _add_outer(h, j, j, m4[3, 3], row_v, row_v)
+            for blk_a, blk_b, flip in ((i, j, False), (j, i, True)):
+                _add_outer(h, blk_a, blk_b, m4[0, 2], row_s, row_s)
+                _add_outer(
+                    h, blk_a, blk_b, m4[0, 3], row_v if flip else row_s, row_s if flip else row_v
+                )
+                _add_outer(
+                    h, blk_a, blk_b, m4[1, 2], row_s if flip else row_v, row_v if flip else row_s
+                )
+                _add_outer(h, blk_a, blk_b, m4[1, 3], row_v, row_v)
+    # follow rows: Gauss-Newton (the soft window's own curvature dropped)
+    for r in range(fi.shape[0]):
+        i, j = fi[r], fj[r]
+        for k in range(k_sub):
+            c_i = s[i, k] - f_off_i[r]
+            c_j = s[j, k] - f_off_j[r]
+            lead = max(c_i, c_j)
+            e1 = 1.0 / (1.0 + math.exp(-(lead - f_lo[r]) * inv_gate))
+            e2 = 1.0 / (1.0 + math.exp(-(f_hi[r] - lead) * inv_gate))
+            gate = e1 * e2
+            delta = c_i - c_j
+            short = max(follow_gap - abs(delta), 0.0)
+            if gate * short > f_slack[r]:
+                sign = 1.0 if delta > 0.0 else (-1.0 if delta < 0.0 else 0.0)
+                sg = sign * (1.0 if short > 0.0 else 0.0)
+                d_lead = short * gate * (e2 - e1) * inv_gate
+                lead_i = c_i >= c_j
+                r_i = (d_lead if lead_i else 0.0) - gate * sg
+                r_j = gate * sg + (0.0 if lead_i else d_lead)
+                _add_outer(h, i, i, two_rho * r_i * r_i, ms_sub[k], ms_sub[k])
+                _add_outer(h, j, j, two_rho * r_j * r_j, ms_sub[k], ms_sub[k])
+                _add_outer(h, i, j, two_rho * r_i * r_j, ms_sub[k], ms_sub[k])
+                _add_outer(h, j, i, two_rho * r_i * r_j, ms_sub[k], ms_sub[k])
+    return h
+
+
+def hessian_matrix(problem: Problem, a: np.ndarray, convex: bool) -> np.ndarray:
+    """The (N*T, N*T) Hessian of ``F`` at ``a`` (N, T), compiled; see
+    :func:`curvature.hessian` for what is exact and what is Gauss-Newton."""
+    p, h = problem.params, problem.horizon
+    return np.asarray(
+        _hessian_kernel(
+            np.ascontiguousarray(a, dtype=float),
+            problem.base_sub,
+            h.ms_sub,
+            h.ms_end,
+            problem.base_v,
+            h.mv_end,
+            problem.self_hessian,
+            problem.zi,
+            problem.zj,
+            problem.z_in_i,
+            problem.z_out_i,
+            problem.z_in_j,
+            problem.z_out_j,
+            problem.z_slack,
+            problem.z_cp_i,
+            problem.z_cp_j,
+            problem.w_pair_disc,
+            problem.fi,
+            problem.fj,
+            problem.f_off_i,
+            problem.f_off_j,
+            problem.f_lo,
+            problem.f_hi,
+            problem.inv_gate,
+            problem.f_slack,
+            h.substeps,
+            p.v_max_mps,
+            p.reverse_weight,
+            p.penalty,
+            p.v_eps_mps**2,
+            p.abs_delta_s,
+            p.ttcp_cap_s,
+            p.pass_gate_m,
+            p.follow_gap_m,
+            convex,
+        )
+    )
