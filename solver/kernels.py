@@ -16,6 +16,7 @@ Compiled on first use and cached next to this file (``NUMBA_CACHE_DIR`` moves it
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 from numba import njit
@@ -24,54 +25,19 @@ from solver.problem import Problem
 
 __all__ = ["hessian_matrix", "objective_and_gradient"]
 
+_jit = njit(cache=True, nogil=True)  # compiled on first use, cached beside this file
 
-@njit(cache=True, nogil=True)
-def _objective_kernel(  # the problem's arrays, flat for the compiler
-    a: np.ndarray,
-    base_sub: np.ndarray,
-    ms_sub: np.ndarray,
-    base_v: np.ndarray,
-    mv_end: np.ndarray,
-    a_prev: np.ndarray,
-    wj: np.ndarray,
-    w3: np.ndarray,
-    lin: np.ndarray,
-    self_const: float,
-    zi: np.ndarray,
-    zj: np.ndarray,
-    z_in_i: np.ndarray,
-    z_out_i: np.ndarray,
-    z_in_j: np.ndarray,
-    z_out_j: np.ndarray,
-    z_slack: np.ndarray,
-    z_cp_i: np.ndarray,
-    z_cp_j: np.ndarray,
-    w_pair: np.ndarray,
-    ttcp_const: float,
-    fi: np.ndarray,
-    fj: np.ndarray,
-    f_off_i: np.ndarray,
-    f_off_j: np.ndarray,
-    f_lo: np.ndarray,
-    f_hi: np.ndarray,
-    inv_gate: float,
-    f_slack: np.ndarray,
-    substeps: int,
-    v_max: float,
-    reverse_weight: float,
-    rho: float,
-    v_eps2: float,
-    abs_delta: float,
-    cap: float,
-    pass_gate: float,
-    follow_gap: float,
-) -> tuple[float, np.ndarray]:
+
+@_jit
+def _rollout(
+    a: np.ndarray, base_sub: np.ndarray, ms_sub: np.ndarray, base_v: np.ndarray, mv_end: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Arc length on the sub-grid (N, K) and speed at step ends (N, T)."""
     n, t = a.shape
-    k_sub = ms_sub.shape[0]
     s = base_sub.copy()
     v = base_v.copy()
     for i in range(n):
-        for k in range(k_sub):
+        for k in range(ms_sub.shape[0]):
             acc = 0.0
             for q in range(t):
                 acc += a[i, q] * ms_sub[k, q]
@@ -81,10 +47,67 @@ def _objective_kernel(  # the problem's arrays, flat for the compiler
             for q in range(t):
                 acc += a[i, q] * mv_end[p, q]
             v[i, p] += acc
+    return s, v
+
+
+@_jit
+def _clearance(s: float, z_in: float, z_out: float) -> tuple[float, float]:
+    """``problem.zone_clearance``: the parabola clearance and its slope d m / d s."""
+    mid, half = 0.5 * (z_in + z_out), 0.5 * (z_out - z_in)
+    u = s - mid
+    return (half * half - u * u) / (2.0 * half), -u / half
+
+
+@_jit
+def _pair_ttcp(
+    d_i: float, d_j: float, v_i: float, v_j: float, prm: np.ndarray
+) -> tuple[float, float, float, float, float, float, float]:
+    """The TTCP gap of a pair at a step end: (den_i, den_j, x, sa, th, gate_i, gate_j)."""
+    v_eps2, abs_delta, cap, pass_gate = prm[0], prm[1], prm[2], prm[3]
+    den_i = math.sqrt(v_i * v_i + v_eps2)
+    den_j = math.sqrt(v_j * v_j + v_eps2)
+    x = d_i / den_i - d_j / den_j
+    sa = math.sqrt(x * x + abs_delta * abs_delta)
+    th = math.tanh((sa - abs_delta) / cap)
+    gate_i = 1.0 / (1.0 + math.exp(-d_i / pass_gate))
+    gate_j = 1.0 / (1.0 + math.exp(-d_j / pass_gate))
+    return den_i, den_j, x, sa, th, gate_i, gate_j
+
+
+@_jit
+def _follow_window(
+    c_i: float, c_j: float, lo: float, hi: float, inv_gate: float, gap: float
+) -> tuple[float, float, float, float]:
+    """``utility.follow_window`` for one sample: (gate, d gate / d lead, delta, shortfall)."""
+    lead = max(c_i, c_j)
+    e1 = 1.0 / (1.0 + math.exp(-(lead - lo) * inv_gate))
+    e2 = 1.0 / (1.0 + math.exp(-(hi - lead) * inv_gate))
+    gate = e1 * e2
+    delta = c_i - c_j
+    return gate, gate * (e2 - e1) * inv_gate, delta, max(gap - abs(delta), 0.0)
+
+
+@_jit
+def _objective_kernel(  # the problem's arrays, flat for the compiler (``shared``: see _shared)
+    a: np.ndarray,
+    shared: tuple[Any, ...],
+    rho: float,
+    a_prev: np.ndarray,
+    wj: np.ndarray,
+    w3: np.ndarray,
+    lin: np.ndarray,
+    consts: np.ndarray,
+) -> tuple[float, np.ndarray]:
+    base_sub, ms_sub, base_v, mv_end, zi, zj, zone, w_pair, fi, fj, follow, substeps, prm = shared
+    n, t = a.shape
+    k_sub = ms_sub.shape[0]
+    cap, pass_gate, v_max, reverse_weight = prm[2], prm[3], prm[4], prm[5]
+    inv_gate, follow_gap = prm[6], prm[7]
+    s, v = _rollout(a, base_sub, ms_sub, base_v, mv_end)
     g = np.zeros((n, t))
     gs = np.zeros((n, k_sub))  # d F / d s on the sub-grid
     gv = np.zeros((n, t))  # d F / d v at step ends
-    pot = self_const
+    pot = consts[0] + consts[1]  # self-reward constant, the pairs' cap
     pen = 0.0
     # self reward and speed residuals
     for i in range(n):
@@ -101,41 +124,30 @@ def _objective_kernel(  # the problem's arrays, flat for the compiler
             if v[i, q] < 0.0:
                 pen += reverse_weight * v[i, q] * v[i, q]
                 gv[i, q] += 2.0 * rho * reverse_weight * v[i, q]
-    # zone rows: co-occupancy on the sub-grid, group reward at step ends
-    ttcp = ttcp_const
+    # zone rows (in, out on i's path, in, out on j's, slack, cp_i, cp_j): co-occupancy on
+    # the sub-grid, group reward at step ends
     for r in range(zi.shape[0]):
         i, j = zi[r], zj[r]
-        mid_i, half_i = 0.5 * (z_in_i[r] + z_out_i[r]), 0.5 * (z_out_i[r] - z_in_i[r])
-        mid_j, half_j = 0.5 * (z_in_j[r] + z_out_j[r]), 0.5 * (z_out_j[r] - z_in_j[r])
         for k in range(k_sub):
-            u_i = s[i, k] - mid_i
-            u_j = s[j, k] - mid_j
-            m_i = (half_i * half_i - u_i * u_i) / (2.0 * half_i)
-            m_j = (half_j * half_j - u_j * u_j) / (2.0 * half_j)
+            m_i, slope_i = _clearance(s[i, k], zone[r, 0], zone[r, 1])
+            m_j, slope_j = _clearance(s[j, k], zone[r, 2], zone[r, 3])
             if m_i > 0.0 and m_j > 0.0:
                 total = m_i + m_j
-                res = 2.0 * m_i * m_j / total - z_slack[r]
+                res = 2.0 * m_i * m_j / total - zone[r, 4]
                 if res > 0.0:
                     pen += res * res
                     gz = 2.0 * rho * res
-                    gs[i, k] += gz * 2.0 * (m_j / total) ** 2 * (-u_i / half_i)
-                    gs[j, k] += gz * 2.0 * (m_i / total) ** 2 * (-u_j / half_j)
+                    gs[i, k] += gz * 2.0 * (m_j / total) ** 2 * slope_i
+                    gs[j, k] += gz * 2.0 * (m_i / total) ** 2 * slope_j
         for p in range(t):
             k = substeps * (p + 1) - 1
-            d_i = z_cp_i[r] - s[i, k]
-            d_j = z_cp_j[r] - s[j, k]
+            d_i, d_j = zone[r, 5] - s[i, k], zone[r, 6] - s[j, k]
             v_i, v_j = v[i, p], v[j, p]
-            den_i = math.sqrt(v_i * v_i + v_eps2)
-            den_j = math.sqrt(v_j * v_j + v_eps2)
-            x = d_i / den_i - d_j / den_j
-            sa = math.sqrt(x * x + abs_delta * abs_delta)
-            th = math.tanh((sa - abs_delta) / cap)
-            gate_i = 1.0 / (1.0 + math.exp(-d_i / pass_gate))
-            gate_j = 1.0 / (1.0 + math.exp(-d_j / pass_gate))
+            den_i, den_j, x, sa, th, gate_i, gate_j = _pair_ttcp(d_i, d_j, v_i, v_j, prm)
             gg = gate_i * gate_j
             capm = cap * th - cap
             wt = w_pair[r, p]
-            ttcp += wt * gg * capm
+            pot += wt * gg * capm
             dr_dx = wt * gg * (1.0 - th * th) * (x / sa)
             dx_i = dr_dx / den_i
             dx_j = -dr_dx / den_j
@@ -144,25 +156,22 @@ def _objective_kernel(  # the problem's arrays, flat for the compiler
             gs[j, k] += dx_j + gate_i * wcap * gate_j * (1.0 - gate_j) / pass_gate
             gv[i, p] += dx_i * d_i * v_i / (den_i * den_i)
             gv[j, p] += dx_j * d_j * v_j / (den_j * den_j)
-    # follow rows: the gap in the shared coordinate while the leader is in the window
+    # follow rows (offset i, offset j, window lo, hi, slack): the gap in the shared
+    # coordinate while the leader is inside the window
     for r in range(fi.shape[0]):
         i, j = fi[r], fj[r]
         for k in range(k_sub):
-            c_i = s[i, k] - f_off_i[r]
-            c_j = s[j, k] - f_off_j[r]
-            lead = max(c_i, c_j)
-            e1 = 1.0 / (1.0 + math.exp(-(lead - f_lo[r]) * inv_gate))
-            e2 = 1.0 / (1.0 + math.exp(-(f_hi[r] - lead) * inv_gate))
-            gate = e1 * e2
-            delta = c_i - c_j
-            short = max(follow_gap - abs(delta), 0.0)
-            res = gate * short - f_slack[r]
+            c_i, c_j = s[i, k] - follow[r, 0], s[j, k] - follow[r, 1]
+            gate, dgate, delta, short = _follow_window(
+                c_i, c_j, follow[r, 2], follow[r, 3], inv_gate, follow_gap
+            )
+            res = gate * short - follow[r, 4]
             if res > 0.0:
                 pen += res * res
                 gf = 2.0 * rho * res
                 sign = 1.0 if delta > 0.0 else (-1.0 if delta < 0.0 else 0.0)
                 g_gap = gf * gate * (1.0 if short > 0.0 else 0.0) * sign
-                g_lead = gf * short * gate * (e2 - e1) * inv_gate
+                g_lead = gf * short * dgate
                 if c_i >= c_j:
                     gs[i, k] += g_lead - g_gap
                     gs[j, k] += g_gap
@@ -178,58 +187,47 @@ def _objective_kernel(  # the problem's arrays, flat for the compiler
             for k in range(k_sub):
                 acc += gs[i, k] * ms_sub[k, q]
             g[i, q] += acc
-    return -(pot + ttcp) + pen * rho, g
+    return -pot + pen * rho, g
+
+
+def _shared(problem: Problem) -> tuple[Any, ...]:
+    """What both kernels read of the problem (``Problem.k_*`` are packed for them)."""
+    h = problem.horizon
+    return (
+        problem.base_sub,
+        h.ms_sub,
+        problem.base_v,
+        h.mv_end,
+        problem.zi,
+        problem.zj,
+        problem.k_zone,
+        problem.w_pair_disc,
+        problem.fi,
+        problem.fj,
+        problem.k_follow,
+        h.substeps,
+        problem.k_params,
+    )
 
 
 def objective_and_gradient(
     problem: Problem, a: np.ndarray, constraints: bool = True
 ) -> tuple[float, np.ndarray]:
     """``F = -S + penalty`` (or ``-S`` alone) and its gradient (N, T), compiled."""
-    p, h = problem.params, problem.horizon
     f, g = _objective_kernel(
         np.ascontiguousarray(a, dtype=float),
-        problem.base_sub,
-        h.ms_sub,
-        problem.base_v,
-        h.mv_end,
+        _shared(problem),
+        problem.params.penalty if constraints else 0.0,
         problem.a_prev,
         problem.wj_disc,
         problem.w3_disc,
         problem.lin_self,
-        problem.self_const,
-        problem.zi,
-        problem.zj,
-        problem.z_in_i,
-        problem.z_out_i,
-        problem.z_in_j,
-        problem.z_out_j,
-        problem.z_slack,
-        problem.z_cp_i,
-        problem.z_cp_j,
-        problem.w_pair_disc,
-        problem.ttcp_const,
-        problem.fi,
-        problem.fj,
-        problem.f_off_i,
-        problem.f_off_j,
-        problem.f_lo,
-        problem.f_hi,
-        problem.inv_gate,
-        problem.f_slack,
-        h.substeps,
-        p.v_max_mps,
-        p.reverse_weight,
-        p.penalty if constraints else 0.0,
-        p.v_eps_mps**2,
-        p.abs_delta_s,
-        p.ttcp_cap_s,
-        p.pass_gate_m,
-        p.follow_gap_m,
+        np.array([problem.self_const, problem.ttcp_const]),
     )
     return float(f), g
 
 
-@njit(cache=True, nogil=True)
+@_jit
 def _add_outer(h: np.ndarray, a: int, b: int, c: float, u: np.ndarray, w: np.ndarray) -> None:
     """``H[a-block, b-block] += c * outer(u, w)`` in the (N*T, N*T) matrix."""
     t = u.shape[0]
@@ -239,7 +237,18 @@ def _add_outer(h: np.ndarray, a: int, b: int, c: float, u: np.ndarray, w: np.nda
             h[a * t + x, b * t + y] += cu * w[y]
 
 
-@njit(cache=True, nogil=True)
+@_jit
+def _add_pair(
+    h: np.ndarray, i: int, j: int, c_ii: float, c_jj: float, c_ij: float, u: np.ndarray
+) -> None:
+    """A Gauss-Newton pair term: ``[c_ii c_ij; c_ij c_jj]`` times ``outer(u, u)``."""
+    _add_outer(h, i, i, c_ii, u, u)
+    _add_outer(h, j, j, c_jj, u, u)
+    _add_outer(h, i, j, c_ij, u, u)
+    _add_outer(h, j, i, c_ij, u, u)
+
+
+@_jit
 def _clip_psd4(m: np.ndarray, work: np.ndarray, vec: np.ndarray) -> None:
     """``m`` (4 x 4, symmetric) replaced by its positive eigen-part, in place.
 
@@ -291,66 +300,28 @@ def _clip_psd4(m: np.ndarray, work: np.ndarray, vec: np.ndarray) -> None:
             m[x, y] = acc
 
 
-@njit(cache=True, nogil=True)
-def _hessian_kernel(  # the problem's arrays, flat for the compiler
+@_jit
+def _hessian_kernel(  # the problem's arrays, flat for the compiler (``shared``: see _shared)
     a: np.ndarray,
-    base_sub: np.ndarray,
-    ms_sub: np.ndarray,
-    ms_end: np.ndarray,
-    base_v: np.ndarray,
-    mv_end: np.ndarray,
-    self_hessian: np.ndarray,
-    zi: np.ndarray,
-    zj: np.ndarray,
-    z_in_i: np.ndarray,
-    z_out_i: np.ndarray,
-    z_in_j: np.ndarray,
-    z_out_j: np.ndarray,
-    z_slack: np.ndarray,
-    z_cp_i: np.ndarray,
-    z_cp_j: np.ndarray,
-    w_pair: np.ndarray,
-    fi: np.ndarray,
-    fj: np.ndarray,
-    f_off_i: np.ndarray,
-    f_off_j: np.ndarray,
-    f_lo: np.ndarray,
-    f_hi: np.ndarray,
-    inv_gate: float,
-    f_slack: np.ndarray,
-    substeps: int,
-    v_max: float,
-    reverse_weight: float,
+    shared: tuple[Any, ...],
     rho: float,
-    v_eps2: float,
-    abs_delta: float,
-    cap: float,
-    pass_gate: float,
-    follow_gap: float,
+    ms_end: np.ndarray,
+    self_hessian: np.ndarray,
     convex: bool,
 ) -> np.ndarray:
+    base_sub, ms_sub, base_v, mv_end, zi, zj, zone, w_pair, fi, fj, follow, substeps, prm = shared
     n, t = a.shape
     k_sub = ms_sub.shape[0]
-    s = base_sub.copy()
-    v = base_v.copy()
-    for i in range(n):
-        for k in range(k_sub):
-            acc = 0.0
-            for q in range(t):
-                acc += a[i, q] * ms_sub[k, q]
-            s[i, k] += acc
-        for p in range(t):
-            acc = 0.0
-            for q in range(t):
-                acc += a[i, q] * mv_end[p, q]
-            v[i, p] += acc
+    v_eps2, abs_delta, cap, pass_gate = prm[0], prm[1], prm[2], prm[3]
+    v_max, reverse_weight, two_rho = prm[4], prm[5], 2.0 * rho
+    inv_gate, follow_gap = prm[6], prm[7]
+    s, v = _rollout(a, base_sub, ms_sub, base_v, mv_end)
     h = np.zeros((n * t, n * t))
-    two_rho = 2.0 * rho
     # self terms (exact, constant) and speed residuals (exact)
     for i in range(n):
-        for x in range(t):
-            for y in range(t):
-                h[i * t + x, i * t + y] += self_hessian[i, x, y]
+        for q1 in range(t):
+            for q2 in range(t):
+                h[i * t + q1, i * t + q2] += self_hessian[i, q1, q2]
         for p in range(t):
             w_v = (v[i, p] > v_max) + reverse_weight * (v[i, p] < 0.0)
             if w_v > 0.0:
@@ -360,47 +331,35 @@ def _hessian_kernel(  # the problem's arrays, flat for the compiler
     vec4 = np.zeros((4, 4))
     for r in range(zi.shape[0]):
         i, j = zi[r], zj[r]
-        mid_i, half_i = 0.5 * (z_in_i[r] + z_out_i[r]), 0.5 * (z_out_i[r] - z_in_i[r])
-        mid_j, half_j = 0.5 * (z_in_j[r] + z_out_j[r]), 0.5 * (z_out_j[r] - z_in_j[r])
         # co-occupancy: Gauss-Newton on the harmonic-mean depth
         for k in range(k_sub):
-            u_i = s[i, k] - mid_i
-            u_j = s[j, k] - mid_j
-            m_i = (half_i * half_i - u_i * u_i) / (2.0 * half_i)
-            m_j = (half_j * half_j - u_j * u_j) / (2.0 * half_j)
+            m_i, slope_i = _clearance(s[i, k], zone[r, 0], zone[r, 1])
+            m_j, slope_j = _clearance(s[j, k], zone[r, 2], zone[r, 3])
             if m_i > 0.0 and m_j > 0.0:
                 total = m_i + m_j
-                if 2.0 * m_i * m_j / total > z_slack[r]:
-                    r_i = 2.0 * (m_j / total) ** 2 * (-u_i / half_i)
-                    r_j = 2.0 * (m_i / total) ** 2 * (-u_j / half_j)
-                    _add_outer(h, i, i, two_rho * r_i * r_i, ms_sub[k], ms_sub[k])
-                    _add_outer(h, j, j, two_rho * r_j * r_j, ms_sub[k], ms_sub[k])
-                    _add_outer(h, i, j, two_rho * r_i * r_j, ms_sub[k], ms_sub[k])
-                    _add_outer(h, j, i, two_rho * r_i * r_j, ms_sub[k], ms_sub[k])
+                if 2.0 * m_i * m_j / total > zone[r, 4]:
+                    r_i = 2.0 * (m_j / total) ** 2 * slope_i
+                    r_j = 2.0 * (m_i / total) ** 2 * slope_j
+                    c = two_rho
+                    _add_pair(h, i, j, c * r_i * r_i, c * r_j * r_j, c * r_i * r_j, ms_sub[k])
         # group reward: exact second derivatives in (s_i, v_i, s_j, v_j) at step ends
         for p in range(t):
             k = substeps * (p + 1) - 1
-            d_i = z_cp_i[r] - s[i, k]
-            d_j = z_cp_j[r] - s[j, k]
+            d_i, d_j = zone[r, 5] - s[i, k], zone[r, 6] - s[j, k]
             v_i, v_j = v[i, p], v[j, p]
-            den2_i, den2_j = v_i * v_i + v_eps2, v_j * v_j + v_eps2
-            den_i, den_j = math.sqrt(den2_i), math.sqrt(den2_j)
-            den3_i, den3_j = den2_i * den_i, den2_j * den_j
+            den_i, den_j, x, sa, th, g_i, g_j = _pair_ttcp(d_i, d_j, v_i, v_j, prm)
+            den3_i, den3_j = den_i**3, den_j**3
+            # x = T_i - T_j and its derivatives in (d, v) of each vehicle
             xd_i, xd_j = 1.0 / den_i, -1.0 / den_j
             xv_i, xv_j = -d_i * v_i / den3_i, d_j * v_j / den3_j
             xdv_i, xdv_j = -v_i / den3_i, v_j / den3_j
-            xvv_i = -d_i * (v_eps2 - 2.0 * v_i * v_i) / (den3_i * den2_i)
-            xvv_j = d_j * (v_eps2 - 2.0 * v_j * v_j) / (den3_j * den2_j)
-            x = d_i / den_i - d_j / den_j
-            sa = math.sqrt(x * x + abs_delta * abs_delta)
-            th = math.tanh((sa - abs_delta) / cap)
+            xvv_i = -d_i * (v_eps2 - 2.0 * v_i * v_i) / (den3_i * den_i * den_i)
+            xvv_j = d_j * (v_eps2 - 2.0 * v_j * v_j) / (den3_j * den_j * den_j)
             phi1 = 1.0 - th * th
             psi = cap * th - cap
             y1 = x / sa
             psi1 = phi1 * y1
             psi2 = (-2.0 * th * phi1 / cap) * y1 * y1 + phi1 * abs_delta**2 / (sa * sa * sa)
-            g_i = 1.0 / (1.0 + math.exp(-d_i / pass_gate))
-            g_j = 1.0 / (1.0 + math.exp(-d_j / pass_gate))
             g1_i, g1_j = g_i * (1.0 - g_i) / pass_gate, g_j * (1.0 - g_j) / pass_gate
             g2_i = g1_i * (1.0 - 2.0 * g_i) / pass_gate
             g2_j = g1_j * (1.0 - 2.0 * g_j) / pass_gate
@@ -421,94 +380,46 @@ def _hessian_kernel(  # the problem's arrays, flat for the compiler
             m4[0, 0], m4[0, 1], m4[1, 1] = w * hdd_i, -w * hdv_i, w * hvv_i
             m4[2, 2], m4[2, 3], m4[3, 3] = w * hdd_j, -w * hdv_j, w * hvv_j
             m4[0, 2], m4[0, 3], m4[1, 2], m4[1, 3] = w * c_dd, -w * c_dv, -w * c_vd, w * c_vv
-            m4[1, 0], m4[3, 2] = m4[0, 1], m4[2, 3]
-            m4[2, 0], m4[3, 0], m4[2, 1], m4[3, 1] = m4[0, 2], m4[0, 3], m4[1, 2], m4[1, 3]
+            for x1 in range(4):
+                for y1 in range(x1):
+                    m4[x1, y1] = m4[y1, x1]
             if convex:  # the pair's curvature clipped to its positive eigen-part
                 _clip_psd4(m4, work4, vec4)
-            row_s, row_v = ms_end[p], mv_end[p]
-            _add_outer(h, i, i, m4[0, 0], row_s, row_s)
-            _add_outer(h, i, i, m4[0, 1], row_s, row_v)
-            _add_outer(h, i, i, m4[0, 1], row_v, row_s)
-            _add_outer(h, i, i, m4[1, 1], row_v, row_v)
-            _add_outer(h, j, j, m4[2, 2], row_s, row_s)
-            _add_outer(h, j, j, m4[2, 3], row_s, row_v)
-            _add_outer(h, j, j, m4[2, 3], row_v, row_s)
-            _add_outer(h, j, j, m4[3, 3], row_v, row_v)
-            for blk_a, blk_b, flip in ((i, j, False), (j, i, True)):
-                _add_outer(h, blk_a, blk_b, m4[0, 2], row_s, row_s)
-                _add_outer(
-                    h, blk_a, blk_b, m4[0, 3], row_v if flip else row_s, row_s if flip else row_v
-                )
-                _add_outer(
-                    h, blk_a, blk_b, m4[1, 2], row_s if flip else row_v, row_v if flip else row_s
-                )
-                _add_outer(h, blk_a, blk_b, m4[1, 3], row_v, row_v)
+            rows = (ms_end[p], mv_end[p])
+            for x1 in range(4):
+                for y1 in range(4):
+                    veh_a = i if x1 < 2 else j
+                    veh_b = i if y1 < 2 else j
+                    _add_outer(h, veh_a, veh_b, m4[x1, y1], rows[x1 % 2], rows[y1 % 2])
     # follow rows: Gauss-Newton (the soft window's own curvature dropped)
     for r in range(fi.shape[0]):
         i, j = fi[r], fj[r]
         for k in range(k_sub):
-            c_i = s[i, k] - f_off_i[r]
-            c_j = s[j, k] - f_off_j[r]
-            lead = max(c_i, c_j)
-            e1 = 1.0 / (1.0 + math.exp(-(lead - f_lo[r]) * inv_gate))
-            e2 = 1.0 / (1.0 + math.exp(-(f_hi[r] - lead) * inv_gate))
-            gate = e1 * e2
-            delta = c_i - c_j
-            short = max(follow_gap - abs(delta), 0.0)
-            if gate * short > f_slack[r]:
+            c_i, c_j = s[i, k] - follow[r, 0], s[j, k] - follow[r, 1]
+            gate, dgate, delta, short = _follow_window(
+                c_i, c_j, follow[r, 2], follow[r, 3], inv_gate, follow_gap
+            )
+            if gate * short > follow[r, 4]:
                 sign = 1.0 if delta > 0.0 else (-1.0 if delta < 0.0 else 0.0)
                 sg = sign * (1.0 if short > 0.0 else 0.0)
-                d_lead = short * gate * (e2 - e1) * inv_gate
+                d_lead = short * dgate
                 lead_i = c_i >= c_j
                 r_i = (d_lead if lead_i else 0.0) - gate * sg
                 r_j = gate * sg + (0.0 if lead_i else d_lead)
-                _add_outer(h, i, i, two_rho * r_i * r_i, ms_sub[k], ms_sub[k])
-                _add_outer(h, j, j, two_rho * r_j * r_j, ms_sub[k], ms_sub[k])
-                _add_outer(h, i, j, two_rho * r_i * r_j, ms_sub[k], ms_sub[k])
-                _add_outer(h, j, i, two_rho * r_i * r_j, ms_sub[k], ms_sub[k])
+                c = two_rho
+                _add_pair(h, i, j, c * r_i * r_i, c * r_j * r_j, c * r_i * r_j, ms_sub[k])
     return h
 
 
 def hessian_matrix(problem: Problem, a: np.ndarray, convex: bool) -> np.ndarray:
     """The (N*T, N*T) Hessian of ``F`` at ``a`` (N, T), compiled; see
     :func:`curvature.hessian` for what is exact and what is Gauss-Newton."""
-    p, h = problem.params, problem.horizon
-    return np.asarray(
-        _hessian_kernel(
-            np.ascontiguousarray(a, dtype=float),
-            problem.base_sub,
-            h.ms_sub,
-            h.ms_end,
-            problem.base_v,
-            h.mv_end,
-            problem.self_hessian,
-            problem.zi,
-            problem.zj,
-            problem.z_in_i,
-            problem.z_out_i,
-            problem.z_in_j,
-            problem.z_out_j,
-            problem.z_slack,
-            problem.z_cp_i,
-            problem.z_cp_j,
-            problem.w_pair_disc,
-            problem.fi,
-            problem.fj,
-            problem.f_off_i,
-            problem.f_off_j,
-            problem.f_lo,
-            problem.f_hi,
-            problem.inv_gate,
-            problem.f_slack,
-            h.substeps,
-            p.v_max_mps,
-            p.reverse_weight,
-            p.penalty,
-            p.v_eps_mps**2,
-            p.abs_delta_s,
-            p.ttcp_cap_s,
-            p.pass_gate_m,
-            p.follow_gap_m,
-            convex,
-        )
+    h = _hessian_kernel(
+        np.ascontiguousarray(a, dtype=float),
+        _shared(problem),
+        problem.params.penalty,
+        problem.horizon.ms_end,
+        problem.self_hessian,
+        convex,
     )
+    return np.asarray(h)

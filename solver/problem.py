@@ -145,6 +145,9 @@ class Problem:
     inv_gate: float = field(init=False, repr=False)
     groups: tuple[np.ndarray, ...] = field(init=False, repr=False)
     singles: np.ndarray = field(init=False, repr=False)
+    k_zone: np.ndarray = field(init=False, repr=False)
+    k_follow: np.ndarray = field(init=False, repr=False)
+    k_params: np.ndarray = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
         n = self.s0.shape[0]
@@ -222,6 +225,15 @@ class Problem:
         set_(self, "f_hi_col", self.f_hi[:, None])
         set_(self, "f_slack_col", self.f_slack[:, None])
         set_(self, "inv_gate", 1.0 / p.gate_width_m)
+        # packed for the compiled kernels (solver.kernels): per zone row (in, out on i's
+        # path, in, out on j's, slack, cp_i, cp_j), per follow row (offset i, offset j,
+        # window lo, hi, slack), and the scalars the kernels read
+        zone = (self.z_in_i, self.z_out_i, self.z_in_j, self.z_out_j, self.z_slack)
+        set_(self, "k_zone", np.stack([*zone, self.z_cp_i, self.z_cp_j], axis=1))
+        follow = (self.f_off_i, self.f_off_j, self.f_lo, self.f_hi, self.f_slack)
+        set_(self, "k_follow", np.stack(follow, axis=1))
+        kp = [p.v_eps_mps**2, p.abs_delta_s, p.ttcp_cap_s, p.pass_gate_m, p.v_max_mps]
+        set_(self, "k_params", np.array([*kp, p.reverse_weight, self.inv_gate, p.follow_gap_m]))
         # vehicles coupled through pair rows: the Hessian is block-diagonal over groups
         pairs_i = np.concatenate([self.zi, self.fi]).astype(np.intp)
         pairs_j = np.concatenate([self.zj, self.fj]).astype(np.intp)
