@@ -1,0 +1,284 @@
+"""Ground truth for closed-loop runs (DESIGN.md section 3, the paper's section 5).
+
+The world steps every vehicle along its path at 0.1 s with piecewise-constant
+acceleration (speed kept at or above zero), checks every step for collisions between
+the true footprints, and keeps the trajectories, from which a run's measures follow:
+
+* **Footprint**: a ``length x width`` rectangle centred on the vehicle's arc-length
+  position ``s`` and aligned with the path's heading there (``s`` is the centre of the
+  vehicle throughout the project: the conflict zones are widened by half a car length
+  for it).
+* **Collision**: two footprints overlapping with positive area (separating-axis test,
+  vectorised over all pairs); footprints that only touch do not collide.
+* **PET** per conflict-zone passage: for every pair of vehicles whose paths share a
+  zone of the map's conflict table, the time from the first vehicle's centre leaving
+  its zone interval to the second's entering its own. Negative when both were inside
+  at once. High risk below 1 s.
+* **Delay**: time to leave the cooperation zone minus the free-flow time over the same
+  distance at the vehicle's desired speed.
+* **Success**: no collision, and every vehicle out of the junction box within the time
+  limit (40 s); a run that stalls is a failure and says so.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from clients.scenario import Scenario
+from solver.geometry import IntersectionMap
+
+__all__ = [
+    "PetEvent",
+    "RunResult",
+    "World",
+    "footprints",
+    "overlapping_pairs",
+    "pet_events",
+]
+
+
+def footprints(
+    imap: IntersectionMap,
+    path_index: np.ndarray,
+    s_m: np.ndarray,
+    length_m: float | None = None,
+    width_m: float | None = None,
+) -> np.ndarray:
+    """Corners (N, 4, 2) [m] of each vehicle's rectangle, counter-clockwise."""
+    path_index = np.asarray(path_index, dtype=np.intp)
+    s_m = np.asarray(s_m, dtype=float)
+    half_l = 0.5 * (imap.vehicle_length_m if length_m is None else length_m)
+    half_w = 0.5 * (imap.vehicle_width_m if width_m is None else width_m)
+    centre = np.empty((s_m.shape[0], 2))
+    heading = np.empty(s_m.shape[0])
+    for p in np.unique(path_index):
+        on = path_index == p
+        x, y, h = imap.paths[int(p)].pose(s_m[on])
+        centre[on, 0], centre[on, 1], heading[on] = x, y, h
+    local = np.array([[half_l, half_w], [-half_l, half_w], [-half_l, -half_w], [half_l, -half_w]])
+    c, s = np.cos(heading), np.sin(heading)
+    rot = np.stack([np.stack([c, -s], -1), np.stack([s, c], -1)], -2)  # (N, 2, 2)
+    return centre[:, None, :] + np.einsum("nij,kj->nki", rot, local)
+
+
+def overlapping_pairs(corners: np.ndarray, tol_m: float = 1e-9) -> np.ndarray:
+    """Index pairs (P, 2), i < j, of rectangles that overlap with positive area.
+
+    Separating-axis test on the two edge normals of each rectangle, all pairs at once;
+    rectangles whose projections meet within ``tol_m`` on some axis only touch."""
+    n = corners.shape[0]
+    if n < 2:
+        return np.zeros((0, 2), dtype=np.intp)
+    iu, ju = np.triu_indices(n, k=1)
+    a, b = corners[iu], corners[ju]  # (P, 4, 2)
+    # broad phase: centres further apart than the two circumscribed circles
+    ca, cb = a.mean(axis=1), b.mean(axis=1)
+    ra = np.linalg.norm(a - ca[:, None], axis=2).max(axis=1)
+    rb = np.linalg.norm(b - cb[:, None], axis=2).max(axis=1)
+    near = np.linalg.norm(ca - cb, axis=1) < ra + rb
+    a, b, iu, ju = a[near], b[near], iu[near], ju[near]
+    edges = np.concatenate([a[:, 1:3] - a[:, 0:2], b[:, 1:3] - b[:, 0:2]], axis=1)  # (P, 4, 2)
+    axes = np.stack([-edges[..., 1], edges[..., 0]], axis=-1)
+    axes /= np.linalg.norm(axes, axis=-1, keepdims=True)
+    pa = np.einsum("pkd,pad->pka", a, axes)  # (P, corners, axes)
+    pb = np.einsum("pkd,pad->pka", b, axes)
+    apart = (pa.max(axis=1) <= pb.min(axis=1) + tol_m) | (pb.max(axis=1) <= pa.min(axis=1) + tol_m)
+    hit = ~apart.any(axis=1)
+    return np.stack([iu[hit], ju[hit]], axis=1)
+
+
+@dataclass(frozen=True)
+class PetEvent:
+    """One passage of two vehicles through their shared conflict zone."""
+
+    first: int  # vehicle index that left its zone interval first
+    second: int
+    zone_row: int  # row of the map's conflict table
+    first_out_s: float  # [s] when the first left
+    second_in_s: float  # [s] when the second entered
+    pet_s: float  # second_in - first_out; negative: both inside at once
+
+
+def _crossing_time(times: np.ndarray, s: np.ndarray, threshold: float) -> float:
+    """First time the (non-decreasing) trajectory ``s`` reaches ``threshold``,
+    interpolated within the step; NaN if it never does."""
+    reached = s >= threshold
+    if not reached.any():
+        return float("nan")
+    k = int(np.argmax(reached))
+    if k == 0:
+        return float(times[0])
+    ds = s[k] - s[k - 1]
+    frac = (threshold - s[k - 1]) / ds if ds > 0 else 1.0
+    return float(times[k - 1] + frac * (times[k] - times[k - 1]))
+
+
+def pet_events(
+    imap: IntersectionMap, times: np.ndarray, s_traj: np.ndarray, path_index: np.ndarray
+) -> list[PetEvent]:
+    """PET of every zone passage completed by both vehicles in a trajectory
+    ``s_traj`` (steps, N) sampled at ``times`` (steps,)."""
+    ct = imap.conflicts
+    n = s_traj.shape[1]
+    events: list[PetEvent] = []
+    for i in range(n):
+        for j in range(i + 1, n):
+            for r in ct.zones_for(int(path_index[i]), int(path_index[j])):
+                t_in_i = _crossing_time(times, s_traj[:, i], float(ct.zone_a_in[r]))
+                t_out_i = _crossing_time(times, s_traj[:, i], float(ct.zone_a_out[r]))
+                t_in_j = _crossing_time(times, s_traj[:, j], float(ct.zone_b_in[r]))
+                t_out_j = _crossing_time(times, s_traj[:, j], float(ct.zone_b_out[r]))
+                if np.isnan([t_in_i, t_out_i, t_in_j, t_out_j]).any():
+                    continue
+                if t_out_i <= t_out_j:
+                    events.append(PetEvent(i, j, int(r), t_out_i, t_in_j, t_in_j - t_out_i))
+                else:
+                    events.append(PetEvent(j, i, int(r), t_out_j, t_in_i, t_in_i - t_out_j))
+    return events
+
+
+@dataclass(frozen=True)
+class RunResult:
+    """What a run measured.  Times [s] from the start of the run."""
+
+    success: bool
+    collided: bool
+    cleared: bool  # every vehicle out of the junction box within the time limit
+    time_s: float  # when the last vehicle left the box (or the time limit)
+    collisions: tuple[tuple[int, int, float], ...]  # (i, j, first time) per colliding pair
+    box_exit_s: np.ndarray  # (N,) NaN for a vehicle still inside
+    delay_s: np.ndarray  # (N,) NaN for a vehicle that never left the box
+    pet: tuple[PetEvent, ...]
+    times: np.ndarray = field(repr=False)
+    s_m: np.ndarray = field(repr=False)  # (steps, N)
+    v_mps: np.ndarray = field(repr=False)
+    a_mps2: np.ndarray = field(repr=False)
+
+    @property
+    def mean_delay_s(self) -> float:
+        return float(np.mean(self.delay_s)) if self.cleared else float("nan")
+
+    def high_risk_share(self, threshold_s: float = 1.0) -> float:
+        """Share of PET events below ``threshold_s`` (NaN without events)."""
+        if not self.pet:
+            return float("nan")
+        return float(np.mean([e.pet_s < threshold_s for e in self.pet]))
+
+
+class World:
+    """The ground truth of one scenario, stepped by the caller.
+
+    ``step(accel)`` applies each vehicle's acceleration for one ``dt_s`` (the speed never
+    goes below zero), checks for collisions, and records the state; ``result()`` measures
+    the run.  ``v_desired_mps`` (scalar or per vehicle) is the free-flow speed of the
+    delay measure.
+    """
+
+    def __init__(
+        self,
+        imap: IntersectionMap,
+        scenario: Scenario,
+        *,
+        dt_s: float = 0.1,
+        time_limit_s: float = 40.0,
+        v_desired_mps: float | np.ndarray = 10.0,
+    ) -> None:
+        self.imap = imap
+        self.dt_s = dt_s
+        self.time_limit_s = time_limit_s
+        veh = scenario.vehicles
+        self.ids = tuple(v.vehicle_id for v in veh)
+        self.kinds = tuple(v.kind for v in veh)
+        self.path_index = np.array([v.path_index for v in veh], dtype=np.intp)
+        self.s = np.array([v.s_m for v in veh], dtype=float)
+        self.v = np.array([v.v_mps for v in veh], dtype=float)
+        self.a = np.zeros(len(veh))
+        self.t = 0.0
+        paths = [imap.paths[p] for p in self.path_index]
+        self.box_exit_m = np.array([p.box_exit_s for p in paths])
+        reach = imap.cooperation_radius_m - imap.box_half_m  # exit road inside the zone
+        self.zone_exit_m = np.array([min(p.length_m, p.box_exit_s + reach) for p in paths])
+        self.v_desired = np.broadcast_to(np.asarray(v_desired_mps, dtype=float), self.s.shape)
+        self._s0 = self.s.copy()
+        self._times = [0.0]
+        self._s, self._v, self._a = [self.s.copy()], [self.v.copy()], [self.a.copy()]
+        self._collisions: dict[tuple[int, int], float] = {}
+        self._check_collisions()
+
+    @property
+    def n_vehicles(self) -> int:
+        return self.s.shape[0]
+
+    def all_out_of_box(self) -> bool:
+        return bool(np.all(self.s >= self.box_exit_m))
+
+    def all_out_of_zone(self) -> bool:
+        return bool(np.all(self.s >= self.zone_exit_m))
+
+    def done(self) -> bool:
+        """Every vehicle has left the cooperation zone, or the time limit is reached."""
+        return self.all_out_of_zone() or self.t >= self.time_limit_s - 1e-9
+
+    def step(self, accel: np.ndarray) -> list[tuple[int, int]]:
+        """Advance one ``dt_s`` with ``accel`` (N,) [m/s^2]; returns the pairs that
+        collide after the step and did not before."""
+        accel = np.asarray(accel, dtype=float)
+        if accel.shape != self.s.shape or not np.all(np.isfinite(accel)):
+            raise ValueError(f"accel must be {self.s.shape[0]} finite values")
+        dt = self.dt_s
+        # a vehicle that would reverse stops within the step
+        t_stop = np.where(accel < 0, np.minimum(-self.v / np.minimum(accel, -1e-12), dt), dt)
+        ds = self.v * t_stop + 0.5 * accel * t_stop**2
+        self.s = self.s + ds
+        self.v = np.maximum(self.v + accel * t_stop, 0.0)
+        self.a = accel
+        self.t += dt
+        self._times.append(self.t)
+        self._s.append(self.s.copy())
+        self._v.append(self.v.copy())
+        self._a.append(accel.copy())
+        return self._check_collisions()
+
+    def _check_collisions(self) -> list[tuple[int, int]]:
+        pairs = overlapping_pairs(footprints(self.imap, self.path_index, self.s))
+        new = []
+        for i, j in pairs:
+            key = (int(i), int(j))
+            if key not in self._collisions:
+                self._collisions[key] = self.t
+                new.append(key)
+        return new
+
+    def result(self) -> RunResult:
+        times = np.array(self._times)
+        s_traj = np.array(self._s)
+        n = self.n_vehicles
+        box_exit = np.array(
+            [_crossing_time(times, s_traj[:, k], self.box_exit_m[k]) for k in range(n)]
+        )
+        zone_exit = np.array(
+            [_crossing_time(times, s_traj[:, k], self.zone_exit_m[k]) for k in range(n)]
+        )
+        # a vehicle out of the box but not yet out of the zone finishes at its desired speed
+        rest = np.maximum(self.zone_exit_m - self.s, 0.0) / self.v_desired
+        zone_exit = np.where(np.isnan(zone_exit) & ~np.isnan(box_exit), self.t + rest, zone_exit)
+        free = (self.zone_exit_m - self._s0) / self.v_desired
+        delay = zone_exit - free
+        cleared = bool(not np.isnan(box_exit).any() and np.nanmax(box_exit) <= self.time_limit_s)
+        collided = bool(self._collisions)
+        return RunResult(
+            success=cleared and not collided,
+            collided=collided,
+            cleared=cleared,
+            time_s=float(np.nanmax(box_exit)) if cleared else self.time_limit_s,
+            collisions=tuple((i, j, t) for (i, j), t in sorted(self._collisions.items())),
+            box_exit_s=box_exit,
+            delay_s=delay,
+            pet=tuple(pet_events(self.imap, times, s_traj, self.path_index)),
+            times=times,
+            s_m=s_traj,
+            v_mps=np.array(self._v),
+            a_mps2=np.array(self._a),
+        )
