@@ -12,6 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from clients.drivers import TYPE_PRIOR
 from solver.geometry import IntersectionMap
 
 __all__ = ["Scenario", "ScenarioVehicle", "sample_scenario"]
@@ -24,6 +25,7 @@ class ScenarioVehicle:
     path_index: int
     s_m: float  # [m] arc length on the path
     v_mps: float  # [m/s]
+    driver_type: str = ""  # a human driver's type (clients.drivers.HDV_TYPES); "" for CAVs
 
 
 @dataclass(frozen=True)
@@ -42,10 +44,22 @@ def sample_scenario(
     min_gap_m: float = 6.0,
     decel_mps2: float = 3.0,
     kinds: tuple[str, ...] | None = None,
+    penetration: float | None = None,
     max_tries: int = 10_000,
 ) -> Scenario:
-    """Draw a case from ``numpy.random.default_rng(seed)``; ``kinds`` default all CAV."""
+    """Draw a case from ``numpy.random.default_rng(seed)``; ``kinds`` default all CAV.
+
+    With ``penetration`` (share of CAVs), ``round(penetration * n)`` vehicles drawn at
+    random are CAVs and the rest human drivers whose types are drawn with
+    ``clients.drivers.TYPE_PRIOR``, from a second stream of the same seed: the positions
+    and speeds of a seed are the same at every penetration rate.
+    """
     rng = np.random.default_rng(seed)
+    types: tuple[str, ...] = ("",) * n_vehicles
+    if penetration is not None:
+        if kinds is not None or not 0.0 <= penetration <= 1.0:
+            raise ValueError("give either kinds or a penetration rate in [0, 1]")
+        kinds, types = _mixed(np.random.default_rng([seed, 1]), n_vehicles, penetration)
     kinds = kinds or ("cav",) * n_vehicles
     if len(kinds) != n_vehicles:
         raise ValueError("kinds must name every vehicle")
@@ -75,6 +89,18 @@ def sample_scenario(
         else:
             raise RuntimeError(f"no valid placement after {max_tries} draws (seed {seed})")
     vehicles = tuple(
-        ScenarioVehicle(f"v{k}", kinds[k], r, s, v) for k, (r, s, v) in enumerate(placed)
+        ScenarioVehicle(f"v{k}", kinds[k], r, s, v, types[k]) for k, (r, s, v) in enumerate(placed)
     )
     return Scenario(seed=seed, vehicles=vehicles)
+
+
+def _mixed(
+    rng: np.random.Generator, n: int, penetration: float
+) -> tuple[tuple[str, ...], tuple[str, ...]]:
+    cav = set(rng.choice(n, size=round(penetration * n), replace=False).tolist())
+    names = list(TYPE_PRIOR)
+    weights = np.array([TYPE_PRIOR[k] for k in names])
+    drawn = rng.choice(len(names), size=n, p=weights / weights.sum())
+    kinds = tuple("cav" if k in cav else "hdv" for k in range(n))
+    types = tuple("" if k in cav else names[int(drawn[k])] for k in range(n))
+    return kinds, types

@@ -26,16 +26,20 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from clients.drivers import HDV_TYPES, CavDriver, ConnectedHdvDriver, Driver, HdvDriver
 from clients.scenario import Scenario
+from solver.apg import Planner, VehicleSnapshot
 from solver.geometry import IntersectionMap
 
 __all__ = [
     "PetEvent",
     "RunResult",
     "World",
+    "drivers_for",
     "footprints",
     "overlapping_pairs",
     "pet_events",
+    "run_closed_loop",
 ]
 
 
@@ -242,10 +246,13 @@ class World:
         return self._check_collisions()
 
     def _check_collisions(self) -> list[tuple[int, int]]:
-        pairs = overlapping_pairs(footprints(self.imap, self.path_index, self.s))
+        """Among the vehicles still inside the cooperation zone (a vehicle that has left
+        it is gone from the simulated area: its path ends soon after)."""
+        here = np.flatnonzero(self.s < self.zone_exit_m)
+        pairs = overlapping_pairs(footprints(self.imap, self.path_index[here], self.s[here]))
         new = []
-        for i, j in pairs:
-            key = (int(i), int(j))
+        for a, b in pairs:
+            key = (int(here[a]), int(here[b]))
             if key not in self._collisions:
                 self._collisions[key] = self.t
                 new.append(key)
@@ -282,3 +289,71 @@ class World:
             v_mps=np.array(self._v),
             a_mps2=np.array(self._a),
         )
+
+
+def drivers_for(
+    scenario: Scenario,
+    seed: int,
+    *,
+    latency_ticks: int = 0,
+    loss: float = 0.0,
+    compliance: float = 0.7,
+) -> list[Driver]:
+    """One driver per vehicle of ``scenario``: CAVs follow their advisories, HDVs drive as
+    their type, connected HDVs follow with ``compliance``; all noise from ``seed``."""
+    out: list[Driver] = []
+    for k, veh in enumerate(scenario.vehicles):
+        rng = np.random.default_rng([seed, 2, k])
+        if veh.kind == "cav":
+            out.append(CavDriver(latency_ticks=latency_ticks, loss=loss, rng=rng))
+            continue
+        human = HdvDriver(HDV_TYPES[veh.driver_type or "normal"], rng)
+        out.append(ConnectedHdvDriver(human, compliance) if veh.kind == "chdv" else human)
+    return out
+
+
+def run_closed_loop(
+    imap: IntersectionMap,
+    scenario: Scenario,
+    planner: Planner | None,
+    drivers: list[Driver],
+    *,
+    dt_s: float = 0.1,
+    time_limit_s: float = 40.0,
+) -> RunResult:
+    """One case: every 0.1 s the planner sees what an RSU would (states of the vehicles
+    in the cooperation zone, their kinds, no driver types), each driver acts on its
+    advisory (or on its own), and the world steps.  ``planner=None``: no RSU."""
+    v_des = np.array(
+        [
+            HDV_TYPES[v.driver_type].v_max_mps if v.kind != "cav" and v.driver_type else 10.0
+            for v in scenario.vehicles
+        ]
+    )
+    world = World(imap, scenario, dt_s=dt_s, time_limit_s=time_limit_s, v_desired_mps=v_des)
+    if planner is not None:
+        planner.reset()
+    tick = 0
+    while not world.done():
+        advice: dict[int, float] = {}
+        inside = np.flatnonzero(world.s < world.zone_exit_m)
+        if planner is not None and inside.size:
+            snap = [
+                VehicleSnapshot(
+                    world.ids[k],
+                    world.kinds[k],
+                    int(world.path_index[k]),
+                    float(world.s[k]),
+                    float(world.v[k]),
+                    float(world.a[k]),
+                )
+                for k in inside
+            ]
+            plan = planner.plan(snap, world.t)
+            for row, k in enumerate(inside):
+                if world.kinds[k] != "hdv":
+                    advice[int(k)] = float(plan.first_accel[row])
+        accel = np.array([drv.act(k, world, advice.get(k), tick) for k, drv in enumerate(drivers)])
+        world.step(accel)
+        tick += 1
+    return world.result()

@@ -1,0 +1,386 @@
+"""Who decides each vehicle's acceleration in a closed-loop run (DESIGN.md section 3).
+
+* :class:`CavDriver` applies the RSU's advisory (the planned first-step acceleration),
+  received ``latency_ticks`` late and lost with probability ``loss``; with no advisory
+  younger than ``stale_ticks`` it brakes to stop before its next conflict zone.
+* :class:`HdvDriver` never sees the APG's utility.  It plays the authors' one-step
+  non-cooperative Bayesian game (:func:`bayesian_action`) against its most relevant
+  conflicting opponent, with the IRL-calibrated preferences of its type
+  (:data:`HDV_TYPES`), then reacts ``reaction_ticks`` late, with noise, never faster
+  than car-following allows behind a vehicle in its lane, and stops at the stop line
+  when the way is not clear by its own time-to-conflict threshold.
+* :class:`ConnectedHdvDriver` sees its advisory and follows it with probability
+  ``compliance`` per tick; otherwise it drives as its type.
+
+Every number of the human model is in :data:`HDV_TYPES`, :data:`TYPE_PRIOR` and
+:class:`DriverParams`.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass, field
+from typing import Protocol
+
+import numpy as np
+
+from solver.geometry import IntersectionMap
+
+__all__ = [
+    "ACTIONS",
+    "HDV_TYPES",
+    "TYPE_PRIOR",
+    "CavDriver",
+    "ConnectedHdvDriver",
+    "Driver",
+    "DriverParams",
+    "HdvDriver",
+    "HdvType",
+    "Traffic",
+    "bayesian_action",
+    "pure_nash",
+]
+
+ACTIONS = np.array([0.0, 2.0, -2.0, -4.0])  # [m/s^2] the game's four actions
+DT_S = 0.1  # the simulation step drivers decide at
+
+
+@dataclass(frozen=True)
+class HdvType:
+    """IRL-calibrated preferences of one driver type (DESIGN.md section 3)."""
+
+    name: str
+    efficiency: float  # weight of progress
+    comfort: float  # weight of (small) acceleration
+    safety: float  # weight of the time-to-conflict penalty
+    v_max_mps: float  # top speed
+    ttc_s: float  # below this arrival gap at a conflict point the driver feels unsafe
+
+
+HDV_TYPES: dict[str, HdvType] = {
+    "aggressive": HdvType("aggressive", 8.33, 1.56, 3.69, 10.0, 2.0),
+    "normal": HdvType("normal", 8.2, 1.72, 5.7, 10.0, 6.0),
+    "conservative": HdvType("conservative", 7.79, 2.1, 8.44, 8.0, 7.0),
+}
+# a driver's belief about an opponent's type; the scenario sampler draws types with it
+TYPE_PRIOR: dict[str, float] = {"aggressive": 0.14, "normal": 0.41, "conservative": 0.45}
+
+
+@dataclass(frozen=True)
+class DriverParams:
+    """The human model's remaining numbers, in one place."""
+
+    lookahead_s: float = 1.0  # a game action is held this long to score it
+    accel_scale_mps2: float = 4.0  # comfort = -(a / scale)^2
+    v_floor_mps: float = 0.5  # TTCP = distance / max(v, floor)
+    reaction_ticks: int = 3  # 0.3 s from decision to pedal
+    noise_mps2: float = 0.2  # standard deviation of the executed acceleration
+    a_min_mps2: float = -6.0  # emergency braking
+    a_max_mps2: float = 2.0
+    # car following (intelligent driver model): headway, standstill gap, comfortable
+    # deceleration
+    headway_s: float = 1.2
+    standstill_m: float = 2.0
+    comfort_decel_mps2: float = 3.0
+    # impatience: waiting at a standstill for the way to clear halves the driver's
+    # time-to-conflict threshold every `patience_s` (two drivers stopped for each other
+    # would otherwise wait forever; the more cautious one gives in later)
+    patience_s: float = 3.0
+    stop_margin_m: float = 0.5  # a yielding driver stops this far before its zone
+
+
+class Traffic(Protocol):
+    """What a driver perceives: the ground truth of every vehicle."""
+
+    imap: IntersectionMap
+    path_index: np.ndarray
+    s: np.ndarray
+    v: np.ndarray
+    kinds: tuple[str, ...]
+
+
+class Driver(Protocol):
+    def act(self, k: int, traffic: Traffic, advisory: float | None, tick: int) -> float:
+        """Vehicle ``k``'s acceleration for the coming step; ``advisory`` is the RSU's
+        latest first-step command for it as received this tick (None: none arrived)."""
+        ...
+
+
+def pure_nash(u_row: np.ndarray, u_col: np.ndarray) -> list[tuple[int, int]]:
+    """Pure Nash equilibria (row action, column action) of a bimatrix game."""
+    best_row = u_row >= u_row.max(axis=0, keepdims=True) - 1e-12
+    best_col = u_col >= u_col.max(axis=1, keepdims=True) - 1e-12
+    return [(int(a), int(b)) for a, b in zip(*np.nonzero(best_row & best_col), strict=True)]
+
+
+def _advance(
+    s: float, v: float, a: np.ndarray, dt: float, v_max: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """Position and speed after holding each acceleration for ``dt`` (no reversing, no
+    speeding past ``v_max``)."""
+    t_stop = np.where(a < 0, np.minimum(v / np.maximum(-a, 1e-12), dt), dt)
+    s_new = s + v * t_stop + 0.5 * a * t_stop**2
+    v_new = np.clip(v + a * t_stop, 0.0, max(v_max, v))
+    return s_new, v_new
+
+
+def _payoffs(
+    me: HdvType,
+    other: HdvType,
+    s_me: float,
+    v_me: float,
+    cp_me: float,
+    s_other: float,
+    v_other: float,
+    cp_other: float,
+    prm: DriverParams,
+) -> tuple[np.ndarray, np.ndarray]:
+    """4 x 4 payoffs (me, the other) over (my action, its action)."""
+    dt = prm.lookahead_s
+    s1, v1 = _advance(s_me, v_me, ACTIONS, dt, me.v_max_mps)
+    s2, v2 = _advance(s_other, v_other, ACTIONS, dt, other.v_max_mps)
+    d1 = (cp_me - s1)[:, None]
+    d2 = (cp_other - s2)[None, :]
+    t1 = d1 / np.maximum(v1, prm.v_floor_mps)[:, None]
+    t2 = d2 / np.maximum(v2, prm.v_floor_mps)[None, :]
+    open_ = (d1 > 0) & (d2 > 0)  # neither has reached the point
+    gap = np.abs(t1 - t2)
+
+    def utility(typ: HdvType, progress: np.ndarray, accel: np.ndarray) -> np.ndarray:
+        eff = progress / (typ.v_max_mps * dt)
+        comfort = -((accel / prm.accel_scale_mps2) ** 2)
+        unsafe = np.where(open_, np.maximum(typ.ttc_s - gap, 0.0) / typ.ttc_s, 0.0)
+        return typ.efficiency * eff + typ.comfort * comfort - typ.safety * unsafe
+
+    u_me = utility(me, (s1 - s_me)[:, None], ACTIONS[:, None])
+    u_other = utility(other, (s2 - s_other)[None, :], ACTIONS[None, :])
+    return u_me, u_other
+
+
+def bayesian_action(
+    me: HdvType,
+    s_me: float,
+    v_me: float,
+    cp_me: float,
+    s_other: float,
+    v_other: float,
+    cp_other: float,
+    prm: DriverParams | None = None,
+    prior: dict[str, float] | None = None,
+    ttc_s: float | None = None,
+) -> tuple[float, bool]:
+    """The driver's action against one opponent, and whether it feels the way is clear.
+
+    For each type the opponent may be, the 4 x 4 game's pure Nash equilibrium predicts
+    the opponent's action (with several, the one whose driver action does best on
+    average over the opponent's equilibrium actions; with none, the opponent's best
+    reply to the driver's safest action); the driver then plays the
+    action with the best payoff in expectation over its prior.  The way is clear when,
+    with the chosen action against the opponent's most likely reply, the arrival gap at
+    the conflict point is at least the driver's own threshold (2 s for an aggressive
+    driver, 7 s for a conservative one; ``ttc_s`` overrides it), or either vehicle is
+    past the point.
+    """
+    prm = prm or DriverParams()
+    prior = prior or TYPE_PRIOR
+    expected = np.zeros(ACTIONS.shape[0])
+    replies: list[tuple[float, int]] = []
+    for name, weight in prior.items():
+        u_me, u_other = _payoffs(
+            me, HDV_TYPES[name], s_me, v_me, cp_me, s_other, v_other, cp_other, prm
+        )
+        eq = pure_nash(u_me, u_other)
+        if eq:
+            # which equilibrium the opponent will play is uncertain: take the action of
+            # an equilibrium that is best on average over the opponent's equilibrium
+            # actions (a driver who minds safety does not count on being let through)
+            theirs = sorted({b for _, b in eq})
+            mine = max({a for a, _ in eq}, key=lambda a: float(np.mean(u_me[a, theirs])))
+            reply = next(b for a, b in eq if a == mine)
+        else:
+            safest = int(np.argmax(u_me.min(axis=1)))
+            reply = int(np.argmax(u_other[safest]))
+        expected += weight * u_me[:, reply]
+        replies.append((weight, reply))
+    choice = int(np.argmax(expected))
+    reply = max(replies)[1]
+    dt = prm.lookahead_s
+    s1, v1 = _advance(s_me, v_me, ACTIONS[choice : choice + 1], dt, me.v_max_mps)
+    s2, v2 = _advance(s_other, v_other, ACTIONS[reply : reply + 1], dt, math.inf)
+    t1 = (cp_me - s1[0]) / max(v1[0], prm.v_floor_mps)
+    t2 = (cp_other - s2[0]) / max(v2[0], prm.v_floor_mps)
+    clear = t2 <= 0 or t1 <= 0 or abs(t1 - t2) >= (me.ttc_s if ttc_s is None else ttc_s)
+    return float(ACTIONS[choice]), bool(clear)
+
+
+def _most_relevant_conflict(
+    k: int, traffic: Traffic, prm: DriverParams
+) -> tuple[int, float, float, float] | None:
+    """(opponent, my conflict point, its conflict point, where my zone begins) of the zone
+    with the smallest arrival gap that neither vehicle has passed; None without one."""
+    ct = traffic.imap.conflicts
+    best: tuple[float, int, float, float, float] | None = None
+    s, v, path = traffic.s, traffic.v, traffic.path_index
+    for o in range(s.shape[0]):
+        if o == k:
+            continue
+        for r in ct.zones_for(int(path[k]), int(path[o])):
+            if s[k] >= ct.zone_a_out[r] or s[o] >= ct.zone_b_out[r]:
+                continue
+            t_me = (ct.zone_a_cp[r] - s[k]) / max(v[k], prm.v_floor_mps)
+            t_other = (ct.zone_b_cp[r] - s[o]) / max(v[o], prm.v_floor_mps)
+            gap = abs(t_me - t_other)
+            if best is None or gap < best[0]:
+                best = (
+                    gap,
+                    o,
+                    float(ct.zone_a_cp[r]),
+                    float(ct.zone_b_cp[r]),
+                    float(ct.zone_a_in[r]),
+                )
+    return None if best is None else best[1:]
+
+
+def _leader_gap(k: int, traffic: Traffic) -> tuple[float, float] | None:
+    """(bumper gap [m], leader speed) to the nearest vehicle ahead in a shared lane."""
+    imap = traffic.imap
+    ct = imap.conflicts
+    s, v, path = traffic.s, traffic.v, traffic.path_index
+    best: tuple[float, float] | None = None
+    for o in range(s.shape[0]):
+        if o == k:
+            continue
+        for r in ct.follows_for(int(path[k]), int(path[o])):
+            c_me = s[k] - ct.follow_a_off[r]
+            c_other = s[o] - ct.follow_b_off[r]
+            if c_other <= c_me or not (ct.follow_lo[r] <= c_other <= ct.follow_hi[r]):
+                continue
+            gap = c_other - c_me - imap.vehicle_length_m
+            if best is None or gap < best[0]:
+                best = (float(gap), float(v[o]))
+    return best
+
+
+def idm_accel(v: float, v0: float, leader: tuple[float, float] | None, prm: DriverParams) -> float:
+    """Intelligent-driver-model acceleration behind ``leader`` (gap, speed), or free."""
+    a_max, b = prm.a_max_mps2, prm.comfort_decel_mps2
+    free = a_max * (1.0 - (v / max(v0, 0.1)) ** 4)
+    if leader is None:
+        return free
+    gap, v_lead = leader
+    if gap <= 0.0:
+        return prm.a_min_mps2
+    want = prm.standstill_m + v * prm.headway_s + v * (v - v_lead) / (2.0 * math.sqrt(a_max * b))
+    return max(free - a_max * (max(want, 0.0) / gap) ** 2, prm.a_min_mps2)
+
+
+def _stop_before(distance_m: float, v: float, prm: DriverParams) -> float:
+    """The constant deceleration that stops within ``distance_m`` (0 when far enough)."""
+    if v <= 0.0:
+        return 0.0
+    if distance_m <= 0.05:
+        return prm.a_min_mps2
+    return max(-(v * v) / (2.0 * distance_m), prm.a_min_mps2)
+
+
+@dataclass
+class HdvDriver:
+    """A human driver of one type (see the module docstring)."""
+
+    kind: HdvType
+    rng: np.random.Generator
+    params: DriverParams = field(default_factory=DriverParams)
+    yielded_ticks: int = 0  # ticks spent holding for a conflict (for the type tests)
+    waited_s: float = 0.0  # time at a standstill while holding
+    holding: bool = False
+    _queue: deque[float] = field(default_factory=deque, repr=False)
+
+    def decide(self, k: int, traffic: Traffic) -> float:
+        """This tick's intended acceleration, before reaction delay and noise."""
+        prm = self.params
+        s, v = float(traffic.s[k]), float(traffic.v[k])
+        path = traffic.imap.paths[int(traffic.path_index[k])]
+        target = idm_accel(v, self.kind.v_max_mps, _leader_gap(k, traffic), prm)
+        conflict = _most_relevant_conflict(k, traffic, prm)
+        if conflict is None:
+            self.waited_s, self.holding = 0.0, False
+            return target
+        o, cp_me, cp_other, zone_in = conflict
+        # impatience wears the threshold down while the driver stands waiting
+        ttc = self.kind.ttc_s * 0.5 ** (self.waited_s / prm.patience_s)
+        a_game, clear = bayesian_action(
+            self.kind, s, v, cp_me, float(traffic.s[o]), float(traffic.v[o]), cp_other, prm,
+            ttc_s=ttc,
+        )  # fmt: skip
+        target = min(target, a_game)
+        # not clear: hold at the stop line, or once past it before the zone itself
+        hold_at = path.stop_line_s if s < path.stop_line_s else zone_in - prm.stop_margin_m
+        self.holding = not clear and s < hold_at
+        if self.holding:
+            self.yielded_ticks += 1
+            target = min(target, _stop_before(hold_at - s, v, prm))
+            if v < 1.0:  # come to rest rather than creep up to the line
+                target = min(target, -prm.comfort_decel_mps2)
+        self.waited_s = self.waited_s + DT_S if (self.holding and v < 0.5) else 0.0
+        return target
+
+    def act(self, k: int, traffic: Traffic, advisory: float | None, tick: int) -> float:
+        self._queue.append(self.decide(k, traffic))
+        while len(self._queue) > self.params.reaction_ticks + 1:
+            self._queue.popleft()
+        a = self._queue[0] + self.rng.normal(0.0, self.params.noise_mps2)
+        if self.holding and self._queue[0] <= 0.0:
+            a = min(a, 0.0)  # a driver holding on the brake does not creep
+        return float(np.clip(a, self.params.a_min_mps2, self.params.a_max_mps2))
+
+
+@dataclass
+class CavDriver:
+    """Applies the RSU's advisories; brakes to stop before its next zone without one."""
+
+    latency_ticks: int = 0
+    loss: float = 0.0
+    stale_ticks: int = 5
+    rng: np.random.Generator = field(default_factory=lambda: np.random.default_rng(0))
+    params: DriverParams = field(default_factory=DriverParams)
+    _inbox: deque[tuple[int, float]] = field(default_factory=deque, repr=False)
+    _last: tuple[int, float] | None = field(default=None, repr=False)
+
+    def act(self, k: int, traffic: Traffic, advisory: float | None, tick: int) -> float:
+        if advisory is not None and self.rng.random() >= self.loss:
+            self._inbox.append((tick + self.latency_ticks, advisory))
+        while self._inbox and self._inbox[0][0] <= tick:
+            self._last = self._inbox.popleft()
+        if self._last is not None and tick - self._last[0] <= self.stale_ticks:
+            return float(self._last[1])
+        return self.fallback(k, traffic)
+
+    def fallback(self, k: int, traffic: Traffic) -> float:
+        """Stop before the next conflict zone not yet entered; free road after it."""
+        ct = traffic.imap.conflicts
+        s, v = float(traffic.s[k]), float(traffic.v[k])
+        ahead = [
+            float(ct.zone_a_in[r])
+            for o in range(traffic.s.shape[0])
+            if o != k
+            for r in ct.zones_for(int(traffic.path_index[k]), int(traffic.path_index[o]))
+            if ct.zone_a_in[r] > s
+        ]
+        if not ahead:
+            return 0.0
+        return _stop_before(min(ahead) - s - 0.5, v, self.params)
+
+
+@dataclass
+class ConnectedHdvDriver:
+    """A human with an on-board unit: follows its advisory with ``compliance``."""
+
+    human: HdvDriver
+    compliance: float = 0.7
+
+    def act(self, k: int, traffic: Traffic, advisory: float | None, tick: int) -> float:
+        mine = self.human.act(k, traffic, advisory, tick)  # keeps its reaction queue going
+        if advisory is not None and self.human.rng.random() < self.compliance:
+            return float(np.clip(advisory, self.human.params.a_min_mps2, 2.0))
+        return mine

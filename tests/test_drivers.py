@@ -1,0 +1,143 @@
+"""Drivers: the Bayesian-game human model, car following, CAVs without advisories, and
+the mixed-traffic sampler."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from clients.drivers import (
+    ACTIONS,
+    HDV_TYPES,
+    TYPE_PRIOR,
+    CavDriver,
+    HdvDriver,
+    bayesian_action,
+    pure_nash,
+)
+from clients.scenario import Scenario, ScenarioVehicle, sample_scenario
+from clients.world import World, drivers_for, run_closed_loop
+from solver.apg import APGPlanner
+from solver.geometry import default_map
+
+MAP = default_map()
+
+
+def test_pure_nash_of_hand_made_games() -> None:
+    # prisoner's dilemma: (defect, defect) is the only equilibrium
+    row = np.array([[3.0, 0.0], [5.0, 1.0]])
+    assert pure_nash(row, row.T) == [(1, 1)]
+    # coordination: both diagonal cells
+    coord = np.array([[2.0, 0.0], [0.0, 1.0]])
+    assert pure_nash(coord, coord) == [(0, 0), (1, 1)]
+    # matching pennies: none
+    pennies = np.array([[1.0, -1.0], [-1.0, 1.0]])
+    assert pure_nash(pennies, -pennies) == []
+
+
+def test_a_driver_on_a_free_road_accelerates() -> None:
+    a, clear = bayesian_action(HDV_TYPES["normal"], 0.0, 6.0, 100.0, 0.0, 0.0, 1e6)
+    assert a == ACTIONS.max() and clear
+
+
+def test_the_way_is_clear_sooner_to_an_aggressive_driver() -> None:
+    """The driver 25 m from the point at 8 m/s; the opponent 35 m away at 8 m/s (1.25 s
+    behind), then 40 m away at 6 m/s (3.5 s behind)."""
+
+    def clear(name: str, s_other_to_cp: float, v_other: float) -> bool:
+        typ = HDV_TYPES[name]
+        return bayesian_action(typ, 0.0, 8.0, 25.0, 0.0, v_other, s_other_to_cp)[1]
+
+    assert clear("aggressive", 35.0, 8.0) and not clear("normal", 35.0, 8.0)
+    assert clear("normal", 40.0, 6.0) and not clear("conservative", 40.0, 6.0)
+    assert not clear("aggressive", 25.0, 8.0)  # arriving together is clear to no one
+
+
+def test_conservative_drivers_yield_more_often_than_aggressive_ones() -> None:
+    """The same all-human scenarios, every driver of one type, no RSU."""
+    held = {}
+    for name in ("aggressive", "conservative"):
+        total = 0
+        for seed in range(6):
+            sc = sample_scenario(MAP, seed, kinds=("hdv",) * 8)
+            typ = HDV_TYPES[name]
+            drivers = [HdvDriver(typ, np.random.default_rng([seed, k])) for k in range(8)]
+            run_closed_loop(MAP, sc, None, drivers, time_limit_s=30.0)
+            total += sum(d.yielded_ticks for d in drivers)
+        held[name] = total
+    assert held["conservative"] > 1.5 * held["aggressive"], held
+
+
+def two(route_a: str, s_a: float, v_a: float, route_b: str, s_b: float, v_b: float) -> Scenario:
+    def veh(k: int, route: str, s: float, v: float) -> ScenarioVehicle:
+        entry, _, exit_ = route.partition("-")
+        return ScenarioVehicle(f"v{k}", "hdv", MAP.route_index(entry, exit_), s, v, "normal")
+
+    return Scenario(0, (veh(0, route_a, s_a, v_a), veh(1, route_b, s_b, v_b)))
+
+
+def test_no_driver_rams_a_stopped_queue() -> None:
+    """A follower at 10 m/s, 30 m behind a vehicle standing still in its lane."""
+    sc = two("S-N", 60.0, 0.0, "S-N", 30.0, 10.0)
+    world = World(MAP, sc)
+    leader_stays = CavDriver(loss=1.0)  # never hears from an RSU; stands before the box
+    follower = HdvDriver(HDV_TYPES["aggressive"], np.random.default_rng(0))
+    for tick in range(150):
+        a0 = min(leader_stays.act(0, world, None, tick), 0.0)
+        world.step(np.array([a0, follower.act(1, world, None, tick)]))
+    res = world.result()
+    assert not res.collided
+    assert world.v[1] < 0.5 and 0.5 < world.s[0] - world.s[1] - MAP.vehicle_length_m < 6.0
+
+
+def test_a_cav_without_advisories_stops_before_its_zone() -> None:
+    sc = two("S-N", 40.0, 8.0, "E-W", 0.0, 0.0)
+    world = World(MAP, sc)
+    cav = CavDriver(loss=1.0)
+    for tick in range(250):
+        world.step(np.array([cav.act(0, world, 1.0, tick), 0.0]))
+    first_zone = min(
+        MAP.conflicts.zone_a_in[r]
+        for r in MAP.conflicts.zones_for(int(world.path_index[0]), int(world.path_index[1]))
+    )
+    assert world.v[0] == 0.0 and first_zone - 1.0 < world.s[0] < first_zone
+
+
+def test_a_cav_applies_its_advisory_after_the_latency() -> None:
+    sc = two("S-N", 40.0, 8.0, "E-W", 0.0, 0.0)
+    world = World(MAP, sc)
+    cav = CavDriver(latency_ticks=2, stale_ticks=5)
+    got = [cav.act(0, world, 1.5 if tick == 0 else None, tick) for tick in range(4)]
+    assert got[2] == 1.5 and got[3] == 1.5 and got[0] != 1.5
+
+
+def test_the_sampler_mixes_traffic_reproducibly() -> None:
+    for rate in (0.375, 0.5, 0.625, 0.75, 0.875, 1.0):
+        a = sample_scenario(MAP, 11, penetration=rate)
+        b = sample_scenario(MAP, 11, penetration=rate)
+        assert a == b
+        assert sum(v.kind == "cav" for v in a.vehicles) == round(rate * 8)
+        assert all(v.driver_type in TYPE_PRIOR for v in a.vehicles if v.kind == "hdv")
+        base = sample_scenario(MAP, 11)
+        assert [(v.path_index, v.s_m, v.v_mps) for v in a.vehicles] == [
+            (v.path_index, v.s_m, v.v_mps) for v in base.vehicles
+        ]
+    with pytest.raises(ValueError):
+        sample_scenario(MAP, 0, penetration=1.5)
+
+
+def test_types_are_drawn_with_the_prior() -> None:
+    counts = dict.fromkeys(TYPE_PRIOR, 0)
+    for seed in range(300):
+        for v in sample_scenario(MAP, seed, penetration=0.0).vehicles:
+            counts[v.driver_type] += 1
+    total = sum(counts.values())
+    for name, p in TYPE_PRIOR.items():
+        assert counts[name] / total == pytest.approx(p, abs=0.03)
+
+
+def test_a_mixed_case_runs_with_the_planner() -> None:
+    sc = sample_scenario(MAP, 0, penetration=1.0)
+    res = run_closed_loop(MAP, sc, APGPlanner(MAP), drivers_for(sc, 0))
+    assert res.success and np.all(np.isfinite(res.delay_s))
+    assert all(np.isfinite(e.pet_s) for e in res.pet)
