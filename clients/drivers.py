@@ -86,7 +86,7 @@ class DriverParams:
     # impatience: waiting at a standstill for the way to clear halves the driver's
     # time-to-conflict threshold every `patience_s` (two drivers stopped for each other
     # would otherwise wait forever; the more cautious one gives in later)
-    patience_s: float = 3.0
+    patience_s: float = 1.5
     stop_margin_m: float = 0.5  # a yielding driver stops this far before its zone
 
 
@@ -242,6 +242,27 @@ def _most_relevant_conflict(
     return None if best is None else best[1:]
 
 
+def _zones_ahead(k: int, traffic: Traffic) -> tuple[float, bool, bool]:
+    """Over the zones ``k`` shares with vehicles that have not passed their side yet:
+    the entry of the nearest one ahead, whether ``k`` is inside one now, and whether
+    one ahead of it is occupied by the other vehicle right now."""
+    ct = traffic.imap.conflicts
+    s, path = traffic.s, traffic.path_index
+    nearest, inside, occupied = math.inf, False, False
+    for o in range(s.shape[0]):
+        if o == k:
+            continue
+        for r in ct.zones_for(int(path[k]), int(path[o])):
+            if s[o] >= ct.zone_b_out[r] or s[k] >= ct.zone_a_out[r]:
+                continue
+            if s[k] >= ct.zone_a_in[r]:
+                inside = True
+            else:
+                nearest = min(nearest, float(ct.zone_a_in[r]))
+                occupied = occupied or bool(s[o] >= ct.zone_b_in[r])
+    return nearest, inside, occupied
+
+
 def _leader_gap(k: int, traffic: Traffic) -> tuple[float, float] | None:
     """(bumper gap [m], leader speed) to the nearest vehicle ahead in a shared lane."""
     imap = traffic.imap
@@ -301,12 +322,13 @@ class HdvDriver:
         prm = self.params
         s, v = float(traffic.s[k]), float(traffic.v[k])
         path = traffic.imap.paths[int(traffic.path_index[k])]
-        target = idm_accel(v, self.kind.v_max_mps, _leader_gap(k, traffic), prm)
+        follow = idm_accel(v, self.kind.v_max_mps, _leader_gap(k, traffic), prm)
+        target = follow
         conflict = _most_relevant_conflict(k, traffic, prm)
         if conflict is None:
             self.waited_s, self.holding = 0.0, False
             return target
-        o, cp_me, cp_other, zone_in = conflict
+        o, cp_me, cp_other, _ = conflict
         # impatience wears the threshold down while the driver stands waiting
         ttc = self.kind.ttc_s * 0.5 ** (self.waited_s / prm.patience_s)
         a_game, clear = bayesian_action(
@@ -314,9 +336,14 @@ class HdvDriver:
             ttc_s=ttc,
         )  # fmt: skip
         target = min(target, a_game)
-        # not clear: hold at the stop line, or once past it before the zone itself
-        hold_at = path.stop_line_s if s < path.stop_line_s else zone_in - prm.stop_margin_m
-        self.holding = not clear and s < hold_at
+        nearest, inside, occupied = _zones_ahead(k, traffic)
+        if inside and not occupied:  # committed: clear the zone rather than stand in it
+            self.holding, self.waited_s = False, 0.0
+            return max(target, min(1.0, follow))
+        # not clear (or a zone ahead taken): hold at the stop line, or once past it
+        # before the next zone
+        hold_at = path.stop_line_s if s < path.stop_line_s else nearest - prm.stop_margin_m
+        self.holding = (occupied or not clear) and s < hold_at
         if self.holding:
             self.yielded_ticks += 1
             target = min(target, _stop_before(hold_at - s, v, prm))
