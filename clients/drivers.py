@@ -2,7 +2,9 @@
 
 * :class:`CavDriver` applies the RSU's advisory (the planned first-step acceleration),
   received ``latency_ticks`` late and lost with probability ``loss``; with no advisory
-  younger than ``stale_ticks`` it brakes to stop before its next conflict zone.
+  younger than ``stale_ticks`` it brakes to stop before its next conflict zone.  Its
+  own adaptive cruise control (the car-following model below, on the leader it sees)
+  caps either: the RSU plans on estimates of the humans, the car sees the real one.
 * :class:`HdvDriver` never sees the APG's utility.  It plays the authors' one-step
   non-cooperative Bayesian game (:func:`bayesian_action`) against its most relevant
   conflicting opponent, with the IRL-calibrated preferences of its type
@@ -369,8 +371,12 @@ class CavDriver:
     latency_ticks: int = 0
     loss: float = 0.0
     stale_ticks: int = 5
+    v_max_mps: float = 10.0
     rng: np.random.Generator = field(default_factory=lambda: np.random.default_rng(0))
-    params: DriverParams = field(default_factory=DriverParams)
+    # a connected automated car follows closer than a human: 0.6 s, 1 m at a standstill
+    params: DriverParams = field(
+        default_factory=lambda: DriverParams(headway_s=0.6, standstill_m=1.0)
+    )
     _inbox: deque[tuple[int, float]] = field(default_factory=deque, repr=False)
     _last: tuple[int, float] | None = field(default=None, repr=False)
 
@@ -380,8 +386,14 @@ class CavDriver:
         while self._inbox and self._inbox[0][0] <= tick:
             self._last = self._inbox.popleft()
         if self._last is not None and tick - self._last[0] <= self.stale_ticks:
-            return float(self._last[1])
-        return self.fallback(k, traffic)
+            command = float(self._last[1])
+        else:
+            command = self.fallback(k, traffic)
+        # the vehicle's own adaptive cruise control on the leader it sees: an advisory
+        # planned on a human's estimated action must not drive it into that human
+        v = float(traffic.v[k])
+        own = idm_accel(v, self.v_max_mps, _leader_gap(k, traffic), self.params)
+        return max(min(command, own), self.params.a_min_mps2)
 
     def fallback(self, k: int, traffic: Traffic) -> float:
         """Stop before the next conflict zone not yet entered; free road after it."""

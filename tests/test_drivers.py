@@ -141,3 +141,15 @@ def test_a_mixed_case_runs_with_the_planner() -> None:
     res = run_closed_loop(MAP, sc, APGPlanner(MAP), drivers_for(sc, 0))
     assert res.success and np.all(np.isfinite(res.delay_s))
     assert all(np.isfinite(e.pet_s) for e in res.pet)
+
+
+def test_a_cav_told_to_accelerate_does_not_rear_end_the_human_ahead() -> None:
+    """The RSU plans on its estimate of the human ahead; the car's own cruise control
+    sees the real one standing still."""
+    sc = two("S-N", 60.0, 0.0, "S-N", 30.0, 10.0)
+    world = World(MAP, sc)
+    cav = CavDriver()
+    for tick in range(150):
+        world.step(np.array([0.0, cav.act(1, world, 2.0, tick)]))
+    assert not world.result().collided
+    assert world.v[1] < 0.5 and world.s[0] - world.s[1] > MAP.vehicle_length_m
