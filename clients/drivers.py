@@ -391,9 +391,11 @@ class CavDriver:
             command = self.fallback(k, traffic)
         # the vehicle's own adaptive cruise control on the leader it sees: an advisory
         # planned on a human's estimated action must not drive it into that human
-        v = float(traffic.v[k])
-        own = idm_accel(v, self.v_max_mps, _leader_gap(k, traffic), self.params)
-        return max(min(command, own), self.params.a_min_mps2)
+        leader = _leader_gap(k, traffic)
+        if leader is not None:
+            own = idm_accel(float(traffic.v[k]), self.v_max_mps, leader, self.params)
+            command = min(command, own)
+        return max(command, self.params.a_min_mps2)
 
     def fallback(self, k: int, traffic: Traffic) -> float:
         """Stop before the next conflict zone not yet entered; free road after it."""
