@@ -1,6 +1,7 @@
 """The ``apg`` command.
 
-Subcommands so far: ``apg bench solver`` (the solver benchmark).  The daemon, the fleet
+Subcommands so far: ``apg bench solver`` (the solver benchmark) and ``apg experiment
+ablation`` (the paper's Table 1).  The daemon, the fleet
 and the demo arrive with their issues; until then ``make demo`` runs the benchmark on a
 small case.
 """
@@ -50,7 +51,58 @@ def _parser() -> argparse.ArgumentParser:
     )
     solver.add_argument("--json", action="store_true", help="print one JSON document on stdout")
     solver.add_argument("--plot", metavar="PNG", help="also write the results as a PNG plot")
+    exp = sub.add_parser("experiment", help="the paper's experiments")
+    exp_sub = exp.add_subparsers(dest="experiment", required=True)
+    abl = exp_sub.add_parser(
+        "ablation",
+        help="Table 1: the APG with and without its Shapley and preference updates",
+        description=(
+            "Every configuration on the same seeded mixed-traffic cases at each penetration "
+            "rate; writes results.md, results.csv, results.json and PNG plots to --out."
+        ),
+    )
+    abl.add_argument("--trials", type=int, default=100, help="cases per cell")
+    abl.add_argument("--seed", type=int, default=0)
+    abl.add_argument("--workers", type=int, default=2, help="worker processes")
+    abl.add_argument("--out", default="results/ablation", help="output directory")
+    abl.add_argument(
+        "--rates", type=_float_list, default=None, help="penetration rates (default the six)"
+    )
+    abl.add_argument("--json", action="store_true", help="print the JSON document on stdout")
     return parser
+
+
+def _float_list(text: str) -> list[float]:
+    try:
+        values = [float(v) for v in text.split(",") if v.strip()]
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(f"expected comma-separated numbers, got {text!r}") from exc
+    if not values or min(values) < 0 or max(values) > 1:
+        raise argparse.ArgumentTypeError("penetration rates lie in [0, 1]")
+    return values
+
+
+def _experiment_ablation(args: argparse.Namespace) -> int:
+    from rich.console import Console
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeRemainingColumn
+
+    from clients.experiments import CONFIGS, RATES, ablation, results_markdown, write_results
+
+    if args.trials < 1 or args.workers < 1:
+        print("apg: --trials and --workers must be at least 1", file=sys.stderr)
+        return 2
+    rates = tuple(args.rates) if args.rates else RATES
+    total = len(CONFIGS) * len(rates) * args.trials
+    columns = (*Progress.get_default_columns()[:1], BarColumn(), MofNCompleteColumn(),
+               TimeRemainingColumn())  # fmt: skip
+    with Progress(*columns, console=Console(stderr=True), transient=True) as progress:
+        task = progress.add_task("ablation cases", total=total)
+        doc = ablation(
+            args.trials, args.seed, args.workers, rates, progress=lambda: progress.advance(task)
+        )
+    write_results(doc, args.out)
+    print(json.dumps(doc, indent=2) if args.json else results_markdown(doc))
+    return 0
 
 
 def _bench_solver(args: argparse.Namespace) -> int:
@@ -86,6 +138,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     if args.command == "bench" and args.bench == "solver":
         return _bench_solver(args)
+    if args.command == "experiment" and args.experiment == "ablation":
+        return _experiment_ablation(args)
     raise AssertionError("unreachable: argparse enforces the subcommands")
 
 

@@ -1,0 +1,33 @@
+"""The ablation harness on a tiny run: the cells, the document, the files."""
+
+from __future__ import annotations
+
+import json
+import pathlib
+
+from clients.experiments import ablation, results_markdown, write_results
+from service.cli import main
+
+
+def test_a_tiny_ablation_writes_its_table_and_plots(tmp_path: pathlib.Path) -> None:
+    doc = ablation(trials=2, seed=0, workers=1, rates=(0.5, 1.0), configs=((True, True),))
+    (cfg,) = doc["configs"]
+    assert cfg["shapley"] and cfg["bp"] and [c["penetration"] for c in cfg["rates"]] == [0.5, 1.0]
+    for cell in cfg["rates"]:
+        assert cell["trials"] == 2 and 0.0 <= cell["success"] <= 1.0
+        assert 0.0 <= cell["collision"] <= 1.0 - cell["success"] + 1e-12
+    table = results_markdown(doc)
+    assert "| yes | yes |" in table and "(93%)" in table and "(99%)" in table  # the paper's
+    files = write_results(doc, tmp_path)
+    assert {f.name for f in files} >= {"results.md", "results.csv", "success.png", "delay.png"}
+    assert json.loads((tmp_path / "results.json").read_text()) == json.loads(json.dumps(doc))
+    assert (tmp_path / "results.csv").read_text().count("\n") == 3  # header and two cells
+
+
+def test_the_command_runs_a_one_rate_ablation(tmp_path: pathlib.Path, capsys) -> None:
+    out = tmp_path / "abl"
+    args = ["experiment", "ablation", "--trials", "1", "--rates", "1.0", "--workers", "1"]
+    assert main([*args, "--out", str(out), "--json"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert len(doc["configs"]) == 4 and (out / "results.md").exists()
+    assert main(["experiment", "ablation", "--trials", "0", "--out", str(out)]) == 2
