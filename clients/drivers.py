@@ -218,11 +218,11 @@ def bayesian_action(
 
 def _most_relevant_conflict(
     k: int, traffic: Traffic, prm: DriverParams
-) -> tuple[int, float, float, float] | None:
-    """(opponent, my conflict point, its conflict point, where my zone begins) of the zone
-    with the smallest arrival gap that neither vehicle has passed; None without one."""
+) -> tuple[int, float, float] | None:
+    """(opponent, my conflict point, its conflict point) of the zone with the smallest
+    arrival gap that neither vehicle has passed; None without one."""
     ct = traffic.imap.conflicts
-    best: tuple[float, int, float, float, float] | None = None
+    best: tuple[float, int, float, float] | None = None
     s, v, path = traffic.s, traffic.v, traffic.path_index
     for o in range(s.shape[0]):
         if o == k:
@@ -234,13 +234,7 @@ def _most_relevant_conflict(
             t_other = (ct.zone_b_cp[r] - s[o]) / max(v[o], prm.v_floor_mps)
             gap = abs(t_me - t_other)
             if best is None or gap < best[0]:
-                best = (
-                    gap,
-                    o,
-                    float(ct.zone_a_cp[r]),
-                    float(ct.zone_b_cp[r]),
-                    float(ct.zone_a_in[r]),
-                )
+                best = (gap, o, float(ct.zone_a_cp[r]), float(ct.zone_b_cp[r]))
     return None if best is None else best[1:]
 
 
@@ -330,7 +324,7 @@ class HdvDriver:
         if conflict is None:
             self.waited_s, self.holding = 0.0, False
             return target
-        o, cp_me, cp_other, _ = conflict
+        o, cp_me, cp_other = conflict
         # impatience wears the threshold down while the driver stands waiting
         ttc = self.kind.ttc_s * 0.5 ** (self.waited_s / prm.patience_s)
         a_game, clear = bayesian_action(
@@ -423,5 +417,6 @@ class ConnectedHdvDriver:
     def act(self, k: int, traffic: Traffic, advisory: float | None, tick: int) -> float:
         mine = self.human.act(k, traffic, advisory, tick)  # keeps its reaction queue going
         if advisory is not None and self.human.rng.random() < self.compliance:
-            return float(np.clip(advisory, self.human.params.a_min_mps2, 2.0))
+            prm = self.human.params
+            return float(np.clip(advisory, prm.a_min_mps2, prm.a_max_mps2))
         return mine
