@@ -8,9 +8,14 @@
 * :class:`HdvDriver` never sees the APG's utility.  It plays the authors' one-step
   non-cooperative Bayesian game (:func:`bayesian_action`) against its most relevant
   conflicting opponent, with the IRL-calibrated preferences of its type
-  (:data:`HDV_TYPES`), then reacts ``reaction_ticks`` late, with noise, never faster
-  than car-following allows behind a vehicle in its lane, and stops at the stop line
-  when the way is not clear by its own time-to-conflict threshold.
+  (:data:`HDV_TYPES`): the game sets its pace while it drives at speed.  Whether it may
+  enter the intersection is a right-of-way judgement against every vehicle it shares a
+  conflict zone with (:func:`right_of_way`: who is inside or committed, who stopped
+  first, who arrives how much sooner, with the type's critical gap and lag), the same
+  for every driver so that two of them do not both claim a zone; when it is not its
+  turn it drives up to the stop line (or, past it, to just before the zone) and waits.
+  It reacts ``reaction_ticks`` late, with noise, and never faster than car following
+  allows behind a vehicle in its lane.
 * :class:`ConnectedHdvDriver` sees its advisory and follows it with probability
   ``compliance`` per tick; otherwise it drives as its type.
 
@@ -58,12 +63,15 @@ class HdvType:
     safety: float  # weight of the time-to-conflict penalty
     v_max_mps: float  # top speed
     ttc_s: float  # below this arrival gap at a conflict point the driver feels unsafe
+    # stopped at the head of its lane, the driver still goes first against one coming
+    # that would arrive at their zone up to this much sooner (see right_of_way)
+    lag_s: float
 
 
 HDV_TYPES: dict[str, HdvType] = {
-    "aggressive": HdvType("aggressive", 8.33, 1.56, 3.69, 10.0, 2.0),
-    "normal": HdvType("normal", 8.2, 1.72, 5.7, 10.0, 6.0),
-    "conservative": HdvType("conservative", 7.79, 2.1, 8.44, 8.0, 7.0),
+    "aggressive": HdvType("aggressive", 8.33, 1.56, 3.69, 10.0, 2.0, lag_s=2.0),
+    "normal": HdvType("normal", 8.2, 1.72, 5.7, 10.0, 6.0, lag_s=1.5),
+    "conservative": HdvType("conservative", 7.79, 2.1, 8.44, 8.0, 7.0, lag_s=0.75),
 }
 # a driver's belief about an opponent's type; the scenario sampler draws types with it
 TYPE_PRIOR: dict[str, float] = {"aggressive": 0.14, "normal": 0.41, "conservative": 0.45}
@@ -90,6 +98,23 @@ class DriverParams:
     # would otherwise wait forever; the more cautious one gives in later)
     patience_s: float = 1.5
     stop_margin_m: float = 0.5  # a yielding driver stops this far before its zone
+    # right of way (see right_of_way): how every driver reads an arrival time, when a
+    # vehicle counts as committed to a zone, standing, or moving off
+    go_accel_mps2: float = 2.0
+    go_speed_mps: float = 10.0
+    commit_decel_mps2: float = 4.0
+    standing_mps: float = 0.3
+    move_off_mps: float = 4.0
+    head_gap_m: float = 6.0  # standing with no leader this close: at the head of the lane
+    # a driver stopped at the head of its lane goes unless one coming would arrive at
+    # its zone this much sooner than it (both sides read the same lag)
+    lag_s: float = 1.5
+    # two moving drivers: the critical lead is this share of the type's TTC threshold
+    gap_share: float = 0.4
+    # behind one inside the zone and driving through (at least through_mps), a driver
+    # moves off when it would arrive this long after the other has left
+    through_mps: float = 1.0
+    follow_pet_s: float = 1.0
 
 
 class Traffic(Protocol):
@@ -301,6 +326,89 @@ def _stop_before(distance_m: float, v: float, prm: DriverParams) -> float:
     return max(-(v * v) / (2.0 * distance_m), prm.a_min_mps2)
 
 
+def arrival_time_s(distance_m: float, v: float, prm: DriverParams) -> float:
+    """Time to cover ``distance_m`` if the vehicle went now: from ``v``, accelerating at
+    ``go_accel_mps2`` up to ``go_speed_mps``.  Every driver reads every vehicle,
+    itself included, with the same numbers, so two drivers judging who is first agree."""
+    if distance_m <= 0.0:
+        return 0.0
+    a, v_top = prm.go_accel_mps2, max(prm.go_speed_mps, v)
+    t_acc = (v_top - v) / a
+    d_acc = v * t_acc + 0.5 * a * t_acc**2
+    if distance_m <= d_acc:
+        return (-v + math.sqrt(v * v + 2.0 * a * distance_m)) / a
+    return t_acc + (distance_m - d_acc) / v_top
+
+
+def _committed(distance_m: float, v: float, prm: DriverParams) -> bool:
+    """Too close and too fast to stop before a point with hard braking."""
+    return v > 0.5 and v * v / (2.0 * prm.commit_decel_mps2) > distance_m - prm.stop_margin_m
+
+
+def right_of_way(
+    k: int,
+    traffic: Traffic,
+    gap_s: float,
+    ticket_s: np.ndarray,
+    prm: DriverParams,
+    lag_s: float | None = None,
+) -> tuple[bool, float]:
+    """Whether ``k`` may go now against every vehicle it shares an open conflict zone
+    with, and (when it must not) the entry of the nearest zone it has to wait before.
+
+    Against each such vehicle, in this order: one inside the zone, or committed to it
+    (it cannot stop before it), goes first; ``k`` inside or committed goes on; of two
+    vehicles that have both stopped at the head of their lane, the one that stopped
+    first goes first (``ticket_s``: when each did, NaN for not yet; an all-way stop's
+    rule), and one standing in a queue behind another waits its turn; otherwise ``k``
+    goes first only if it would arrive at least ``gap_s`` (its critical gap) before the
+    other, arrival times read by :func:`arrival_time_s`; a
+    stopped driver goes first unless one coming would arrive ``lag_s`` sooner, and the
+    one coming goes first when it arrives ``prm.lag_s`` sooner.  Every driver reads
+    every vehicle with the same numbers and every critical gap is positive, so two
+    moving drivers, or two stopped ones, never both think they go first; a stopped
+    driver whose ``lag_s`` exceeds the common ``prm.lag_s`` forces its way in (an
+    aggressive one), one whose ``lag_s`` is shorter hesitates while the other also
+    waits (a conservative one).  Behind a vehicle inside the zone and driving through
+    it, ``k`` may go once it would arrive ``follow_pet_s`` after the other has left."""
+    ct = traffic.imap.conflicts
+    s, v, path = traffic.s, traffic.v, traffic.path_index
+    s_k, v_k = float(s[k]), float(v[k])
+    wait_before = math.inf
+    for o in range(s.shape[0]):
+        if o == k:
+            continue
+        for r in ct.zones_for(int(path[k]), int(path[o])):
+            a_in, b_in = float(ct.zone_a_in[r]), float(ct.zone_b_in[r])
+            if s_k >= ct.zone_a_out[r] or s[o] >= ct.zone_b_out[r] or s_k >= a_in:
+                continue  # passed by one of them, or k already inside: clear it
+            d_k, d_o, v_o = a_in - s_k, b_in - float(s[o]), float(v[o])
+            if _committed(d_k, v_k, prm):
+                continue
+            first = False
+            if d_o > 0.0 and not _committed(d_o, v_o, prm):
+                if math.isnan(ticket_s[o]) and v_o < prm.standing_mps:
+                    first = True  # standing in a queue: its leader goes before it
+                elif not (math.isnan(ticket_s[k]) or math.isnan(ticket_s[o])):
+                    first = (ticket_s[k], k) < (ticket_s[o], o)
+                else:
+                    lead = arrival_time_s(d_o, v_o, prm) - arrival_time_s(d_k, v_k, prm)
+                    if not math.isnan(ticket_s[k]):  # k stopped, o coming: lag rule
+                        first = lead > -(prm.lag_s if lag_s is None else lag_s)
+                    elif not math.isnan(ticket_s[o]):
+                        first = lead >= prm.lag_s
+                    else:
+                        first = lead >= gap_s
+            elif v_o >= prm.through_mps:
+                # o is in (or committed to) the zone and driving through: k may follow
+                # once it would get there only after o has left, with a margin
+                o_out = (float(ct.zone_b_out[r]) - float(s[o])) / v_o
+                first = arrival_time_s(d_k, v_k, prm) >= o_out + prm.follow_pet_s
+            if not first:
+                wait_before = min(wait_before, a_in)
+    return math.isinf(wait_before), wait_before
+
+
 @dataclass
 class HdvDriver:
     """A human driver of one type (see the module docstring)."""
@@ -309,43 +417,67 @@ class HdvDriver:
     rng: np.random.Generator
     params: DriverParams = field(default_factory=DriverParams)
     yielded_ticks: int = 0  # ticks spent holding for a conflict (for the type tests)
+    yields: int = 0  # times the driver began to hold for one
     waited_s: float = 0.0  # time at a standstill while holding
     holding: bool = False
     _queue: deque[float] = field(default_factory=deque, repr=False)
+    _tickets: np.ndarray | None = field(default=None, repr=False)
+    _clock_s: float = field(default=0.0, repr=False)
+
+    def _watch(self, traffic: Traffic) -> np.ndarray:
+        """When each vehicle first stood still at the head of its lane, as this driver
+        has watched them (NaN: not yet); the order of an all-way stop."""
+        v = np.asarray(traffic.v)
+        if self._tickets is None or self._tickets.shape != v.shape:
+            self._tickets = np.full(v.shape, np.nan)
+        self._clock_s += DT_S
+        for o in np.flatnonzero(np.isnan(self._tickets) & (v < self.params.standing_mps)):
+            leader = _leader_gap(int(o), traffic)
+            if leader is None or leader[0] > self.params.head_gap_m:
+                self._tickets[o] = self._clock_s
+        return self._tickets
 
     def decide(self, k: int, traffic: Traffic) -> float:
         """This tick's intended acceleration, before reaction delay and noise."""
         prm = self.params
         s, v = float(traffic.s[k]), float(traffic.v[k])
+        tickets = self._watch(traffic)
         path = traffic.imap.paths[int(traffic.path_index[k])]
         follow = idm_accel(v, self.kind.v_max_mps, _leader_gap(k, traffic), prm)
-        target = follow
         conflict = _most_relevant_conflict(k, traffic, prm)
         if conflict is None:
             self.waited_s, self.holding = 0.0, False
-            return target
+            return follow
         o, cp_me, cp_other = conflict
-        # impatience wears the threshold down while the driver stands waiting
+        # impatience wears the critical gap down while the driver stands waiting
         ttc = self.kind.ttc_s * 0.5 ** (self.waited_s / prm.patience_s)
-        a_game, clear = bayesian_action(
+        gap = prm.gap_share * ttc
+        a_game, _ = bayesian_action(
             self.kind, s, v, cp_me, float(traffic.s[o]), float(traffic.v[o]), cp_other, prm,
             ttc_s=ttc,
         )  # fmt: skip
-        target = min(target, a_game)
-        nearest, inside, occupied = _zones_ahead(k, traffic)
-        if inside and not occupied:  # committed: clear the zone rather than stand in it
+        go, wait_before = right_of_way(k, traffic, gap, tickets, prm, self.kind.lag_s)
+        if go:
             self.holding, self.waited_s = False, 0.0
-            return max(target, min(1.0, follow))
-        # not clear (or a zone ahead taken): hold at the stop line, or once past it
-        # before the next zone
-        hold_at = path.stop_line_s if s < path.stop_line_s else nearest - prm.stop_margin_m
-        self.holding = (occupied or not clear) and s < hold_at
+            if _zones_ahead(k, traffic)[1]:  # inside a zone: clear it rather than dawdle
+                return max(min(follow, a_game), min(1.0, follow))
+            # the way is clear: the game sets the pace at speed; from a crawl the driver
+            # moves off (the game's one-second look would keep a crawling car crawling)
+            return min(follow, a_game) if v >= prm.move_off_mps else follow
+        # not first: hold at the stop line, or once past it before the zone
+        hold_at = path.stop_line_s if s < path.stop_line_s else wait_before - prm.stop_margin_m
+        hold_at = min(hold_at, wait_before - prm.stop_margin_m)
+        target = min(follow, a_game) if v >= prm.move_off_mps else follow
+        self.yields += int(s < hold_at and not self.holding)
+        self.holding = s < hold_at
         if self.holding:
             self.yielded_ticks += 1
-            target = min(target, _stop_before(hold_at - s, v, prm))
-            if v < 1.0:  # come to rest rather than creep up to the line
-                target = min(target, -prm.comfort_decel_mps2)
-        self.waited_s = self.waited_s + DT_S if (self.holding and v < 0.5) else 0.0
+            # drive up to the line as to a standing car there, and stop at it
+            line = (hold_at - s + prm.standstill_m, 0.0)
+            target = min(target, idm_accel(v, self.kind.v_max_mps, line, prm))
+        else:  # past the point it should have held at: stop where it is
+            target = min(target, -prm.comfort_decel_mps2)
+        self.waited_s = self.waited_s + DT_S if v < prm.standing_mps else 0.0
         return target
 
     def act(self, k: int, traffic: Traffic, advisory: float | None, tick: int) -> float:

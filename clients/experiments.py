@@ -28,7 +28,15 @@ from clients.world import drivers_for, run_closed_loop
 from solver.apg import APGPlanner
 from solver.geometry import default_map
 
-__all__ = ["CONFIGS", "PAPER_SUCCESS", "RATES", "ablation", "run_cell_case", "write_results"]
+__all__ = [
+    "CONFIGS",
+    "PAPER_SUCCESS",
+    "RATES",
+    "ablation",
+    "public",
+    "run_cell_case",
+    "write_results",
+]
 
 RATES = (0.375, 0.5, 0.625, 0.75, 0.875, 1.0)
 CONFIGS = ((False, False), (False, True), (True, False), (True, True))  # (shapley, bp)
@@ -40,6 +48,8 @@ PAPER_SUCCESS: dict[tuple[bool, bool], tuple[float, ...]] = {
     (True, True): (0.93, 0.93, 0.97, 0.97, 0.99, 0.99),
 }
 PAPER_COLLISION_FULL = (0.01, 0.01, 0.0, 0.0, 0.0, 0.0)
+CASE_COLUMNS = ("shapley", "bp", "penetration", "case_seed", "success", "collided", "cleared",
+                "mean_delay_s", "min_pet_s", "pet_events", "cav_rms_jerk")  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -124,7 +134,12 @@ def ablation(
             for rate in rates
         ]
         doc_configs.append({"shapley": sh, "bp": bp, "rates": cells})
-    return {"trials": trials, "seed": seed, "configs": doc_configs}
+    return {"trials": trials, "seed": seed, "configs": doc_configs, "cases": out}
+
+
+def public(doc: dict[str, Any]) -> dict[str, Any]:
+    """The document without its per-case records (what ``--json`` prints)."""
+    return {k: v for k, v in doc.items() if k != "cases"}
 
 
 def _pct(x: float) -> str:
@@ -135,8 +150,12 @@ def results_markdown(doc: dict[str, Any]) -> str:
     """Table 1 laid out as the paper's, ours beside the paper's success rates."""
     rates = [c["penetration"] for c in doc["configs"][0]["rates"]]
     head = "| Shapley | BP | " + " | ".join(f"{100 * r:g}%" for r in rates) + " |"
+    took = ""
+    if "elapsed_s" in doc:
+        took = f" Took {doc['elapsed_s'] / 60:.1f} min on {doc['workers']} worker processes."
     lines = [
-        f"Success rate, ours (paper's), {doc['trials']} trials per cell, seed {doc['seed']}.",
+        f"Success rate, ours (paper's), {doc['trials']} trials per cell, seed {doc['seed']}."
+        + took,
         "",
         head,
         "|---|---|" + "---:|" * len(rates),
@@ -182,7 +201,34 @@ def write_results(doc: dict[str, Any], out_dir: str | pathlib.Path) -> list[path
         for cfg in doc["configs"]:
             for c in cfg["rates"]:
                 w.writerow([cfg["shapley"], cfg["bp"], *[c[k] for k in keys], c["cav_rms_jerk"]])
-    written[2].write_text(json.dumps(doc, indent=2))
+    written[2].write_text(json.dumps(public(doc), indent=2))
+    cases: list[CaseResult] = doc.get("cases", [])
+    if cases:
+        written.append(out / "cases.csv")
+        with written[-1].open("w", newline="") as fh:
+            w = csv.writer(fh)
+            w.writerow(CASE_COLUMNS)
+            for r in cases:
+                pets = r.pet_s
+                w.writerow(
+                    [r.shapley, r.bp, r.penetration, r.trial, r.success, r.collided, r.cleared,
+                     r.mean_delay_s, min(pets, default=float("nan")), len(pets), r.cav_rms_jerk]
+                )  # fmt: skip
+        fig, ax = plt.subplots(figsize=(6, 4))
+        bins = np.arange(-1.0, 8.01, 0.25)
+        for sh, bp in sorted({(r.shapley, r.bp) for r in cases}):
+            pooled = [p for r in cases if (r.shapley, r.bp) == (sh, bp) for p in r.pet_s]
+            tag = f"Shapley {'on' if sh else 'off'}, BP {'on' if bp else 'off'}"
+            clipped = np.clip(pooled, bins[0], bins[-1])
+            ax.hist(clipped, bins=bins.tolist(), histtype="step", density=True, label=tag)
+        ax.axvline(1.0, color="k", ls="--", lw=1)
+        ax.set(xlabel="PET [s] (clipped to [-1, 8]; < 0: both in the zone at once)",
+               ylabel="density", title="Post-encroachment time, all conflict events")  # fmt: skip
+        ax.legend(fontsize=8)
+        fig.tight_layout()
+        fig.savefig(out / "pet.png", dpi=120)
+        plt.close(fig)
+        written.append(out / "pet.png")
     for key, label, name in (
         ("success", "success rate", "success.png"),
         ("delay_s", "mean delay [s]", "delay.png"),

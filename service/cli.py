@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import time
 from collections.abc import Sequence
 
 __all__ = ["main"]
@@ -86,7 +87,14 @@ def _experiment_ablation(args: argparse.Namespace) -> int:
     from rich.console import Console
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeRemainingColumn
 
-    from clients.experiments import CONFIGS, RATES, ablation, results_markdown, write_results
+    from clients.experiments import (
+        CONFIGS,
+        RATES,
+        ablation,
+        public,
+        results_markdown,
+        write_results,
+    )
 
     if args.trials < 1 or args.workers < 1:
         print("apg: --trials and --workers must be at least 1", file=sys.stderr)
@@ -95,13 +103,16 @@ def _experiment_ablation(args: argparse.Namespace) -> int:
     total = len(CONFIGS) * len(rates) * args.trials
     columns = (*Progress.get_default_columns()[:1], BarColumn(), MofNCompleteColumn(),
                TimeRemainingColumn())  # fmt: skip
+    started = time.monotonic()
     with Progress(*columns, console=Console(stderr=True), transient=True) as progress:
         task = progress.add_task("ablation cases", total=total)
         doc = ablation(
             args.trials, args.seed, args.workers, rates, progress=lambda: progress.advance(task)
         )
+    doc["elapsed_s"] = round(time.monotonic() - started, 1)
+    doc["workers"] = args.workers
     write_results(doc, args.out)
-    print(json.dumps(doc, indent=2) if args.json else results_markdown(doc))
+    print(json.dumps(public(doc), indent=2) if args.json else results_markdown(doc))
     return 0
 
 

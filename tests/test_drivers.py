@@ -54,26 +54,67 @@ def test_the_way_is_clear_sooner_to_an_aggressive_driver() -> None:
 
 
 def test_conservative_drivers_yield_more_often_than_aggressive_ones() -> None:
-    """The same all-human scenarios, every driver of one type, no RSU."""
-    held = {}
-    for name in ("aggressive", "conservative"):
-        total = 0
-        for seed in range(6):
-            sc = sample_scenario(MAP, seed, kinds=("hdv",) * 8)
-            typ = HDV_TYPES[name]
-            drivers = [HdvDriver(typ, np.random.default_rng([seed, k])) for k in range(8)]
-            run_closed_loop(MAP, sc, None, drivers, time_limit_s=30.0)
-            total += sum(d.yielded_ticks for d in drivers)
-        held[name] = total
-    assert held["conservative"] > 1.5 * held["aggressive"], held
+    """The same encounters: the driver coming from the south at 8 m/s, 40 m up its
+    approach, against a normal driver from the west at 8 m/s, started at five distances
+    (arriving a little before to a little after it).  Only the first driver's type
+    changes."""
+    first, yields = {}, {}
+    for name in ("aggressive", "normal", "conservative"):
+        first[name] = yields[name] = 0
+        for s_other in (25.0, 30.0, 32.0, 35.0, 45.0):
+            sc = two("S-N", 40.0, 8.0, "W-E", s_other, 8.0, type_a=name)
+            drivers = [
+                HdvDriver(HDV_TYPES[v.driver_type or "normal"], np.random.default_rng([0, k]))
+                for k, v in enumerate(sc.vehicles)
+            ]
+            res = run_closed_loop(MAP, sc, None, drivers, time_limit_s=30.0)
+            assert res.success and len(res.pet) == 1
+            first[name] += res.pet[0].first == 0
+            yields[name] += drivers[0].yields
+    # the aggressive driver forces its way where the others give way; the conservative
+    # one lets the other go first where the others do not
+    assert first["aggressive"] > first["normal"] > first["conservative"], first
+    assert yields["aggressive"] < yields["conservative"], yields
 
 
-def two(route_a: str, s_a: float, v_a: float, route_b: str, s_b: float, v_b: float) -> Scenario:
-    def veh(k: int, route: str, s: float, v: float) -> ScenarioVehicle:
+def test_the_right_of_way_rule_never_lets_two_drivers_both_go() -> None:
+    """Two moving drivers, or two stopped ones, on crossing paths: over a grid of
+    positions and speeds at most one of them reads the way as its own."""
+    from types import SimpleNamespace
+
+    from clients.drivers import DriverParams, right_of_way
+
+    prm = DriverParams()
+    paths = np.array([MAP.route_index("S", "N"), MAP.route_index("W", "E")])
+    both = 0
+    for s0 in np.linspace(40.0, 80.0, 9):
+        for s1 in np.linspace(40.0, 80.0, 9):
+            for v0, v1 in ((8.0, 8.0), (3.0, 9.0), (0.0, 0.0)):
+                traffic = SimpleNamespace(
+                    imap=MAP, s=np.array([s0, s1]), v=np.array([v0, v1]), path_index=paths
+                )
+                stopped = np.array([1.0, 2.0]) if v0 == 0.0 else np.full(2, np.nan)
+                for g0, g1 in ((0.8, 2.8), (2.4, 2.4)):
+                    go0 = right_of_way(0, traffic, g0, stopped, prm)[0]
+                    go1 = right_of_way(1, traffic, g1, stopped, prm)[0]
+                    both += go0 and go1
+    assert both == 0
+
+
+def two(
+    route_a: str,
+    s_a: float,
+    v_a: float,
+    route_b: str,
+    s_b: float,
+    v_b: float,
+    type_a: str = "normal",
+) -> Scenario:
+    def veh(k: int, route: str, s: float, v: float, typ: str) -> ScenarioVehicle:
         entry, _, exit_ = route.partition("-")
-        return ScenarioVehicle(f"v{k}", "hdv", MAP.route_index(entry, exit_), s, v, "normal")
+        return ScenarioVehicle(f"v{k}", "hdv", MAP.route_index(entry, exit_), s, v, typ)
 
-    return Scenario(0, (veh(0, route_a, s_a, v_a), veh(1, route_b, s_b, v_b)))
+    return Scenario(0, (veh(0, route_a, s_a, v_a, type_a), veh(1, route_b, s_b, v_b, "normal")))
 
 
 def test_no_driver_rams_a_stopped_queue() -> None:

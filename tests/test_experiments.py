@@ -5,7 +5,7 @@ from __future__ import annotations
 import json
 import pathlib
 
-from clients.experiments import ablation, results_markdown, write_results
+from clients.experiments import ablation, public, results_markdown, write_results
 from service.cli import main
 
 
@@ -19,9 +19,15 @@ def test_a_tiny_ablation_writes_its_table_and_plots(tmp_path: pathlib.Path) -> N
     table = results_markdown(doc)
     assert "| yes | yes |" in table and "(93%)" in table and "(99%)" in table  # the paper's
     files = write_results(doc, tmp_path)
-    assert {f.name for f in files} >= {"results.md", "results.csv", "success.png", "delay.png"}
-    assert json.loads((tmp_path / "results.json").read_text()) == json.loads(json.dumps(doc))
+    names = {"results.md", "results.csv", "cases.csv", "success.png", "delay.png", "pet.png"}
+    assert {f.name for f in files} >= names
+    assert json.loads((tmp_path / "results.json").read_text()) == json.loads(
+        json.dumps(public(doc))
+    )
     assert (tmp_path / "results.csv").read_text().count("\n") == 3  # header and two cells
+    rows = (tmp_path / "cases.csv").read_text().splitlines()
+    assert len(rows) == 5 and rows[0].startswith("shapley,bp,penetration,case_seed")
+    assert (tmp_path / "pet.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
 def test_the_command_runs_a_one_rate_ablation(tmp_path: pathlib.Path, capsys) -> None:
