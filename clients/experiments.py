@@ -74,7 +74,7 @@ def run_cell_case(task: tuple[bool, bool, float, int]) -> CaseResult:
     planner = APGPlanner(imap, use_shapley=shapley, use_bp=bp)
     res = run_closed_loop(imap, scenario, planner, drivers_for(scenario, case_seed))
     cav = np.array([v.kind == "cav" for v in scenario.vehicles])
-    jerk = np.diff(res.a_mps2[:, cav], axis=0) / 0.1
+    jerk = np.diff(res.a_mps2[:, cav], axis=0) / np.diff(res.times)[:, None]
     return CaseResult(
         shapley,
         bp,

@@ -1,9 +1,9 @@
 """The ``apg`` command.
 
-Subcommands so far: ``apg bench solver`` (the solver benchmark) and ``apg experiment
-ablation`` (the paper's Table 1).  The daemon, the fleet
-and the demo arrive with their issues; until then ``make demo`` runs the benchmark on a
-small case.
+Subcommands so far: ``apg bench solver`` (the solver benchmark), ``apg experiment
+ablation`` (the paper's Table 1) and ``apg experiment replay`` (one case drawn).  The
+daemon, the fleet and the demo arrive with their issues; until then ``make demo`` runs
+the benchmark on a small case.
 """
 
 from __future__ import annotations
@@ -70,7 +70,32 @@ def _parser() -> argparse.ArgumentParser:
         "--rates", type=_float_list, default=None, help="penetration rates (default the six)"
     )
     abl.add_argument("--json", action="store_true", help="print the JSON document on stdout")
+    rep = exp_sub.add_parser(
+        "replay",
+        help="one case drawn: trajectories, speed and distance to exit per vehicle",
+        description=(
+            "Runs case --seed at --penetration exactly as the ablation does and writes "
+            "replay.png and replay.json to --out."
+        ),
+    )
+    rep.add_argument("--seed", type=int, required=True, help="the case (the ablation's case seed)")
+    rep.add_argument("--penetration", type=_rate, required=True, help="CAV share in [0, 1]")
+    rep.add_argument("--out", default="results/replay", help="output directory")
+    rep.add_argument("--planner", choices=("apg", "none"), default="apg", help="none: no RSU")
+    rep.add_argument("--no-shapley", action="store_true", help="every phi stays 1")
+    rep.add_argument("--no-bp", action="store_true", help="HDV preferences stay at the prior")
+    rep.add_argument("--json", action="store_true", help="print replay.json on stdout")
     return parser
+
+
+def _rate(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from exc
+    if not 0.0 <= value <= 1.0:
+        raise argparse.ArgumentTypeError("a penetration rate lies in [0, 1]")
+    return value
 
 
 def _float_list(text: str) -> list[float]:
@@ -116,6 +141,31 @@ def _experiment_ablation(args: argparse.Namespace) -> int:
     return 0
 
 
+def _experiment_replay(args: argparse.Namespace) -> int:
+    from clients.replay import replay, summary, write_replay
+
+    rep = replay(
+        args.seed,
+        args.penetration,
+        planner=args.planner,
+        shapley=not args.no_shapley,
+        bp=not args.no_bp,
+    )
+    png, _ = write_replay(rep, args.out)
+    doc = summary(rep)
+    if args.json:
+        print(json.dumps(doc, indent=2))
+    else:
+        verdict = "success" if doc["success"] else "collision" if doc["collided"] else "not cleared"
+        delay = doc["mean_delay_s"]
+        print(
+            f"case {args.seed} at {100 * args.penetration:g}% ({args.planner}): {verdict}, "
+            f"last out of the box at {doc['time_s']:.1f} s, mean delay "
+            f"{'n/a' if delay is None else f'{delay:.2f} s'}; wrote {png}"
+        )
+    return 0
+
+
 def _bench_solver(args: argparse.Namespace) -> int:
     from rich.console import Console
     from rich.progress import Progress
@@ -151,6 +201,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         return _bench_solver(args)
     if args.command == "experiment" and args.experiment == "ablation":
         return _experiment_ablation(args)
+    if args.command == "experiment" and args.experiment == "replay":
+        return _experiment_replay(args)
     raise AssertionError("unreachable: argparse enforces the subcommands")
 
 

@@ -5,7 +5,9 @@ from __future__ import annotations
 import json
 import pathlib
 
-from clients.experiments import ablation, public, results_markdown, write_results
+import pytest
+
+from clients.experiments import ablation, public, results_markdown, run_cell_case, write_results
 from service.cli import main
 
 
@@ -37,3 +39,26 @@ def test_the_command_runs_a_one_rate_ablation(tmp_path: pathlib.Path, capsys) ->
     doc = json.loads(capsys.readouterr().out)
     assert len(doc["configs"]) == 4 and (out / "results.md").exists()
     assert main(["experiment", "ablation", "--trials", "0", "--out", str(out)]) == 2
+
+
+def test_a_replay_draws_the_case_the_ablation_ran(tmp_path: pathlib.Path, capsys) -> None:
+    """The replay runs the same case as the ablation's cell (same success and delay)
+    and writes a PNG and the run's measures."""
+    from clients.replay import replay, summary
+
+    case = run_cell_case((True, True, 1.0, 3))
+    rep = replay(3, 1.0)
+    doc = summary(rep)
+    assert doc["success"] == case.success
+    assert doc["mean_delay_s"] == pytest.approx(case.mean_delay_s)
+    assert len(doc["vehicles"]) == 8 and {v["kind"] for v in doc["vehicles"]} == {"cav"}
+    out = tmp_path / "rep"
+    args = ["experiment", "replay", "--seed", "3", "--penetration", "0.5", "--out", str(out)]
+    assert main([*args, "--json"]) == 0
+    printed = json.loads(capsys.readouterr().out)
+    assert printed == json.loads((out / "replay.json").read_text())
+    kinds = {v["kind"] for v in printed["vehicles"]}
+    assert kinds == {"cav", "hdv"} and sum(v["kind"] == "cav" for v in printed["vehicles"]) == 4
+    assert (out / "replay.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    with pytest.raises(SystemExit):
+        main(["experiment", "replay", "--seed", "3", "--penetration", "1.5"])
