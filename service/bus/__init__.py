@@ -1,0 +1,292 @@
+"""Transports behind one small protocol: the RSU's `Bus` and a vehicle's `VehicleLink`.
+
+Adapters move bytes; they never parse JSON (``service.messages`` alone does).  The
+adapters live in their own modules, imported by name so that using one transport does
+not import the others' libraries::
+
+    from service.bus.memory import MemoryBus, MemoryHub, MemoryLink
+    from service.bus.zenoh import ZenohBus, ZenohLink
+    from service.bus.redis import RedisBus, RedisLink
+    from service.bus.fanout import FanoutBus
+
+Every adapter's state path goes through a `StateInbox`: a bounded, thread-safe deque
+that drops the *oldest* payload when full (the newest state is the one worth having) and
+counts the drop, drained by one asyncio task that calls the handler on the event loop.
+A flood therefore never blocks a transport thread and never grows memory.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import threading
+import time
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass, fields
+from typing import Protocol, runtime_checkable
+
+from service.errors import TransportError
+
+__all__ = [
+    "DEFAULT_INBOX_MAX",
+    "AdvisoryHandler",
+    "Bus",
+    "BusStats",
+    "LinkStats",
+    "LogThrottle",
+    "PlanHandler",
+    "StateHandler",
+    "StateInbox",
+    "TransportError",
+    "VehicleLink",
+    "call_handler",
+]
+
+log = logging.getLogger("apg.bus")
+
+DEFAULT_INBOX_MAX = 10_000
+"""Default bound of a bus's state inbox [payloads]."""
+
+StateHandler = Callable[[bytes], None]
+"""Called on the event loop thread with one raw state payload."""
+AdvisoryHandler = Callable[[bytes], None]
+"""Called on the event loop thread with one raw advisory payload."""
+PlanHandler = Callable[[bytes], None]
+"""Called on the event loop thread with one raw plan payload."""
+
+
+@dataclass
+class BusStats:
+    """Counters of one bus.
+
+    ``states_received`` counts payloads that arrived at the adapter, including those
+    later dropped; ``states_dropped`` counts those the full inbox discarded (oldest
+    first).  ``errors`` counts transport failures (failed publishes, read retries) and
+    handler exceptions.
+    """
+
+    states_received: int = 0
+    states_dropped: int = 0
+    advisories_sent: int = 0
+    plans_sent: int = 0
+    errors: int = 0
+
+    def __add__(self, other: BusStats) -> BusStats:
+        """Field-wise sum (used by the fan-out bus)."""
+        return BusStats(
+            **{f.name: getattr(self, f.name) + getattr(other, f.name) for f in fields(self)}
+        )
+
+
+@dataclass
+class LinkStats:
+    """Counters of one vehicle link."""
+
+    states_sent: int = 0
+    advisories_received: int = 0
+    plans_received: int = 0
+    errors: int = 0
+
+
+@runtime_checkable
+class Bus(Protocol):
+    """The RSU's side of a transport: receives states, publishes advisories and plans."""
+
+    @property
+    def name(self) -> str:
+        """``"zenoh"``, ``"redis"``, ``"memory"`` or a fan-out's ``"zenoh+redis"``."""
+        ...
+
+    @property
+    def stats(self) -> BusStats:
+        """Live counters of this bus."""
+        ...
+
+    async def start(self, on_state: StateHandler) -> None:
+        """Open the transport, subscribe to states and begin delivering to ``on_state``."""
+        ...
+
+    async def publish_advisory(self, vehicle_id: str, payload: bytes) -> None:
+        """Send one advisory to vehicle ``vehicle_id``; ``TransportError`` on failure."""
+        ...
+
+    async def publish_plan(self, payload: bytes) -> None:
+        """Send one plan to every plan subscriber; ``TransportError`` on failure."""
+        ...
+
+    async def close(self) -> None:
+        """Stop delivering and release the transport (idempotent)."""
+        ...
+
+
+@runtime_checkable
+class VehicleLink(Protocol):
+    """A vehicle's side (OBU or virtual fleet): publishes states, receives advisories."""
+
+    async def start(self) -> None:
+        """Open the transport."""
+        ...
+
+    async def publish_state(self, vehicle_id: str, payload: bytes) -> None:
+        """Send one state of vehicle ``vehicle_id``; ``TransportError`` on failure."""
+        ...
+
+    async def subscribe_advisories(self, vehicle_id: str, on_advisory: AdvisoryHandler) -> None:
+        """Call ``on_advisory`` (on the event loop) for each advisory to ``vehicle_id``."""
+        ...
+
+    async def subscribe_plans(self, on_plan: PlanHandler) -> None:
+        """Call ``on_plan`` (on the event loop) for each plan published from now on."""
+        ...
+
+    async def close(self) -> None:
+        """Release the transport (idempotent)."""
+        ...
+
+
+class LogThrottle:
+    """Lets a message through at most once per ``interval_s`` per key [s].
+
+    Used so that a flood of bad input or a transport outage logs a line per interval,
+    with the number of occurrences suppressed in between.
+    """
+
+    def __init__(self, interval_s: float = 5.0) -> None:
+        self.interval_s = interval_s
+        self._last: dict[str, float] = {}
+        self._suppressed: dict[str, int] = {}
+
+    def allow(self, key: str) -> int | None:
+        """Return the count suppressed since the last pass if ``key`` may log now, else None."""
+        now = time.monotonic()
+        last = self._last.get(key)
+        if last is not None and now - last < self.interval_s:
+            self._suppressed[key] = self._suppressed.get(key, 0) + 1
+            return None
+        self._last[key] = now
+        return self._suppressed.pop(key, 0)
+
+
+def call_handler(
+    handler: Callable[[bytes], None], payload: bytes, *, what: str, throttle: LogThrottle
+) -> bool:
+    """Call ``handler(payload)``; if it raises, log (throttled per ``what``) and return False.
+
+    A handler's bug must not kill the task or thread that delivers to it.
+    """
+    try:
+        handler(payload)
+    except Exception:
+        suppressed = throttle.allow(what)
+        if suppressed is not None:
+            log.exception("%s raised (%d more suppressed)", what, suppressed)
+        return False
+    return True
+
+
+class StateInbox:
+    """A bounded inbox of raw state payloads and the asyncio task that drains it.
+
+    `put` may be called from any thread (a Zenoh callback thread included): it appends
+    under a short lock, drops the oldest payload if the inbox is full, and wakes the
+    consumer with ``loop.call_soon_threadsafe`` only when no wake-up is pending, so a
+    flood schedules one callback per drain rather than one per payload (the loop's own
+    ready queue is unbounded).  The consumer calls the handler on the event loop thread,
+    yielding to the loop every ``batch`` payloads so a flood cannot starve it.
+    """
+
+    def __init__(
+        self,
+        stats: BusStats,
+        maxlen: int = DEFAULT_INBOX_MAX,
+        *,
+        name: str = "bus",
+        batch: int = 256,
+    ) -> None:
+        if maxlen < 1:
+            raise ValueError(f"inbox maxlen must be >= 1, got {maxlen}")
+        self.stats = stats
+        self.name = name
+        self._items: deque[bytes] = deque(maxlen=maxlen)
+        self._lock = threading.Lock()
+        self._batch = batch
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self._event: asyncio.Event | None = None
+        self._wake_pending = False
+        self._task: asyncio.Task[None] | None = None
+        self._throttle = LogThrottle()
+
+    @property
+    def maxlen(self) -> int:
+        """The bound [payloads]."""
+        maxlen = self._items.maxlen
+        assert maxlen is not None
+        return maxlen
+
+    def __len__(self) -> int:
+        return len(self._items)
+
+    def put(self, payload: bytes) -> None:
+        """Queue one payload; never blocks, never raises.  Safe from any thread."""
+        with self._lock:
+            self.stats.states_received += 1
+            if len(self._items) == self._items.maxlen:
+                self.stats.states_dropped += 1
+            self._items.append(payload)
+            loop = self._loop
+            wake = loop is not None and not self._wake_pending
+            if wake:
+                self._wake_pending = True
+        if wake and loop is not None:
+            with contextlib.suppress(RuntimeError):  # the loop closed under us: shutting down
+                loop.call_soon_threadsafe(self._wake)
+
+    def _wake(self) -> None:
+        if self._event is not None:
+            self._event.set()
+
+    async def start(self, on_state: StateHandler) -> None:
+        """Bind to the running loop and start the consumer task."""
+        if self._task is not None:
+            raise RuntimeError(f"{self.name}: inbox already started")
+        self._loop = asyncio.get_running_loop()
+        self._event = asyncio.Event()
+        with self._lock:
+            self._wake_pending = True
+        self._event.set()  # deliver whatever arrived before start
+        self._task = asyncio.create_task(self._run(on_state), name=f"{self.name}-inbox")
+
+    async def stop(self) -> None:
+        """Cancel the consumer (idempotent); payloads still queued are discarded."""
+        task, self._task = self._task, None
+        with self._lock:
+            self._loop = None
+        if task is not None:
+            task.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await task
+        with self._lock:
+            self._items.clear()
+
+    def _pop(self) -> bytes | None:
+        with self._lock:
+            return self._items.popleft() if self._items else None
+
+    async def _run(self, on_state: StateHandler) -> None:
+        assert self._event is not None
+        event = self._event
+        while True:
+            await event.wait()
+            event.clear()
+            with self._lock:
+                self._wake_pending = False  # a put from now on schedules a new wake-up
+            delivered = 0
+            while (payload := self._pop()) is not None:
+                what = f"{self.name}: state handler"
+                if not call_handler(on_state, payload, what=what, throttle=self._throttle):
+                    self.stats.errors += 1
+                delivered += 1
+                if delivered % self._batch == 0:
+                    await asyncio.sleep(0)

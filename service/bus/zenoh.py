@@ -1,0 +1,350 @@
+"""Zenoh adapter: `ZenohBus` (the RSU) and `ZenohLink` (a vehicle), one session each.
+
+Sessions open in ``start()`` (never at import or construction) with multicast scouting
+off: peers meet only through the explicit ``listen``/``connect`` endpoints (and routers),
+so an RSU never discovers a neighbour's traffic by accident.  ``zenoh.open`` and
+``Session.close`` block briefly and run in a worker thread; ``put`` does not block (the
+default congestion control drops under back-pressure) and runs on the event loop.
+
+Zenoh callbacks run on Zenoh's threads.  They only copy the payload out of the sample
+and hand it to asyncio — states into the bus's bounded `StateInbox`, advisories and
+plans via ``loop.call_soon_threadsafe`` — and never block or call Zenoh.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import json
+import logging
+from collections import OrderedDict
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import zenoh
+
+from service import keys
+from service.bus import (
+    DEFAULT_INBOX_MAX,
+    AdvisoryHandler,
+    BusStats,
+    LinkStats,
+    LogThrottle,
+    PlanHandler,
+    StateHandler,
+    StateInbox,
+    TransportError,
+    call_handler,
+)
+
+__all__ = ["MODES", "ZenohBus", "ZenohLink", "make_config"]
+
+log = logging.getLogger("apg.bus.zenoh")
+
+MODES = ("peer", "client", "router")
+"""Zenoh session modes accepted by the adapters."""
+
+DEFAULT_MAX_PUBLISHERS = 1024
+"""Per-vehicle publishers kept declared per session; the least recently used go first."""
+
+
+def make_config(mode: str, listen: Sequence[str], connect: Sequence[str]) -> zenoh.Config:
+    """Build a session config with explicit endpoints only (multicast scouting off).
+
+    Both endpoint lists are always set, so ``listen=()`` means *no* listener rather than
+    Zenoh's default of listening on every interface.  Raises ``zenoh.ZError`` on a
+    malformed endpoint.
+    """
+    config = zenoh.Config()
+    config.insert_json5("mode", json.dumps(mode))
+    config.insert_json5("scouting/multicast/enabled", "false")
+    config.insert_json5("listen/endpoints", json.dumps(list(listen)))
+    config.insert_json5("connect/endpoints", json.dumps(list(connect)))
+    return config
+
+
+def _describe(mode: str, listen: Sequence[str], connect: Sequence[str]) -> str:
+    return f"mode={mode} listen={list(listen)} connect={list(connect)}"
+
+
+def _check_endpoints(mode: str, listen: Sequence[str], connect: Sequence[str]) -> None:
+    if mode not in MODES:
+        raise ValueError(f"zenoh mode must be one of {MODES}, got {mode!r}")
+    for endpoint in (*listen, *connect):
+        if not isinstance(endpoint, str) or "/" not in endpoint:
+            raise ValueError(f"zenoh endpoint must look like 'tcp/host:port', got {endpoint!r}")
+
+
+def _open_session(config: zenoh.Config, where: str) -> zenoh.Session:
+    """Open a session (blocking: call in a worker thread); ``TransportError`` on failure."""
+    try:
+        return zenoh.open(config)
+    except zenoh.ZError as exc:
+        raise TransportError(f"zenoh: cannot open session ({where}): {exc}") from exc
+
+
+def _close_session(session: zenoh.Session, entities: Sequence[Any]) -> None:
+    """Undeclare ``entities`` then close ``session`` (blocking; errors are logged)."""
+    for entity in entities:
+        try:
+            entity.undeclare()
+        except zenoh.ZError as exc:  # already undeclared, or the session died
+            log.debug("zenoh: undeclare failed: %s", exc)
+    try:
+        session.close()
+    except zenoh.ZError as exc:
+        log.warning("zenoh: closing the session failed: %s", exc)
+
+
+class _Publishers:
+    """Lazily declared publishers per key, least recently used undeclared past a bound."""
+
+    def __init__(self, session: zenoh.Session, max_size: int) -> None:
+        self._session = session
+        self._max_size = max_size
+        self._items: OrderedDict[str, zenoh.Publisher] = OrderedDict()
+
+    def get(self, key: str) -> zenoh.Publisher:
+        """The publisher for ``key``, declared on first use (raises ``zenoh.ZError``)."""
+        publisher = self._items.get(key)
+        if publisher is not None:
+            self._items.move_to_end(key)
+            return publisher
+        publisher = self._session.declare_publisher(key)
+        self._items[key] = publisher
+        while len(self._items) > self._max_size:
+            _, old = self._items.popitem(last=False)
+            with contextlib.suppress(zenoh.ZError):
+                old.undeclare()
+        return publisher
+
+    def take_all(self) -> list[zenoh.Publisher]:
+        """Forget every publisher and return them (for undeclaring at close)."""
+        items = list(self._items.values())
+        self._items.clear()
+        return items
+
+
+def _to_loop(
+    loop: asyncio.AbstractEventLoop, handler: Callable[[bytes], None]
+) -> Callable[[zenoh.Sample], None]:
+    """A Zenoh callback that copies the payload and schedules ``handler`` on ``loop``."""
+
+    def on_sample(sample: zenoh.Sample) -> None:
+        payload = sample.payload.to_bytes()
+        with contextlib.suppress(RuntimeError):  # the loop closed: we are shutting down
+            loop.call_soon_threadsafe(handler, payload)
+
+    return on_sample
+
+
+class ZenohBus:
+    """The RSU's Zenoh transport.
+
+    Subscribes to ``apg/{rsu_id}/state/*``; publishes plans on ``apg/{rsu_id}/plan`` and
+    advisories on ``apg/{rsu_id}/advisory/{vehicle_id}`` through publishers declared on
+    first use and cached (bounded by ``max_publishers``).
+    """
+
+    name = "zenoh"
+
+    def __init__(
+        self,
+        rsu_id: str,
+        *,
+        listen: Sequence[str] = (),
+        connect: Sequence[str] = (),
+        mode: str = "peer",
+        inbox_max: int = DEFAULT_INBOX_MAX,
+        max_publishers: int = DEFAULT_MAX_PUBLISHERS,
+    ) -> None:
+        _check_endpoints(mode, listen, connect)
+        self.rsu_id = keys.check_id(rsu_id, "rsu_id")
+        self.listen = tuple(listen)
+        self.connect = tuple(connect)
+        self.mode = mode
+        self._max_publishers = max_publishers
+        self._where = _describe(mode, self.listen, self.connect)
+        self._stats = BusStats()
+        self._inbox = StateInbox(self._stats, inbox_max, name="zenoh")
+        self._session: zenoh.Session | None = None
+        self._subscriber: zenoh.Subscriber[None] | None = None
+        self._plan_publisher: zenoh.Publisher | None = None
+        self._publishers: _Publishers | None = None
+
+    @property
+    def stats(self) -> BusStats:
+        """Live counters of this bus."""
+        return self._stats
+
+    async def start(self, on_state: StateHandler) -> None:
+        """Open the session, subscribe to states and declare the plan publisher."""
+        if self._session is not None:
+            raise RuntimeError("zenoh: bus already started")
+        inbox = self._inbox
+
+        def on_sample(sample: zenoh.Sample) -> None:  # on a Zenoh thread
+            inbox.put(sample.payload.to_bytes())
+
+        def open_and_declare() -> tuple[zenoh.Session, zenoh.Subscriber[None], zenoh.Publisher]:
+            session = _open_session(make_config(self.mode, self.listen, self.connect), self._where)
+            try:
+                subscriber = session.declare_subscriber(keys.state_keys(self.rsu_id), on_sample)
+                publisher = session.declare_publisher(keys.plan_key(self.rsu_id))
+            except zenoh.ZError as exc:
+                _close_session(session, ())
+                raise TransportError(f"zenoh: cannot declare ({self._where}): {exc}") from exc
+            return session, subscriber, publisher
+
+        await inbox.start(on_state)
+        try:
+            session, subscriber, publisher = await asyncio.to_thread(open_and_declare)
+        except BaseException:
+            await inbox.stop()
+            raise
+        self._session, self._subscriber, self._plan_publisher = session, subscriber, publisher
+        self._publishers = _Publishers(session, self._max_publishers)
+        log.info("zenoh: RSU %s up (%s)", self.rsu_id, self._where)
+
+    def _fail(self, what: str, exc: Exception) -> TransportError:
+        self._stats.errors += 1
+        return TransportError(f"zenoh: {what} failed ({self._where}): {exc}")
+
+    async def publish_advisory(self, vehicle_id: str, payload: bytes) -> None:
+        """Put one advisory on ``apg/{rsu_id}/advisory/{vehicle_id}``."""
+        key = keys.advisory_key(self.rsu_id, vehicle_id)
+        if self._publishers is None:
+            raise self._fail("publish advisory", RuntimeError("bus is not started"))
+        try:
+            self._publishers.get(key).put(payload)
+        except zenoh.ZError as exc:
+            raise self._fail(f"put {key}", exc) from exc
+        self._stats.advisories_sent += 1
+
+    async def publish_plan(self, payload: bytes) -> None:
+        """Put one plan on ``apg/{rsu_id}/plan``."""
+        if self._plan_publisher is None:
+            raise self._fail("publish plan", RuntimeError("bus is not started"))
+        try:
+            self._plan_publisher.put(payload)
+        except zenoh.ZError as exc:
+            raise self._fail(f"put {keys.plan_key(self.rsu_id)}", exc) from exc
+        self._stats.plans_sent += 1
+
+    async def close(self) -> None:
+        """Undeclare everything and close the session (idempotent)."""
+        session, self._session = self._session, None
+        entities: list[Any] = []
+        if self._subscriber is not None:
+            entities.append(self._subscriber)
+        if self._plan_publisher is not None:
+            entities.append(self._plan_publisher)
+        if self._publishers is not None:
+            entities.extend(self._publishers.take_all())
+        self._subscriber = self._plan_publisher = self._publishers = None
+        await self._inbox.stop()
+        if session is not None:
+            await asyncio.to_thread(_close_session, session, entities)
+
+
+class ZenohLink:
+    """A vehicle's (OBU or virtual fleet) Zenoh transport.
+
+    Publishes states on ``apg/{rsu_id}/state/{vehicle_id}`` (one cached publisher per
+    vehicle, so a fleet shares one session), subscribes to advisories and plans.
+    Handlers run on the event loop in arrival order; commands are never dropped here.
+    """
+
+    def __init__(
+        self,
+        rsu_id: str,
+        *,
+        listen: Sequence[str] = (),
+        connect: Sequence[str] = (),
+        mode: str = "peer",
+        max_publishers: int = DEFAULT_MAX_PUBLISHERS,
+    ) -> None:
+        _check_endpoints(mode, listen, connect)
+        self.rsu_id = keys.check_id(rsu_id, "rsu_id")
+        self.listen = tuple(listen)
+        self.connect = tuple(connect)
+        self.mode = mode
+        self.stats = LinkStats()
+        self._max_publishers = max_publishers
+        self._where = _describe(mode, self.listen, self.connect)
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self._session: zenoh.Session | None = None
+        self._publishers: _Publishers | None = None
+        self._subscribers: list[zenoh.Subscriber[None]] = []
+        self._throttle = LogThrottle()
+
+    async def start(self) -> None:
+        """Open the session."""
+        if self._session is not None:
+            raise RuntimeError("zenoh: link already started")
+        config = make_config(self.mode, self.listen, self.connect)
+        session = await asyncio.to_thread(_open_session, config, self._where)
+        self._loop = asyncio.get_running_loop()
+        self._session = session
+        self._publishers = _Publishers(session, self._max_publishers)
+
+    def _require_session(self, what: str) -> tuple[zenoh.Session, asyncio.AbstractEventLoop]:
+        if self._session is None or self._loop is None:
+            self.stats.errors += 1
+            raise TransportError(f"zenoh: {what} failed ({self._where}): link is not started")
+        return self._session, self._loop
+
+    async def publish_state(self, vehicle_id: str, payload: bytes) -> None:
+        """Put one state on ``apg/{rsu_id}/state/{vehicle_id}``."""
+        key = keys.state_key(self.rsu_id, vehicle_id)
+        self._require_session("publish state")
+        assert self._publishers is not None
+        try:
+            self._publishers.get(key).put(payload)
+        except zenoh.ZError as exc:
+            self.stats.errors += 1
+            raise TransportError(f"zenoh: put {key} failed ({self._where}): {exc}") from exc
+        self.stats.states_sent += 1
+
+    def _subscribe(self, key: str, handler: Callable[[bytes], None]) -> None:
+        session, loop = self._require_session(f"subscribe {key}")
+        try:
+            self._subscribers.append(session.declare_subscriber(key, _to_loop(loop, handler)))
+        except zenoh.ZError as exc:
+            self.stats.errors += 1
+            raise TransportError(f"zenoh: subscribe {key} failed ({self._where}): {exc}") from exc
+
+    async def subscribe_advisories(self, vehicle_id: str, on_advisory: AdvisoryHandler) -> None:
+        """Call ``on_advisory`` for each advisory on ``apg/{rsu_id}/advisory/{vehicle_id}``."""
+        key = keys.advisory_key(self.rsu_id, vehicle_id)
+
+        def received(payload: bytes) -> None:
+            self.stats.advisories_received += 1
+            what = "zenoh: advisory handler"
+            if not call_handler(on_advisory, payload, what=what, throttle=self._throttle):
+                self.stats.errors += 1
+
+        self._subscribe(key, received)
+
+    async def subscribe_plans(self, on_plan: PlanHandler) -> None:
+        """Call ``on_plan`` for each plan on ``apg/{rsu_id}/plan``."""
+
+        def received(payload: bytes) -> None:
+            self.stats.plans_received += 1
+            what = "zenoh: plan handler"
+            if not call_handler(on_plan, payload, what=what, throttle=self._throttle):
+                self.stats.errors += 1
+
+        self._subscribe(keys.plan_key(self.rsu_id), received)
+
+    async def close(self) -> None:
+        """Undeclare everything and close the session (idempotent)."""
+        session, self._session = self._session, None
+        entities: list[Any] = list(self._subscribers)
+        self._subscribers = []
+        if self._publishers is not None:
+            entities.extend(self._publishers.take_all())
+        self._publishers = None
+        self._loop = None
+        if session is not None:
+            await asyncio.to_thread(_close_session, session, entities)

@@ -1,0 +1,128 @@
+"""Network helpers shared by the tests on real servers: free ports, unique RSU ids,
+a payload collector with deadlines, and a private ``redis-server`` when the shared one
+at 127.0.0.1:6379 does not answer (without either, Redis tests skip; with ``CI=true``
+they fail)."""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import os
+import shutil
+import socket
+import subprocess
+import time
+import uuid
+from collections.abc import Callable
+
+import pytest
+import redis
+
+DEADLINE_S = 5.0
+SHARED_REDIS_URL = "redis://127.0.0.1:6379/0"
+
+
+def free_port() -> int:
+    """A TCP port on 127.0.0.1 that was free a moment ago."""
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        return int(sock.getsockname()[1])
+
+
+def new_rsu_id() -> str:
+    """A unique id within ``[A-Za-z0-9_-]{1,32}``."""
+    return "t" + uuid.uuid4().hex[:20]
+
+
+class Collector:
+    """A handler that records payloads and wakes waiters on each one."""
+
+    def __init__(self) -> None:
+        self.items: list[bytes] = []
+        self._event = asyncio.Event()
+
+    def __call__(self, payload: bytes) -> None:
+        self.items.append(payload)
+        self._event.set()
+
+    async def wait(self, predicate: Callable[[list[bytes]], bool], timeout: float) -> bool:
+        """Wait until ``predicate(items)`` holds or ``timeout`` passes [s]."""
+        deadline = time.monotonic() + timeout
+        while not predicate(self.items):
+            remaining = deadline - time.monotonic()
+            if remaining <= 0:
+                return False
+            self._event.clear()
+            with contextlib.suppress(TimeoutError):
+                await asyncio.wait_for(self._event.wait(), remaining)
+        return True
+
+
+def unavailable(reason: str) -> None:
+    if os.environ.get("CI") == "true":
+        pytest.fail(f"Redis is required in CI: {reason}")
+    pytest.skip(reason)
+
+
+def pings(url: str) -> bool:
+    try:
+        with redis.Redis.from_url(url, socket_connect_timeout=0.5, socket_timeout=0.5) as r:
+            return bool(r.ping())
+    except (redis.RedisError, OSError):
+        return False
+
+
+class RedisServer:
+    """A private ``redis-server`` on a fixed port, which a test may kill and restart."""
+
+    def __init__(self, executable: str, port: int) -> None:
+        self.executable = executable
+        self.port = port
+        self.url = f"redis://127.0.0.1:{port}/0"
+        self.proc: subprocess.Popen[bytes] | None = None
+
+    def start(self) -> None:
+        self.proc = subprocess.Popen(
+            [
+                self.executable,
+                "--port",
+                str(self.port),
+                "--bind",
+                "127.0.0.1",
+                "--save",
+                "",
+                "--appendonly",
+                "no",
+            ],
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+        )
+        deadline = time.monotonic() + DEADLINE_S
+        while not pings(self.url):
+            if self.proc.poll() is not None or time.monotonic() >= deadline:
+                self.stop()
+                unavailable(f"redis-server on port {self.port} did not come up")
+            time.sleep(0.02)  # polling a child process's readiness, with a deadline
+
+    def stop(self) -> None:
+        proc, self.proc = self.proc, None
+        if proc is None:
+            return
+        proc.kill()
+        proc.wait(timeout=DEADLINE_S)
+
+
+def redis_server_executable() -> str:
+    executable = shutil.which("redis-server")
+    if executable is None:
+        unavailable("no Redis answers at 127.0.0.1:6379 and redis-server is not on PATH")
+    assert executable is not None
+    return executable
+
+
+def delete_redis_keys(url: str, rsu_id: str) -> None:
+    """Remove every Redis key of ``rsu_id`` (a test's own)."""
+    with redis.Redis.from_url(url) as r:
+        found = list(r.scan_iter(match=f"apg:{rsu_id}:*"))
+        if found:
+            r.delete(*found)

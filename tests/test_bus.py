@@ -1,0 +1,589 @@
+"""The transport layer on real servers: Zenoh peers and Redis on loopback, no mocks.
+
+Redis: the server at 127.0.0.1:6379 if one answers, else a private ``redis-server`` on a
+free port; without either the Redis tests skip (fail when ``CI=true``).  Zenoh: two real
+sessions, the RSU listening on ``tcp/127.0.0.1:<free port>``, the vehicle connecting,
+multicast scouting off.  Every wait is on an event or a poll with a deadline.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import socket
+import threading
+import time
+from collections.abc import AsyncIterator, Awaitable, Callable, Iterator
+
+import pytest
+import redis
+
+from service import keys
+from service.bus import (
+    Bus,
+    BusStats,
+    StateInbox,
+    TransportError,
+    VehicleLink,
+)
+from service.bus.fanout import FanoutBus
+from service.bus.memory import MemoryBus, MemoryHub, MemoryLink
+from service.bus.redis import RedisBus, RedisLink
+from service.bus.zenoh import ZenohBus, ZenohLink
+from tests.net import (
+    DEADLINE_S,
+    Collector,
+    RedisServer,
+    delete_redis_keys,
+    free_port,
+    new_rsu_id,
+    redis_server_executable,
+)
+
+BINARY = b'{"vehicle_id": "v1", "x": 1.5}\x00\xff\xfe' + bytes(range(256)) * 64
+
+
+# --- helpers ---------------------------------------------------------------------------
+
+
+async def send_until(
+    send: Callable[[], Awaitable[None]],
+    collector: Collector,
+    predicate: Callable[[list[bytes]], bool],
+    *,
+    what: str,
+    timeout: float = DEADLINE_S,
+    every_s: float = 0.05,
+) -> None:
+    """Send repeatedly until ``predicate`` holds: routes may take a moment to establish."""
+    deadline = time.monotonic() + timeout
+    while True:
+        await send()
+        if await collector.wait(predicate, min(every_s, max(0.0, deadline - time.monotonic()))):
+            return
+        if time.monotonic() >= deadline:
+            raise AssertionError(f"{what}: not received within {timeout} s")
+
+
+async def wait_until(
+    predicate: Callable[[], bool], *, what: str, timeout: float = DEADLINE_S
+) -> None:
+    """Poll ``predicate`` with a deadline (for counters that have no event)."""
+    deadline = time.monotonic() + timeout
+    while not predicate():
+        if time.monotonic() >= deadline:
+            raise AssertionError(f"{what}: not true within {timeout} s")
+        await asyncio.sleep(0.01)
+
+
+@contextlib.asynccontextmanager
+async def running(
+    bus: Bus, on_state: Callable[[bytes], None], *links: VehicleLink
+) -> AsyncIterator[None]:
+    """Start the bus, then the links; close all of them at the end."""
+    try:
+        await bus.start(on_state)
+        for link in links:
+            await link.start()
+        yield
+    finally:
+        for link in links:
+            await link.close()
+        await bus.close()
+
+
+# --- Redis server --------------------------------------------------------------------
+
+
+@pytest.fixture
+def private_redis() -> Iterator[RedisServer]:
+    """A redis-server of this test's own, to kill and restart."""
+    server = RedisServer(redis_server_executable(), free_port())
+    server.start()
+    try:
+        yield server
+    finally:
+        server.stop()
+
+
+@pytest.fixture
+def rsu_id() -> str:
+    return new_rsu_id()
+
+
+@pytest.fixture
+def redis_rsu(redis_url: str, rsu_id: str) -> Iterator[str]:
+    """This test's rsu_id; its Redis keys are deleted at the end."""
+    yield rsu_id
+    delete_redis_keys(redis_url, rsu_id)
+
+
+# --- every transport: the same round trips -------------------------------------------
+
+Pair = tuple[Bus, VehicleLink]
+
+
+@pytest.fixture(params=["memory", "zenoh", "redis"])
+def make_pair(request: pytest.FixtureRequest, rsu_id: str) -> Callable[[], Pair]:
+    """Build (without opening) an RSU bus and a vehicle link of one transport."""
+    if request.param == "memory":
+        hub = MemoryHub()
+        return lambda: (MemoryBus(hub, rsu_id), MemoryLink(hub, rsu_id))
+    if request.param == "zenoh":
+        endpoint = f"tcp/127.0.0.1:{free_port()}"
+        return lambda: (ZenohBus(rsu_id, listen=[endpoint]), ZenohLink(rsu_id, connect=[endpoint]))
+    url: str = request.getfixturevalue("redis_url")
+    request.getfixturevalue("redis_rsu")
+    return lambda: (RedisBus(rsu_id, url), RedisLink(rsu_id, url))
+
+
+def test_state_reaches_the_bus_byte_identical(make_pair: Callable[[], Pair]) -> None:
+    async def body() -> None:
+        bus, link = make_pair()
+        states = Collector()
+        async with running(bus, states, link):
+            await send_until(
+                lambda: link.publish_state("v1", BINARY), states, bool, what=f"{bus.name} state"
+            )
+            assert set(states.items) == {BINARY}
+            assert bus.stats.states_received >= 1
+            assert bus.stats.states_dropped == 0
+
+    asyncio.run(body())
+
+
+def test_advisory_reaches_its_vehicle_only(make_pair: Callable[[], Pair]) -> None:
+    async def body() -> None:
+        bus, link = make_pair()
+        v1, v2 = Collector(), Collector()
+        async with running(bus, Collector(), link):
+            await link.subscribe_advisories("v1", v1)
+            await link.subscribe_advisories("v2", v2)
+            await send_until(
+                lambda: bus.publish_advisory("v1", b"for-v1"), v1, bool, what="advisory v1"
+            )
+            # v2's own advisory, sent after v1's, marks that v2's subscription is live.
+            await send_until(
+                lambda: bus.publish_advisory("v2", b"for-v2"), v2, bool, what="advisory v2"
+            )
+            assert set(v1.items) == {b"for-v1"}
+            assert set(v2.items) == {b"for-v2"}
+            assert bus.stats.advisories_sent >= 2
+
+    asyncio.run(body())
+
+
+def test_plan_reaches_every_plan_subscriber(make_pair: Callable[[], Pair]) -> None:
+    async def body() -> None:
+        bus, link = make_pair()
+        first, second = Collector(), Collector()
+        async with running(bus, Collector(), link):
+            await link.subscribe_plans(first)
+            await link.subscribe_plans(second)
+            await send_until(lambda: bus.publish_plan(BINARY), first, bool, what="plan")
+            assert await second.wait(bool, DEADLINE_S)
+            assert set(first.items) == set(second.items) == {BINARY}
+            assert bus.stats.plans_sent >= 1
+
+    asyncio.run(body())
+
+
+def test_adapters_satisfy_the_protocols() -> None:
+    hub = MemoryHub()
+    for bus in (
+        MemoryBus(hub, "r1"),
+        ZenohBus("r1"),
+        RedisBus("r1", "redis://127.0.0.1:1/0"),
+        FanoutBus([MemoryBus(hub, "r1")]),
+    ):
+        assert isinstance(bus, Bus)
+    for link in (MemoryLink(hub, "r1"), ZenohLink("r1"), RedisLink("r1", "redis://127.0.0.1:1")):
+        assert isinstance(link, VehicleLink)
+
+
+def test_publishing_before_start_or_after_close_raises() -> None:
+    async def body() -> None:
+        hub = MemoryHub()
+        endpoint = f"tcp/127.0.0.1:{free_port()}"
+        for bus in (MemoryBus(hub, "r1"), ZenohBus("r1", listen=[endpoint])):
+            with pytest.raises(TransportError, match=bus.name):
+                await bus.publish_plan(b"x")
+            await bus.start(Collector())
+            await bus.close()
+            await bus.close()  # idempotent
+            with pytest.raises(TransportError, match=bus.name):
+                await bus.publish_advisory("v1", b"x")
+            assert bus.stats.errors == 2
+
+    asyncio.run(body())
+
+
+# --- the bounded inbox ---------------------------------------------------------------
+
+
+def test_inbox_drops_the_oldest_when_full_and_counts_it() -> None:
+    async def body() -> None:
+        stats = BusStats()
+        inbox = StateInbox(stats, maxlen=3)
+        for i in range(5):  # nothing drains yet: the consumer has not started
+            inbox.put(bytes([i]))
+        assert len(inbox) == 3
+        assert (stats.states_received, stats.states_dropped) == (5, 2)
+        got = Collector()
+        await inbox.start(got)
+        assert await got.wait(lambda items: len(items) == 3, DEADLINE_S)
+        assert got.items == [b"\x02", b"\x03", b"\x04"]
+        await inbox.stop()
+
+    asyncio.run(body())
+
+
+def test_inbox_flood_from_a_thread_stays_bounded() -> None:
+    async def body() -> None:
+        stats = BusStats()
+        inbox = StateInbox(stats, maxlen=100)
+        got = Collector()
+        await inbox.start(got)
+        n, peak = 50_000, [0]
+
+        def flood() -> None:  # stands in for a Zenoh callback thread
+            for i in range(n):
+                inbox.put(i.to_bytes(4, "big"))
+                peak[0] = max(peak[0], len(inbox))
+
+        thread = threading.Thread(target=flood)
+        thread.start()
+        await asyncio.to_thread(thread.join)
+        last = (n - 1).to_bytes(4, "big")
+        assert await got.wait(lambda items: bool(items) and items[-1] == last, DEADLINE_S)
+        assert peak[0] <= 100
+        assert stats.states_received == n
+        assert len(got.items) + stats.states_dropped == n
+        assert got.items == sorted(got.items)  # order kept, only the oldest dropped
+        await inbox.stop()
+
+    asyncio.run(body())
+
+
+def test_inbox_survives_a_raising_handler() -> None:
+    async def body() -> None:
+        stats = BusStats()
+        inbox = StateInbox(stats, maxlen=10)
+        got = Collector()
+
+        def handler(payload: bytes) -> None:
+            if payload == b"bad":
+                raise ValueError("boom")
+            got(payload)
+
+        await inbox.start(handler)
+        inbox.put(b"bad")
+        inbox.put(b"good")
+        assert await got.wait(lambda items: items == [b"good"], DEADLINE_S)
+        assert stats.errors == 1
+        await inbox.stop()
+
+    asyncio.run(body())
+
+
+# --- Zenoh specifics -----------------------------------------------------------------
+
+
+def test_zenoh_open_failure_is_a_transport_error(rsu_id: str) -> None:
+    async def body() -> None:
+        with socket.socket() as taken:
+            taken.bind(("127.0.0.1", 0))
+            taken.listen()
+            endpoint = f"tcp/127.0.0.1:{taken.getsockname()[1]}"
+            bus = ZenohBus(rsu_id, listen=[endpoint])
+            with pytest.raises(TransportError, match=r"zenoh: cannot open session.*listen="):
+                await bus.start(Collector())
+            await bus.close()
+
+    asyncio.run(body())
+
+
+def test_zenoh_rejects_a_bad_mode_or_endpoint() -> None:
+    with pytest.raises(ValueError, match="mode"):
+        ZenohBus("r1", mode="broker")
+    with pytest.raises(ValueError, match="endpoint"):
+        ZenohLink("r1", connect=["127.0.0.1:7447"])
+
+
+def test_zenoh_client_without_a_router_is_a_transport_error(rsu_id: str) -> None:
+    async def body() -> None:
+        link = ZenohLink(rsu_id, mode="client", connect=[f"tcp/127.0.0.1:{free_port()}"])
+        with pytest.raises(TransportError, match=r"zenoh: cannot open session.*mode=client"):
+            await link.start()
+        await link.close()
+
+    asyncio.run(body())
+
+
+def test_zenoh_evicted_advisory_publisher_is_redeclared(rsu_id: str) -> None:
+    async def body() -> None:
+        endpoint = f"tcp/127.0.0.1:{free_port()}"
+        bus = ZenohBus(rsu_id, listen=[endpoint], max_publishers=2)
+        link = ZenohLink(rsu_id, connect=[endpoint])
+        v1, v3 = Collector(), Collector()
+        async with running(bus, Collector(), link):
+            await link.subscribe_advisories("v1", v1)
+            await link.subscribe_advisories("v3", v3)
+            await send_until(lambda: bus.publish_advisory("v1", b"v1"), v1, bool, what="v1")
+            for vehicle in ("v2", "v3"):  # the cache holds two: v1's publisher is evicted
+                await bus.publish_advisory(vehicle, vehicle.encode())
+            count = len(v1.items)
+            await send_until(
+                lambda: bus.publish_advisory("v1", b"v1"),
+                v1,
+                lambda items: len(items) > count,
+                what="v1 after eviction",
+            )
+            await send_until(lambda: bus.publish_advisory("v3", b"v3"), v3, bool, what="v3")
+            assert set(v1.items) == {b"v1"}
+            assert set(v3.items) == {b"v3"}
+
+    asyncio.run(body())
+
+
+# --- Redis specifics -----------------------------------------------------------------
+
+
+def test_redis_plan_key_and_exactly_bounded_history(redis_url: str, redis_rsu: str) -> None:
+    """With exact trimming (``MAXLEN`` without ``~``) the history holds exactly 5 plans."""
+
+    async def body() -> None:
+        bus = RedisBus(redis_rsu, redis_url, plan_history=5, approximate_trim=False)
+        async with running(bus, Collector()):
+            for i in range(20):
+                await bus.publish_plan(f"plan-{i}".encode())
+        assert bus.stats.plans_sent == 20
+
+    asyncio.run(body())
+    with redis.Redis.from_url(redis_url) as r:
+        assert r.get(keys.redis_plan_key(redis_rsu)) == b"plan-19"
+        stream = keys.redis_plan_stream(redis_rsu)
+        assert r.xlen(stream) == 5
+        assert [f[b"data"] for _, f in r.xrange(stream)] == [
+            f"plan-{i}".encode() for i in range(15, 20)
+        ]
+
+
+def test_redis_approximate_trim_stays_within_one_node(redis_url: str, redis_rsu: str) -> None:
+    """``MAXLEN ~`` trims whole radix-tree nodes: at most a node beyond the bound."""
+    n = 300
+
+    async def body() -> None:
+        bus = RedisBus(redis_rsu, redis_url, plan_history=5)
+        link = RedisLink(redis_rsu, redis_url, stream_maxlen=5)
+        async with running(bus, Collector(), link):
+            for i in range(n):
+                await bus.publish_plan(b"p%d" % i)
+                await link.publish_state("v1", b"s%d" % i)
+
+    asyncio.run(body())
+    with redis.Redis.from_url(redis_url) as r:
+        node = int(r.config_get("stream-node-max-entries")["stream-node-max-entries"])
+        for stream in (keys.redis_plan_stream(redis_rsu), keys.redis_state_stream(redis_rsu)):
+            length = r.xlen(stream)
+            assert 5 <= length <= 5 + node, (stream, length)
+            assert length < n / 2
+        assert r.get(keys.redis_plan_key(redis_rsu)) == b"p%d" % (n - 1)
+
+
+def test_redis_state_stream_exact_bound(redis_url: str, redis_rsu: str) -> None:
+    async def body() -> None:
+        link = RedisLink(redis_rsu, redis_url, stream_maxlen=5, approximate_trim=False)
+        await link.start()
+        try:
+            for i in range(20):
+                await link.publish_state("v1", b"s%d" % i)
+        finally:
+            await link.close()
+        assert link.stats.states_sent == 20
+
+    asyncio.run(body())
+    with redis.Redis.from_url(redis_url) as r:
+        assert r.xlen(keys.redis_state_stream(redis_rsu)) == 5
+
+
+def test_redis_bus_reads_only_states_added_after_start(redis_url: str, redis_rsu: str) -> None:
+    with redis.Redis.from_url(redis_url) as r:
+        r.xadd(keys.redis_state_stream(redis_rsu), {"data": b"old"})
+
+    async def body() -> None:
+        bus, link = RedisBus(redis_rsu, redis_url), RedisLink(redis_rsu, redis_url)
+        states = Collector()
+        async with running(bus, states, link):
+            await link.publish_state("v1", b"new")  # once: start() fixed the start id
+            assert await states.wait(bool, DEADLINE_S)
+            assert states.items == [b"new"]
+
+    asyncio.run(body())
+
+
+def test_redis_entry_without_data_is_counted_and_skipped(redis_url: str, redis_rsu: str) -> None:
+    async def body() -> None:
+        bus, link = RedisBus(redis_rsu, redis_url), RedisLink(redis_rsu, redis_url)
+        states = Collector()
+        async with running(bus, states, link):
+            with redis.Redis.from_url(redis_url) as r:  # a foreign producer's bad entry
+                r.xadd(keys.redis_state_stream(redis_rsu), {"payload": b"wrong field"})
+            await link.publish_state("v1", b"good")
+            assert await states.wait(bool, DEADLINE_S)
+            assert states.items == [b"good"]
+            assert bus.stats.errors == 1
+
+    asyncio.run(body())
+
+
+def test_redis_unreachable_is_a_transport_error_without_the_password() -> None:
+    url = f"redis://apg:s3cret@127.0.0.1:{free_port()}/0"
+
+    async def body() -> None:
+        for end in (RedisBus("r1", url, retry_for_s=0.2), RedisLink("r1", url, retry_for_s=0.2)):
+            started = time.monotonic()
+            with pytest.raises(TransportError, match=r"redis: cannot connect") as caught:
+                if isinstance(end, RedisBus):
+                    await end.start(Collector())
+                else:
+                    await end.start()
+            assert time.monotonic() - started < 3.0
+            assert "127.0.0.1" in str(caught.value)
+            assert "s3cret" not in str(caught.value)
+            await end.close()
+
+    asyncio.run(body())
+
+
+def test_redis_reader_rides_out_a_server_restart(private_redis: RedisServer) -> None:
+    async def body() -> None:
+        url, rsu = private_redis.url, new_rsu_id()
+        bus = RedisBus(rsu, url, block_ms=50, retry_for_s=20.0)
+        link = RedisLink(rsu, url, retry_for_s=20.0)
+        states = Collector()
+        async with running(bus, states, link):
+            await send_until(lambda: link.publish_state("v1", b"before"), states, bool, what="1st")
+            private_redis.stop()
+            await wait_until(lambda: bus.stats.errors > 0, what="reader noticed the outage")
+            with pytest.raises(TransportError, match="redis"):
+                await bus.publish_plan(b"plan")
+            await asyncio.to_thread(private_redis.start)
+
+            async def publish_after() -> None:
+                with contextlib.suppress(TransportError):  # the link may still reconnect
+                    await link.publish_state("v1", b"after")
+
+            await send_until(
+                publish_after, states, lambda items: b"after" in items, what="after restart"
+            )
+            assert bus.failure is None
+            await bus.publish_plan(b"plan")
+
+    asyncio.run(body())
+
+
+def test_redis_reader_gives_up_loudly(private_redis: RedisServer) -> None:
+    async def body() -> None:
+        bus = RedisBus(new_rsu_id(), private_redis.url, block_ms=50, retry_for_s=0.3)
+        async with running(bus, Collector()):
+            private_redis.stop()
+            await wait_until(lambda: bus.failure is not None, what="reader gave up")
+            with pytest.raises(TransportError, match="gave up"):
+                await bus.publish_advisory("v1", b"x")
+
+    asyncio.run(body())
+
+
+# --- fan-out -------------------------------------------------------------------------
+
+
+def test_fanout_over_zenoh_and_redis(redis_url: str, redis_rsu: str) -> None:
+    async def body() -> None:
+        endpoint = f"tcp/127.0.0.1:{free_port()}"
+        bus = FanoutBus([ZenohBus(redis_rsu, listen=[endpoint]), RedisBus(redis_rsu, redis_url)])
+        assert bus.name == "zenoh+redis"
+        zlink = ZenohLink(redis_rsu, connect=[endpoint])
+        rlink = RedisLink(redis_rsu, redis_url)
+        states, z_adv, r_adv = Collector(), Collector(), Collector()
+        async with running(bus, states, zlink, rlink):
+            await send_until(
+                lambda: zlink.publish_state("v1", b"via-zenoh"),
+                states,
+                lambda items: b"via-zenoh" in items,
+                what="state over zenoh",
+            )
+            await send_until(
+                lambda: rlink.publish_state("v2", b"via-redis"),
+                states,
+                lambda items: b"via-redis" in items,
+                what="state over redis",
+            )
+            await zlink.subscribe_advisories("v1", z_adv)
+            await rlink.subscribe_advisories("v1", r_adv)
+            await send_until(lambda: bus.publish_advisory("v1", b"adv"), z_adv, bool, what="z")
+            await send_until(lambda: bus.publish_advisory("v1", b"adv"), r_adv, bool, what="r")
+            stats = bus.stats
+            assert stats.states_received == sum(b.stats.states_received for b in bus.buses)
+            assert stats.states_received >= 2
+            assert stats.advisories_sent >= 2
+            assert stats.errors == 0
+
+    asyncio.run(body())
+
+
+def test_fanout_survives_one_failing_transport() -> None:
+    async def body() -> None:
+        hub_a, hub_b = MemoryHub(), MemoryHub()
+        bus_a, bus_b = MemoryBus(hub_a, "r1"), MemoryBus(hub_b, "r1")
+        fanout = FanoutBus([bus_a, bus_b])
+        link = MemoryLink(hub_a, "r1")
+        plans = Collector()
+        async with running(fanout, Collector(), link):
+            await link.subscribe_plans(plans)
+            await bus_b.close()  # one transport lost
+            await fanout.publish_plan(b"plan")  # does not raise: bus_a delivered
+            assert await plans.wait(bool, DEADLINE_S)
+            assert fanout.stats.errors == 1
+            await bus_a.close()
+            with pytest.raises(TransportError, match="every transport"):
+                await fanout.publish_plan(b"plan")
+            with pytest.raises(ValueError, match="vehicle_id"):  # a bug is not swallowed
+                await fanout.publish_advisory("bad/id", b"x")
+
+    asyncio.run(body())
+
+
+# --- keys ----------------------------------------------------------------------------
+
+
+def test_keys_are_the_wire_protocol_strings() -> None:
+    assert keys.state_key("rsu-1", "v_7") == "apg/rsu-1/state/v_7"
+    assert keys.state_keys("rsu-1") == "apg/rsu-1/state/*"
+    assert keys.advisory_key("rsu-1", "v_7") == "apg/rsu-1/advisory/v_7"
+    assert keys.plan_key("rsu-1") == "apg/rsu-1/plan"
+    assert keys.redis_state_stream("rsu-1") == "apg:rsu-1:state"
+    assert keys.redis_advisory_channel("rsu-1", "v_7") == "apg:rsu-1:advisory:v_7"
+    assert keys.redis_plan_key("rsu-1") == "apg:rsu-1:plan"
+    assert keys.redis_plan_stream("rsu-1") == "apg:rsu-1:plans"
+    assert keys.plan_key("A" * 32) == f"apg/{'A' * 32}/plan"
+
+
+@pytest.mark.parametrize(
+    "bad", ["", "a" * 33, "*", "**", "a/b", "a:b", "a b", "v1\n", "é", "$", "a*", None, 7]
+)
+def test_bad_ids_raise(bad: object) -> None:
+    builders: list[Callable[[], str]] = [
+        lambda: keys.state_key(bad, "v1"),  # type: ignore[arg-type]
+        lambda: keys.state_key("r1", bad),  # type: ignore[arg-type]
+        lambda: keys.state_keys(bad),  # type: ignore[arg-type]
+        lambda: keys.advisory_key("r1", bad),  # type: ignore[arg-type]
+        lambda: keys.plan_key(bad),  # type: ignore[arg-type]
+        lambda: keys.redis_state_stream(bad),  # type: ignore[arg-type]
+        lambda: keys.redis_advisory_channel("r1", bad),  # type: ignore[arg-type]
+        lambda: keys.redis_plan_key(bad),  # type: ignore[arg-type]
+        lambda: keys.redis_plan_stream(bad),  # type: ignore[arg-type]
+    ]
+    for build in builders:
+        with pytest.raises(ValueError, match="invalid"):
+            build()
