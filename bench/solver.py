@@ -66,14 +66,11 @@ def collect_ticks(
 
         scenario = sample_scenario(imap, scen_seed, n_vehicles, upstream_m=upstream_for(n_vehicles))
         need = trials - len(ticks)
-        run_ideal(
-            imap,
-            scenario,
-            planner,
-            on_plan=grab,
-            time_limit_s=20.0,
-            stop=lambda window=window, need=need: len(window) >= need,
-        )
+
+        def enough(window: list[Tick] = window, need: int = need) -> bool:
+            return len(window) >= need
+
+        run_ideal(imap, scenario, planner, on_plan=grab, time_limit_s=20.0, stop=enough)
         ticks.extend(window)
         scen_seed += 1000
     return ticks[:trials]

@@ -34,6 +34,18 @@ def _parser() -> argparse.ArgumentParser:
         prog="apg", description="APG-RSU: the Adaptive Potential Game RSU"
     )
     sub = parser.add_subparsers(dest="command", required=True)
+    from service.config import add_arguments
+
+    rsu = sub.add_parser(
+        "rsu",
+        help="the RSU daemon: states in over Zenoh/Redis/HTTP, advisories out every tick",
+        description=(
+            "Gathers vehicle states over Zenoh and/or Redis (and POST /v1/states), runs the "
+            "APG planner every tick, publishes advisories and plans, serves the REST and "
+            "WebSocket API. Every option is also an APG_* environment variable; a flag wins."
+        ),
+    )
+    add_arguments(rsu)
     bench = sub.add_parser("bench", help="benchmarks (not tests)")
     bench_sub = bench.add_subparsers(dest="bench", required=True)
     solver = bench_sub.add_parser(
@@ -195,8 +207,29 @@ def _bench_solver(args: argparse.Namespace) -> int:
     return 0
 
 
+def _rsu(args: argparse.Namespace) -> int:
+    import logging
+
+    from service.config import settings_from_args
+    from service.errors import Fatal
+    from service.rsu import serve
+
+    logging.basicConfig(
+        level=logging.INFO,
+        format="%(asctime)s %(levelname)s %(name)s %(message)s",
+        stream=sys.stderr,
+    )
+    try:
+        return serve(settings_from_args(args))
+    except Fatal as exc:
+        print(f"apg rsu: {exc}", file=sys.stderr)
+        return 1
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     args = _parser().parse_args(argv)
+    if args.command == "rsu":
+        return _rsu(args)
     if args.command == "bench" and args.bench == "solver":
         return _bench_solver(args)
     if args.command == "experiment" and args.experiment == "ablation":

@@ -1,0 +1,48 @@
+"""A vehicle's side of the wire contract: its state as the RSU wants to read it.
+
+A vehicle reports where it is (x, y, heading in the intersection's local frame) and
+where it is going (entry and exit approach, lane), never the RSU's arc lengths; the RSU
+map-matches.  A simulated vehicle knows its path and arc length, so this turns them
+into the pose a real one would report.
+"""
+
+from __future__ import annotations
+
+import time
+
+from service.messages import VehicleState
+from solver.geometry import IntersectionMap
+
+__all__ = ["state_message"]
+
+
+def state_message(
+    imap: IntersectionMap,
+    vehicle_id: str,
+    kind: str,
+    path_index: int,
+    s_m: float,
+    v_mps: float,
+    a_mps2: float,
+    seq: int,
+    t: float | None = None,
+) -> VehicleState:
+    """The ``VehicleState`` of a vehicle at arc length ``s_m`` [m] on path ``path_index``
+    with speed [m/s] and acceleration [m/s^2]; ``t`` defaults to the UNIX time now."""
+    path = imap.paths[path_index]
+    s = min(max(s_m, 0.0), path.length_m)
+    x, y, h = path.pose(s)
+    return VehicleState(
+        vehicle_id=vehicle_id,
+        kind=kind,  # type: ignore[arg-type]
+        x=float(x),
+        y=float(y),
+        heading=float(h),
+        v=max(float(v_mps), 0.0),
+        a=float(min(max(a_mps2, -15.0), 15.0)),
+        entry=path.entry,  # type: ignore[arg-type]
+        exit=path.exit,  # type: ignore[arg-type]
+        lane=path.lane_in,
+        t=time.time() if t is None else t,
+        seq=seq,
+    )

@@ -1,0 +1,120 @@
+"""``apg rsu``: the daemon in one process — transports, ticker and API under uvicorn.
+
+SIGINT or SIGTERM asks the server to stop: it stops accepting connections, the app's
+lifespan stops the ticker and closes the transports, and the process exits 0 (uvicorn
+alone would re-raise the signal after its graceful shutdown and die of it).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import signal
+import time
+from collections.abc import Iterator
+
+import uvicorn
+
+from service.api import create_app
+from service.bus import Bus
+from service.config import Settings
+from service.errors import Fatal
+from solver.apg import APGPlanner, PlannerConfig, VehicleSnapshot
+from solver.geometry import IntersectionMap
+
+__all__ = ["make_bus", "serve", "warm_up"]
+
+log = logging.getLogger("apg.rsu")
+
+
+def make_bus(settings: Settings) -> Bus:
+    """The transports the settings ask for: Zenoh, Redis, or both behind one bus."""
+    buses: list[Bus] = []
+    if settings.zenoh:
+        from service.bus.zenoh import ZenohBus
+        from service.config import DEFAULT_ZENOH_LISTEN
+
+        listen = settings.zenoh_listen
+        if not listen and not settings.zenoh_connect:
+            listen = [DEFAULT_ZENOH_LISTEN]
+        buses.append(ZenohBus(settings.rsu_id, listen=listen, connect=settings.zenoh_connect))
+    if settings.redis_url is not None:
+        from service.bus.redis import RedisBus
+
+        buses.append(
+            RedisBus(
+                settings.rsu_id,
+                settings.redis_url,
+                stream_maxlen=settings.state_stream_maxlen,
+                plan_history=settings.plan_history,
+            )
+        )
+    if not buses:
+        raise Fatal("no transport: enable Zenoh or give --redis-url")
+    if len(buses) == 1:
+        return buses[0]
+    from service.bus.fanout import FanoutBus
+
+    return FanoutBus(buses)
+
+
+def warm_up(imap: IntersectionMap, planner: APGPlanner | None = None) -> float:
+    """Compile the solver's kernels with one solve on two crossing vehicles, so that the
+    first real tick is not a two-second compile.  Returns the time it took [s]."""
+    t0 = time.perf_counter()
+    pl = planner or APGPlanner(imap, PlannerConfig())
+    a = imap.route_index("S", "N")
+    b = imap.route_index("W", "E")
+    pl.plan([VehicleSnapshot("warm-a", "cav", a, 50.0, 8.0),
+             VehicleSnapshot("warm-b", "hdv", b, 50.0, 8.0)], 0.0)  # fmt: skip
+    pl.reset()
+    return time.perf_counter() - t0
+
+
+def serve(settings: Settings) -> int:
+    """Run the RSU until SIGINT/SIGTERM; the exit code."""
+    bus = make_bus(settings)
+    app = create_app(settings, bus)
+    rsu = app.state.rsu
+    took = warm_up(rsu.imap)
+    log.info("solver warmed up in %.1f s", took)
+    config = uvicorn.Config(
+        app,
+        host=settings.http_host,
+        port=settings.http_port,
+        log_level="warning",
+        lifespan="on",
+        ws_max_size=1 << 20,
+    )
+    server = _Server(config)
+    try:
+        asyncio.run(_serve(server))
+    except Fatal as exc:
+        log.error("%s", exc)
+        return 1
+    return 0 if server.started else 1
+
+
+class _Server(uvicorn.Server):
+    """uvicorn's server with the signals left to :func:`_serve`."""
+
+    @contextlib.contextmanager
+    def capture_signals(self) -> Iterator[None]:
+        yield
+
+
+async def _serve(server: uvicorn.Server) -> None:
+    loop = asyncio.get_running_loop()
+
+    def stop(sig: signal.Signals) -> None:
+        log.info("%s: shutting down", sig.name)
+        server.should_exit = True
+
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        loop.add_signal_handler(sig, stop, sig)
+    try:
+        await server.serve()
+    finally:
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            loop.remove_signal_handler(sig)

@@ -1,0 +1,298 @@
+"""The RSU's 10 Hz loop: snapshot, solve off the event loop, publish.
+
+* **Drift-free**: tick ``k`` is due at ``start + k * period`` on the monotonic clock,
+  whatever the previous ones took.  A tick that starts more than a period late is run
+  at once and counted (``late_ticks``); the schedule then skips ahead to the next due
+  time, and the skipped slots are logged — a tick is never skipped silently.
+* **Off the loop**: the planner runs in one worker thread (one solve at a time; the
+  planner keeps warm-start memory), so the event loop keeps taking states and serving
+  the API while it solves.
+* **Budget**: a solve that has not returned within ``budget_s`` is an overrun: the
+  tick publishes fallback advisories at once (every CAV stops before its next conflict
+  zone unless already committed to it, :func:`solver.fallback.stop_before_next_zone`)
+  and the late solve's plan is dropped when it lands.  While a solve is still running
+  the next tick does not start another one; it sends fallbacks too.  An infeasible plan
+  (non-finite numbers, or a zone constraint violated by more than
+  ``max_violation``) is treated the same way.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import math
+import time
+from collections import deque
+from collections.abc import Callable
+from concurrent.futures import Future, ThreadPoolExecutor
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from service import messages as msg
+from service.bus import Bus
+from service.metrics import Metrics
+from service.registry import Registry
+from solver.apg import Plan, Planner, VehicleSnapshot
+from solver.fallback import stop_before_next_zone
+from solver.geometry import IntersectionMap
+
+__all__ = ["TickStats", "Ticker"]
+
+log = logging.getLogger("apg.ticker")
+
+
+@dataclass
+class TickStats:
+    """Running figures for the once-a-second log line and the health endpoint."""
+
+    ticks: int = 0
+    overruns: int = 0
+    late_ticks: int = 0
+    skipped_slots: int = 0
+    fallback_ticks: int = 0
+    solve_ms: deque[float] = field(default_factory=lambda: deque(maxlen=600))
+    tick_ms: deque[float] = field(default_factory=lambda: deque(maxlen=600))
+
+
+class Ticker:
+    """Runs the planner every ``period_s`` on the registry's snapshot."""
+
+    def __init__(
+        self,
+        *,
+        rsu_id: str,
+        imap: IntersectionMap,
+        registry: Registry,
+        planner: Planner,
+        bus: Bus,
+        metrics: Metrics,
+        period_s: float = 0.1,
+        budget_s: float = 0.08,
+        plan_history: int = 600,
+        advisory_valid_s: float = 0.5,
+        max_violation: float = 0.25,
+        clock: Callable[[], float] = time.monotonic,
+        wall: Callable[[], float] = time.time,
+    ) -> None:
+        self.rsu_id = rsu_id
+        self.imap = imap
+        self.registry = registry
+        self.planner = planner
+        self.bus = bus
+        self.metrics = metrics
+        self.period_s = period_s
+        self.budget_s = budget_s
+        self.advisory_valid_s = advisory_valid_s
+        self.max_violation = max_violation
+        self.clock = clock
+        self.wall = wall
+        self.stats = TickStats()
+        self.tick_no = 0
+        self.current: msg.Plan | None = None
+        self.history: deque[msg.Plan] = deque(maxlen=plan_history)
+        self._listeners: set[Callable[[msg.Plan], None]] = set()
+        self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="apg-solve")
+        self._running: Future[Plan] | None = None
+
+    # -- listeners (the WebSocket endpoint) ---------------------------------------
+    def add_listener(self, fn: Callable[[msg.Plan], None]) -> None:
+        self._listeners.add(fn)
+
+    def remove_listener(self, fn: Callable[[msg.Plan], None]) -> None:
+        self._listeners.discard(fn)
+
+    # -- the loop -----------------------------------------------------------------
+    async def run(self, stop: asyncio.Event) -> None:
+        """Tick until ``stop`` is set."""
+        start = self.clock()
+        k = 0
+        while not stop.is_set():
+            due = start + k * self.period_s
+            delay = due - self.clock()
+            if delay > 0:
+                with contextlib.suppress(TimeoutError):
+                    await asyncio.wait_for(stop.wait(), timeout=delay)
+                if stop.is_set():
+                    break
+            elif -delay > self.period_s:
+                self.stats.late_ticks += 1
+                self.metrics.late_ticks.inc()
+            try:
+                await self.tick()
+            except Exception:  # one bad tick must not stop the loop
+                log.exception("tick %d failed", self.tick_no)
+            k += 1
+            behind = math.floor((self.clock() - start) / self.period_s) - k
+            if behind > 0:  # slots whose time has passed: say so, then catch up
+                self.stats.skipped_slots += behind
+                log.warning("tick %d: %d slot(s) of %.0f ms passed while it ran",
+                            self.tick_no, behind, 1e3 * self.period_s)  # fmt: skip
+                k += behind
+
+    async def tick(self) -> msg.Plan:
+        """One tick: snapshot, solve within the budget (or fall back), publish."""
+        t0 = self.clock()
+        now_wall = self.wall()
+        snap = self.registry.snapshot(t0)
+        self.tick_no += 1
+        plan: Plan | None = None
+        cause = ""
+        if not snap:
+            pass
+        elif self._running is not None and not self._running.done():
+            cause = "busy"  # the previous solve still runs
+        else:
+            self._running = self._pool.submit(self.planner.plan, snap, t0)
+            try:
+                plan = await asyncio.wait_for(
+                    asyncio.shield(asyncio.wrap_future(self._running)), timeout=self.budget_s
+                )
+            except TimeoutError:
+                cause = "overrun"
+            except Exception:
+                log.exception("planner failed at tick %d", self.tick_no)
+                cause = "error"
+            if plan is not None and not self._feasible(plan):
+                plan, cause = None, "infeasible"
+        if cause in ("overrun", "busy"):
+            self.stats.overruns += 1
+            self.metrics.overruns.inc()
+        message = self._message(snap, plan, cause, now_wall)
+        if plan is not None:
+            solve = 1e3 * plan.elapsed_s
+            self.stats.solve_ms.append(solve)
+            self.metrics.solve_ms.observe(solve)
+        if cause:
+            self.stats.fallback_ticks += 1
+            self.metrics.fallbacks.labels(cause).inc()
+        await self._publish(message)
+        took = 1e3 * (self.clock() - t0)
+        self.stats.ticks += 1
+        self.stats.tick_ms.append(took)
+        self.metrics.ticks.inc()
+        self.metrics.tick_ms.observe(took)
+        for kind in ("cav", "hdv", "chdv"):
+            self.metrics.vehicles.labels(kind).set(sum(v.kind == kind for v in snap))
+        return message
+
+    def _feasible(self, plan: Plan) -> bool:
+        finite = bool(np.all(np.isfinite(plan.accel)) and np.all(np.isfinite(plan.v_mps)))
+        return finite and plan.result.max_violation <= self.max_violation
+
+    # -- building the messages ----------------------------------------------------
+    def _message(
+        self, snap: list[VehicleSnapshot], plan: Plan | None, cause: str, now_wall: float
+    ) -> msg.Plan:
+        valid_until = now_wall + self.advisory_valid_s
+        advisories: list[msg.Advisory] = []
+        if plan is not None:
+            for row, vid in enumerate(plan.vehicle_ids):
+                if plan.kinds[row] == "hdv":
+                    continue
+                advisories.append(
+                    msg.Advisory(
+                        rsu_id=self.rsu_id,
+                        vehicle_id=vid,
+                        tick=self.tick_no,
+                        t=now_wall,
+                        acceleration=float(plan.accel[row, 0]),
+                        target_speed=max(float(plan.v_mps[row, 0]), 0.0),
+                        planned_s=[float(x) for x in plan.s_m[row]],
+                        planned_v=[max(float(x), 0.0) for x in plan.v_mps[row]],
+                        valid_until=valid_until,
+                        mode="optimal",
+                    )
+                )
+            ids = plan.vehicle_ids
+            return msg.Plan(
+                rsu_id=self.rsu_id,
+                tick=self.tick_no,
+                t=now_wall,
+                solve_ms=1e3 * plan.elapsed_s,
+                converged=bool(plan.result.converged),
+                objective=float(plan.result.objective),
+                advisories=advisories,
+                phi={v: float(x) for v, x in zip(ids, plan.phi, strict=True)},
+                alpha={v: [float(x) for x in row] for v, row in zip(ids, plan.alpha, strict=True)},
+                beta={v: float(x) for v, x in zip(ids, plan.beta, strict=True)},
+                hdv_actions={
+                    v: float(plan.accel[r, 0]) for r, v in enumerate(ids) if plan.kinds[r] == "hdv"
+                },
+                mode="optimal",
+            )
+        if snap:
+            fb = stop_before_next_zone(
+                self.imap, [v.path_index for v in snap], [v.s_m for v in snap],
+                [v.v_mps for v in snap],
+            )  # fmt: skip
+            dt, steps = 0.1, 8
+            for row, veh in enumerate(snap):
+                if veh.kind == "hdv":
+                    continue
+                a = float(fb.accel[row])
+                s_plan, v_plan = _constant_accel(veh.s_m, veh.v_mps, a, dt, steps)
+                advisories.append(
+                    msg.Advisory(
+                        rsu_id=self.rsu_id,
+                        vehicle_id=veh.vehicle_id,
+                        tick=self.tick_no,
+                        t=now_wall,
+                        acceleration=a,
+                        target_speed=v_plan[0],
+                        planned_s=s_plan,
+                        planned_v=v_plan,
+                        valid_until=valid_until,
+                        mode="fallback",
+                    )
+                )
+        return msg.Plan(
+            rsu_id=self.rsu_id,
+            tick=self.tick_no,
+            t=now_wall,
+            solve_ms=0.0,
+            converged=False,
+            objective=0.0,
+            advisories=advisories,
+            phi={},
+            alpha={},
+            beta={},
+            hdv_actions={},
+            mode="fallback" if snap else "optimal",
+        )
+
+    async def _publish(self, message: msg.Plan) -> None:
+        self.current = message
+        self.history.append(message)
+        for adv in message.advisories:
+            try:
+                await self.bus.publish_advisory(adv.vehicle_id, msg.encode(adv))
+                self.metrics.advisories.labels(adv.mode).inc()
+            except Exception as exc:
+                self.metrics.publish_errors.inc()
+                log.warning("advisory for %s not sent: %s", adv.vehicle_id, exc)
+        try:
+            await self.bus.publish_plan(msg.encode(message))
+        except Exception as exc:
+            self.metrics.publish_errors.inc()
+            log.warning("plan %d not sent: %s", message.tick, exc)
+        for fn in list(self._listeners):
+            fn(message)
+
+    def close(self) -> None:
+        self._pool.shutdown(wait=False, cancel_futures=True)
+
+
+def _constant_accel(
+    s: float, v: float, a: float, dt: float, steps: int
+) -> tuple[list[float], list[float]]:
+    """Arc length and speed at the ends of ``steps`` steps of ``a``, no reversing."""
+    out_s, out_v = [], []
+    for _ in range(steps):
+        t_move = min(dt, v / -a) if a < 0 and v > 0 else (0.0 if a < 0 else dt)
+        s = s + v * t_move + 0.5 * a * t_move * t_move
+        v = max(v + a * t_move, 0.0)
+        out_s.append(s)
+        out_v.append(v)
+    return out_s, out_v
