@@ -150,6 +150,10 @@ class Health(BaseModel):
     late_ticks: int
     states_accepted: int
     rejects: dict[str, int] = Field(description="rejected messages by reason")
+    tick_ms_p50: float = Field(description="tick duration, median of the last 6000 [ms]")
+    tick_ms_p99: float
+    solve_ms_p50: float = Field(description="planner solve time, median of the last 6000 [ms]")
+    solve_ms_p99: float
 
 
 class VehicleView(BaseModel):
@@ -217,7 +221,15 @@ async def health(request: Request) -> Health:
         late_ticks=st.late_ticks,
         states_accepted=rsu.states_accepted,
         rejects=dict(rsu.rejects),
+        tick_ms_p50=_pct(st.tick_ms, 50),
+        tick_ms_p99=_pct(st.tick_ms, 99),
+        solve_ms_p50=_pct(st.solve_ms, 50),
+        solve_ms_p99=_pct(st.solve_ms, 99),
     )
+
+
+def _pct(values: Any, q: float) -> float:
+    return float(np.percentile(np.asarray(values), q)) if len(values) else 0.0
 
 
 @router.get("/intersection", summary="The map as the RSU uses it")

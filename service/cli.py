@@ -64,6 +64,21 @@ def _parser() -> argparse.ArgumentParser:
     )
     solver.add_argument("--json", action="store_true", help="print one JSON document on stdout")
     solver.add_argument("--plot", metavar="PNG", help="also write the results as a PNG plot")
+    tick = bench_sub.add_parser(
+        "tick",
+        help="the RSU daemon under load: virtual CAVs at 10 Hz over Zenoh to apg rsu",
+        description=(
+            "Starts apg rsu on loopback per vehicle count and drives that many virtual CAVs "
+            "over Zenoh; reports state-to-advisory latency, tick and solve times, overruns, "
+            "and the maximum ingestion rate (at the largest count)."
+        ),
+    )
+    tick.add_argument("--vehicles", type=_int_list, default=[8, 16, 32], help="e.g. 8,16,32")
+    tick.add_argument("--seconds", type=float, default=30.0, help="per vehicle count")
+    tick.add_argument("--tick-hz", type=float, default=10.0, help="the RSU's planning rate")
+    tick.add_argument("--seed", type=int, default=0)
+    tick.add_argument("--no-ingestion", action="store_true", help="skip the ingestion ramp")
+    tick.add_argument("--json", action="store_true", help="print one JSON document on stdout")
     exp = sub.add_parser("experiment", help="the paper's experiments")
     exp_sub = exp.add_subparsers(dest="experiment", required=True)
     abl = exp_sub.add_parser(
@@ -207,6 +222,28 @@ def _bench_solver(args: argparse.Namespace) -> int:
     return 0
 
 
+def _bench_tick(args: argparse.Namespace) -> int:
+    from rich.console import Console
+
+    from bench.tick import bench_tick, format_table
+
+    if args.seconds <= 0:
+        print("apg: --seconds must be positive", file=sys.stderr)
+        return 2
+    console = Console(stderr=True)
+    with console.status("apg bench tick") as status:
+        doc = bench_tick(
+            args.vehicles,
+            args.seconds,
+            tick_hz=args.tick_hz,
+            seed=args.seed,
+            ingestion=not args.no_ingestion,
+            progress=lambda what: status.update(f"apg bench tick: {what}"),
+        )
+    print(json.dumps(doc, indent=2) if args.json else format_table(doc))
+    return 0
+
+
 def _rsu(args: argparse.Namespace) -> int:
     import logging
 
@@ -232,6 +269,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         return _rsu(args)
     if args.command == "bench" and args.bench == "solver":
         return _bench_solver(args)
+    if args.command == "bench" and args.bench == "tick":
+        return _bench_tick(args)
     if args.command == "experiment" and args.experiment == "ablation":
         return _experiment_ablation(args)
     if args.command == "experiment" and args.experiment == "replay":

@@ -189,6 +189,12 @@ class Advisory(_Message):
         description="RSU's UNIX time after which the advisory must not be followed [s]; >= t."
     )
     mode: Mode = Field(description="optimal: from the game's solution; fallback: safe rule.")
+    state_seq: int | None = Field(
+        default=None,
+        ge=0,
+        description="seq of this vehicle's latest state the tick planned from (its age "
+        "tells the vehicle how fresh the advice is); none if the RSU had no state of it.",
+    )
 
     @field_validator("planned_v")
     @classmethod

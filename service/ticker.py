@@ -52,8 +52,9 @@ class TickStats:
     late_ticks: int = 0
     skipped_slots: int = 0
     fallback_ticks: int = 0
-    solve_ms: deque[float] = field(default_factory=lambda: deque(maxlen=600))
-    tick_ms: deque[float] = field(default_factory=lambda: deque(maxlen=600))
+    # the last 6000 ticks (10 min at 10 Hz): what the health endpoint's percentiles cover
+    solve_ms: deque[float] = field(default_factory=lambda: deque(maxlen=6000))
+    tick_ms: deque[float] = field(default_factory=lambda: deque(maxlen=6000))
 
 
 class Ticker:
@@ -95,6 +96,7 @@ class Ticker:
         self._listeners: set[Callable[[msg.Plan], None]] = set()
         self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="apg-solve")
         self._running: Future[Plan] | None = None
+        self._seqs: dict[str, int] = {}  # the seq of each vehicle's state this tick used
 
     # -- listeners (the WebSocket endpoint) ---------------------------------------
     def add_listener(self, fn: Callable[[msg.Plan], None]) -> None:
@@ -136,6 +138,11 @@ class Ticker:
         t0 = self.clock()
         now_wall = self.wall()
         snap = self.registry.snapshot(t0)
+        self._seqs = {}
+        for veh in snap:
+            tracked = self.registry.get(veh.vehicle_id)
+            if tracked is not None:
+                self._seqs[veh.vehicle_id] = tracked.state.seq
         self.tick_no += 1
         plan: Plan | None = None
         cause = ""
@@ -203,6 +210,7 @@ class Ticker:
                         planned_v=[max(float(x), 0.0) for x in plan.v_mps[row]],
                         valid_until=valid_until,
                         mode="optimal",
+                        state_seq=self._seqs.get(vid),
                     )
                 )
             ids = plan.vehicle_ids
@@ -245,6 +253,7 @@ class Ticker:
                         planned_v=v_plan,
                         valid_until=valid_until,
                         mode="fallback",
+                        state_seq=self._seqs.get(veh.vehicle_id),
                     )
                 )
         return msg.Plan(

@@ -43,6 +43,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+from numba import njit
 from numpy.typing import ArrayLike, NDArray
 
 from solver.conflicts import KIND_CROSSING, KIND_MERGE, SPACING_M, ConflictTable
@@ -140,17 +141,33 @@ class LanePath:
 
     def project(self, x: float, y: float) -> tuple[float, float]:
         """Nearest point of the polyline to (x, y): (s [m], signed lateral [m], left > 0)."""
-        a = self.xy[:-1]
-        d = np.diff(self.xy, axis=0)
-        seg2 = np.einsum("ij,ij->i", d, d)
-        rel = np.array([x, y]) - a
-        t = np.clip(np.einsum("ij,ij->i", rel, d) / seg2, 0.0, 1.0)
-        off = rel - t[:, None] * d
-        dist2 = np.einsum("ij,ij->i", off, off)
-        k = int(np.argmin(dist2))
-        cross = d[k, 0] * off[k, 1] - d[k, 1] * off[k, 0]
-        lat = math.sqrt(dist2[k]) * (1.0 if cross >= 0.0 else -1.0)
-        return float(self.s[k] + t[k] * (self.s[k + 1] - self.s[k])), lat
+        s, lat, _, _ = _project(self.xy, self.s, float(x), float(y))
+        return s, lat
+
+    def project_heading(self, x: float, y: float) -> tuple[float, float, float]:
+        """:meth:`project` and the path's heading there [rad, wrapped to [-pi, pi)]."""
+        s, lat, k, t = _project(self.xy, self.s, float(x), float(y))
+        h = self.heading_cont[k] + t * (self.heading_cont[k + 1] - self.heading_cont[k])
+        return s, lat, (h + math.pi) % (2.0 * math.pi) - math.pi
+
+
+@njit(cache=True, nogil=True)
+def _project(xy: FArr, s: FArr, x: float, y: float) -> tuple[float, float, int, float]:
+    """The exact nearest point over every segment, compiled: the RSU map-matches each
+    state it receives, thousands a second, and a numpy scan costs 80 us in call overhead
+    alone where this costs about 2."""
+    best, k_best, t_best, cross_best = math.inf, 0, 0.0, 0.0
+    for k in range(xy.shape[0] - 1):
+        dx, dy = xy[k + 1, 0] - xy[k, 0], xy[k + 1, 1] - xy[k, 1]
+        rx, ry = x - xy[k, 0], y - xy[k, 1]
+        seg2 = dx * dx + dy * dy
+        t = min(max((rx * dx + ry * dy) / seg2, 0.0), 1.0) if seg2 > 0.0 else 0.0
+        ox, oy = rx - t * dx, ry - t * dy
+        d2 = ox * ox + oy * oy
+        if d2 < best:
+            best, k_best, t_best, cross_best = d2, k, t, dx * oy - dy * ox
+    lat = math.sqrt(best) * (1.0 if cross_best >= 0.0 else -1.0)
+    return s[k_best] + t_best * (s[k_best + 1] - s[k_best]), lat, k_best, t_best
 
 
 @dataclass(frozen=True)
@@ -222,8 +239,8 @@ class IntersectionMap:
             self.route_index(entry, exit, lane)  # raises the KeyError
         res = []
         for p in cands:
-            s, lat = p.project(float(x), float(y))
-            herr = float(_wrap(heading - p.pose(s)[2]))
+            s, lat, h_path = p.project_heading(float(x), float(y))
+            herr = (heading - h_path + math.pi) % (2.0 * math.pi) - math.pi
             res.append((abs(lat), abs(herr), p.index, s, lat, herr))
         best = min(r[0] for r in res)
         if best > max_lateral_m:

@@ -37,3 +37,21 @@ def test_bench_solver_table_and_bad_arguments(capsys: pytest.CaptureFixture[str]
     with pytest.raises(SystemExit):
         main(["bench", "solver", "--vehicles", "four"])
     assert main(["bench", "solver", "--trials", "0"]) == 2
+
+
+def test_bench_tick_drives_a_real_rsu_process(capsys: pytest.CaptureFixture[str]) -> None:
+    """A short run: an `apg rsu` child on loopback, three virtual CAVs over Zenoh, and a
+    two-step ingestion ramp."""
+    from bench.tick import bench_tick, format_table
+
+    doc = bench_tick([3], 3.0, ingest_rates=(500, 1000), ingest_seconds=1.0)
+    (run,) = doc["runs"]
+    assert run["vehicles"] == 3 and run["states_sent"] >= 60 and run["advisories"] >= 30
+    # every advisory names the state it was planned from: latency is measured on them
+    assert 0 < run["latency_ms"]["median"] <= run["latency_ms"]["p99"]
+    assert 0 < run["tick_to_advisory_ms"]["median"] < run["latency_ms"]["p99"]
+    assert run["ticks"] >= 20 and run["solve_ms"]["median"] > 0
+    steps = run["ingestion"]["steps"]
+    assert steps[0]["offered"] == 500 and steps[0]["accepted"] > 0
+    assert "| vehicles |" in format_table(doc) and "Ingestion" in format_table(doc)
+    assert main(["bench", "tick", "--seconds", "0"]) == 2

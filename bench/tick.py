@@ -1,0 +1,399 @@
+"""``apg bench tick``: the RSU daemon under load, over Zenoh, as separate processes.
+
+For each vehicle count an ``apg rsu`` process starts on loopback (Zenoh only, HTTP on
+a free port); this process drives that many virtual CAVs at 10 Hz over a Zenoh
+session of its own: each vehicle publishes its state every 100 ms at its own phase and
+drives on the acceleration of its latest advisory; one that leaves the cooperation
+zone comes back at the zone's edge of its approach (when its lane is clear there), so
+the load stays at the count.  Measured:
+
+* **state-to-advisory latency**: from a state's send to the arrival of the first
+  advisory planned from it (the advisory's ``state_seq``).  It includes the wait for
+  the next tick: a state sent just after a tick started waits up to a period.
+* **tick-to-advisory**: from the tick's start (the advisory's ``t``) to its arrival —
+  the RSU's solve and publish plus the transport, without that wait.
+* tick duration and solve time (the RSU's own figures, ``/v1/health``), overruns and
+  late ticks over the run.
+* **ingestion**: on top of the fleet, extra states from vehicles waiting outside the
+  cooperation zone (decoded, map-matched and kept, not planned) at increasing offered
+  rates; the maximum rate is the highest step at which the RSU accepted at least 98 %
+  of what was offered with no overrun and no late tick.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import os
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import httpx
+import numpy as np
+
+from bench.solver import upstream_for
+from clients.scenario import sample_scenario
+from clients.wire import state_message
+from service import messages as msg
+from service.bus.zenoh import ZenohLink
+from solver.geometry import IntersectionMap, default_map
+
+__all__ = ["bench_tick", "format_table"]
+
+INGEST_RATES = (1000, 2000, 5000, 10_000, 20_000)  # offered states per second
+
+
+def _free_port() -> int:
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        return int(sock.getsockname()[1])
+
+
+@dataclass
+class _Vehicle:
+    vid: str
+    path: int
+    s: float
+    v: float
+    a: float = 0.0
+    seq: int = 0
+
+
+@dataclass
+class _Fleet:
+    """Virtual CAVs driving on their advisories; the latency bookkeeping."""
+
+    imap: IntersectionMap
+    vehicles: list[_Vehicle]
+    sent: dict[tuple[str, int], float] = field(default_factory=dict)
+    latency_ms: list[float] = field(default_factory=list)
+    tick_to_adv_ms: list[float] = field(default_factory=list)
+    fallbacks: int = 0
+    advisories: int = 0
+    respawns: int = 0
+    states: int = 0
+
+    def on_advisory(self, raw: bytes) -> None:
+        now = time.time()
+        adv = msg.Advisory.model_validate_json(raw)
+        self.advisories += 1
+        self.fallbacks += adv.mode == "fallback"
+        self.tick_to_adv_ms.append(1e3 * (now - adv.t))
+        for veh in self.vehicles:
+            if veh.vid == adv.vehicle_id:
+                veh.a = adv.acceleration
+        if adv.state_seq is not None:
+            sent = self.sent.pop((adv.vehicle_id, adv.state_seq), None)
+            if sent is not None:
+                self.latency_ms.append(1e3 * (now - sent))
+
+
+class _Rsu:
+    """An ``apg rsu`` child process on loopback."""
+
+    def __init__(self, rsu_id: str, tick_hz: float) -> None:
+        self.zport, self.hport = _free_port(), _free_port()
+        self.endpoint = f"tcp/127.0.0.1:{self.zport}"
+        self.url = f"http://127.0.0.1:{self.hport}"
+        cmd = [sys.executable, "-m", "service.cli", "rsu", "--rsu-id", rsu_id,
+               "--zenoh-listen", self.endpoint, "--redis-url", "none",
+               "--http-port", str(self.hport), "--tick-hz", str(tick_hz),
+               "--log-interval-s", "5"]  # fmt: skip
+        env = {**os.environ, "OPENBLAS_NUM_THREADS": "1"}
+        self.log = tempfile.TemporaryFile()  # its log: a pipe nobody reads could fill up
+        self.proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=self.log, env=env)
+
+    def wait_ready(self, timeout_s: float = 90.0) -> None:
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            if self.proc.poll() is not None:
+                self.log.seek(0)
+                err = self.log.read().decode(errors="replace")
+                raise RuntimeError(f"apg rsu exited ({self.proc.returncode}): {err[-1500:]}")
+            with contextlib.suppress(httpx.HTTPError):
+                if httpx.get(self.url + "/v1/health", timeout=1.0).json()["tick"] >= 2:
+                    return
+            time.sleep(0.1)  # polling a child process's readiness, with a deadline
+        raise RuntimeError("apg rsu did not come up")
+
+    def health(self) -> dict[str, Any]:
+        result: dict[str, Any] = httpx.get(self.url + "/v1/health", timeout=5.0).json()
+        return result
+
+    def stop(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGTERM)
+            try:
+                self.proc.wait(timeout=20.0)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait()
+        self.log.close()
+
+
+def _zone_bounds(imap: IntersectionMap, path: int) -> tuple[float, float]:
+    p = imap.paths[path]
+    reach = imap.cooperation_radius_m - imap.box_half_m
+    return p.box_entry_s - reach, min(p.box_exit_s + reach, p.length_m)
+
+
+async def _drive(
+    fleet: _Fleet, link: ZenohLink, seconds: float, rng: np.random.Generator,
+    tick: Callable[[], None] | None,
+) -> None:  # fmt: skip
+    """Every vehicle at 10 Hz at its own phase for ``seconds``."""
+    imap = fleet.imap
+    period = 0.1
+    t_end = time.monotonic() + seconds
+    serial = [len(fleet.vehicles)]
+
+    async def one(veh: _Vehicle, phase: float) -> None:
+        start = time.monotonic() + phase
+        k = 0
+        while True:
+            due = start + k * period
+            now = time.monotonic()
+            if due > t_end:
+                return
+            if due > now:
+                await asyncio.sleep(due - now)
+            k += 1
+            # drive the last period on the advisory's acceleration, no reversing
+            a = veh.a
+            dt = min(period, veh.v / -a) if a < 0 and veh.v > 0 else (0.0 if a < 0 else period)
+            veh.s += veh.v * dt + 0.5 * a * dt * dt
+            veh.v = max(min(veh.v + a * dt, 15.0), 0.0)
+            lo, hi = _zone_bounds(imap, veh.path)
+            if veh.s >= hi:  # out: come back at the zone's edge once the lane is clear
+                clear = all(
+                    o is veh or o.path != veh.path or o.s > lo + 20.0 for o in fleet.vehicles
+                )
+                if not clear:
+                    continue
+                serial[0] += 1
+                veh.vid, veh.s, veh.v, veh.a, veh.seq = f"v{serial[0]}", lo + 0.5, 9.0, 0.0, 0
+                fleet.respawns += 1
+                await link.subscribe_advisories(veh.vid, fleet.on_advisory)
+            veh.seq += 1
+            state = state_message(imap, veh.vid, "cav", veh.path, veh.s, veh.v, veh.a, veh.seq)
+            fleet.sent[(veh.vid, veh.seq)] = time.time()
+            await link.publish_state(veh.vid, msg.encode(state))
+            fleet.states += 1
+            if tick is not None:
+                tick()
+
+    await asyncio.gather(*(one(v, float(rng.uniform(0, period))) for v in fleet.vehicles))
+
+
+async def _flood(
+    imap: IntersectionMap, link: ZenohLink, rate: float, seconds: float, first_id: int
+) -> int:
+    """Offer ``rate`` states per second for ``seconds`` from vehicles waiting outside the
+    cooperation zone (200 of them, each with increasing seq); returns the count sent."""
+    paths = [p.index for p in imap.paths]
+    waiting = [(f"w{first_id + k}", paths[k % len(paths)]) for k in range(200)]
+    payloads = []
+    t0 = time.time()
+    per_vehicle = int(rate * seconds / len(waiting)) + 1
+    for seq in range(1, per_vehicle + 1):
+        for vid, path in waiting:
+            lo, _ = _zone_bounds(imap, path)
+            st = state_message(imap, vid, "cav", path, max(lo - 10.0, 0.0), 0.0, 0.0, seq, t0)
+            payloads.append((vid, msg.encode(st)))
+    total = int(rate * seconds)
+    payloads = payloads[:total]
+    batch = max(int(rate / 100), 1)  # one batch every 10 ms
+    start = time.monotonic()
+    for k in range(0, len(payloads), batch):
+        due = start + (k / batch) * 0.01
+        now = time.monotonic()
+        if due > now:
+            await asyncio.sleep(due - now)
+        for vid, raw in payloads[k : k + batch]:
+            await link.publish_state(vid, raw)
+    return len(payloads)
+
+
+def _stats(values: Sequence[float]) -> dict[str, float]:
+    if not values:
+        return {"median": float("nan"), "p99": float("nan"), "max": float("nan")}
+    arr = np.asarray(values)
+    return {"median": float(np.median(arr)), "p99": float(np.percentile(arr, 99)),
+            "max": float(arr.max())}  # fmt: skip
+
+
+def bench_tick(
+    vehicles: Sequence[int],
+    seconds: float,
+    *,
+    tick_hz: float = 10.0,
+    seed: int = 0,
+    ingestion: bool = True,
+    ingest_rates: Sequence[int] = INGEST_RATES,
+    ingest_seconds: float = 3.0,
+    progress: Callable[[str], None] | None = None,
+) -> dict[str, Any]:
+    """Run every vehicle count (and the ingestion ramp at the largest count); the
+    document ``--json`` prints."""
+    imap = default_map()
+    out: dict[str, Any] = {"seconds": seconds, "tick_hz": tick_hz, "runs": []}
+    for n in vehicles:
+        if progress is not None:
+            progress(f"{n} vehicles for {seconds:g} s")
+        rsu = _Rsu(f"bench{n}", tick_hz)
+        try:
+            rsu.wait_ready()
+            run = asyncio.run(
+                _one_run(
+                    imap,
+                    rsu,
+                    n,
+                    seconds,
+                    seed,
+                    ingestion and n == max(vehicles),
+                    ingest_rates,
+                    ingest_seconds,
+                    progress,
+                )
+            )
+        finally:
+            rsu.stop()
+        out["runs"].append(run)
+    return out
+
+
+async def _one_run(
+    imap: IntersectionMap,
+    rsu: _Rsu,
+    n: int,
+    seconds: float,
+    seed: int,
+    ingestion: bool,
+    ingest_rates: Sequence[int],
+    ingest_seconds: float,
+    progress: Callable[[str], None] | None,
+) -> dict[str, Any]:
+    sc = sample_scenario(imap, seed, n, upstream_m=upstream_for(n), kinds=("cav",) * n)
+    fleet = _Fleet(
+        imap, [_Vehicle(v.vehicle_id, v.path_index, v.s_m, v.v_mps) for v in sc.vehicles]
+    )
+    link = ZenohLink(f"bench{n}", connect=[rsu.endpoint])
+    await link.start()
+    try:
+        for veh in fleet.vehicles:
+            await link.subscribe_advisories(veh.vid, fleet.on_advisory)
+        before = await asyncio.to_thread(rsu.health)
+        await _drive(fleet, link, seconds, np.random.default_rng(seed), None)
+        after = await asyncio.to_thread(rsu.health)
+        run: dict[str, Any] = {
+            "vehicles": n,
+            "states_sent": fleet.states,
+            "advisories": fleet.advisories,
+            "fallback_advisories": fleet.fallbacks,
+            "respawns": fleet.respawns,
+            "latency_ms": _stats(fleet.latency_ms),
+            "tick_to_advisory_ms": _stats(fleet.tick_to_adv_ms),
+            "tick_ms": {"median": after["tick_ms_p50"], "p99": after["tick_ms_p99"]},
+            "solve_ms": {"median": after["solve_ms_p50"], "p99": after["solve_ms_p99"]},
+            "ticks": after["tick"] - before["tick"],
+            "overruns": after["overruns"] - before["overruns"],
+            "late_ticks": after["late_ticks"] - before["late_ticks"],
+        }
+        if ingestion:
+            run["ingestion"] = await _ingest(imap, rsu, fleet, link, ingest_rates,
+                                             ingest_seconds, progress)  # fmt: skip
+        return run
+    finally:
+        await link.close()
+
+
+async def _ingest(
+    imap: IntersectionMap,
+    rsu: _Rsu,
+    fleet: _Fleet,
+    link: ZenohLink,
+    rates: Sequence[int],
+    seconds: float,
+    progress: Callable[[str], None] | None,
+) -> dict[str, Any]:
+    steps = []
+    best = 0.0
+    for k, rate in enumerate(rates):
+        if progress is not None:
+            progress(f"ingestion at {rate} states/s")
+        before = await asyncio.to_thread(rsu.health)
+        fleet_before = fleet.states
+        drive = asyncio.create_task(
+            _drive(fleet, link, seconds + 0.5, np.random.default_rng(k), None)
+        )
+        t0 = time.monotonic()
+        offered = await _flood(imap, link, rate, seconds, first_id=1000 * (k + 1))
+        took = time.monotonic() - t0
+        await drive
+        after = await asyncio.to_thread(rsu.health)
+        fleet_states = fleet.states - fleet_before  # accepted too: counted apart
+        accepted = after["states_accepted"] - before["states_accepted"]
+        flood_accepted = accepted - fleet_states
+        step = {
+            "offered_per_s": rate,
+            "sent_per_s": offered / took,
+            "accepted_per_s": flood_accepted / took,
+            "accepted": flood_accepted,
+            "offered": offered,
+            "overruns": after["overruns"] - before["overruns"],
+            "late_ticks": after["late_ticks"] - before["late_ticks"],
+            "tick_ms_p99": after["tick_ms_p99"],
+        }
+        ok = flood_accepted >= 0.98 * offered and step["overruns"] == 0 and step["late_ticks"] == 0
+        step["ok"] = ok
+        steps.append(step)
+        if not ok:
+            break
+        best = max(best, step["accepted_per_s"])
+    return {"max_rate_per_s": best, "steps": steps}
+
+
+def format_table(doc: dict[str, Any]) -> str:
+    lines = [
+        f"apg bench tick: {doc['seconds']:g} s per run, RSU at {doc['tick_hz']:g} Hz, "
+        "vehicles at 10 Hz over Zenoh",
+        "",
+        "| vehicles | state-to-advisory median / p99 ms | tick-to-advisory median / p99 ms "
+        "| tick median / p99 ms | solve median / p99 ms | overruns | late ticks |",
+        "|---:|---:|---:|---:|---:|---:|---:|",
+    ]
+    for r in doc["runs"]:
+        lat, t2a, tick, solve = (
+            r["latency_ms"],
+            r["tick_to_advisory_ms"],
+            r["tick_ms"],
+            r["solve_ms"],
+        )
+        lines.append(
+            f"| {r['vehicles']} | {lat['median']:.1f} / {lat['p99']:.1f} "
+            f"| {t2a['median']:.1f} / {t2a['p99']:.1f} | {tick['median']:.1f} / {tick['p99']:.1f} "
+            f"| {solve['median']:.1f} / {solve['p99']:.1f} | {r['overruns']} | {r['late_ticks']} |"
+        )
+    for r in doc["runs"]:
+        if "ingestion" in r:
+            ing = r["ingestion"]
+            lines += ["", f"Ingestion (with {r['vehicles']} vehicles planned): max "
+                      f"{ing['max_rate_per_s']} states/s accepted without overrun", ""]  # fmt: skip
+            lines.append(
+                "| offered /s | sent /s | accepted | overruns | late ticks | tick p99 ms |"
+            )
+            lines.append("|---:|---:|---:|---:|---:|---:|")
+            for s in ing["steps"]:
+                lines.append(
+                    f"| {s['offered_per_s']} | {s['sent_per_s']:.0f} | "
+                    f"{s['accepted']}/{s['offered']} | {s['overruns']} | {s['late_ticks']} | "
+                    f"{s['tick_ms_p99']:.1f} |"
+                )
+    return "\n".join(lines) + "\n"
