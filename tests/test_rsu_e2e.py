@@ -320,3 +320,30 @@ def test_apg_rsu_runs_as_a_process_and_stops_cleanly_on_a_signal(sig: signal.Sig
     assert proc.returncode == 0, err.decode()[-2000:]
     log = err.decode()
     assert "stopped after" in log and " Hz, " in log  # the once-a-second line
+
+
+def test_the_rsu_runs_on_redis_alone(redis_url: str) -> None:
+    hport = free_port()
+    settings = Settings(rsu_id=new_rsu_id(), zenoh=False, redis_url=redis_url, http_port=hport)
+    bus = make_bus(settings)
+    assert bus.name == "redis"
+    app = create_app(settings, bus, imap=MAP)
+    try:
+        with Server(app, hport) as server:
+
+            async def main() -> None:
+                rl = RedisLink(settings.rsu_id, redis_url)
+                await rl.start()
+                try:
+                    got = Collector()
+                    await rl.subscribe_advisories("a", got)
+                    await drive(rl, lambda: got.items)
+                finally:
+                    await rl.close()
+                async with httpx.AsyncClient(base_url=server.url) as http:
+                    health = (await http.get("/v1/health")).json()
+                assert health["transports"] == "redis" and health["states_accepted"] > 0
+
+            asyncio.run(main())
+    finally:
+        delete_redis_keys(redis_url, settings.rsu_id)
