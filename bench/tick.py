@@ -14,16 +14,18 @@ the load stays at the count.  Measured:
   the RSU's solve and publish plus the transport, without that wait.
 * tick duration and solve time (the RSU's own figures, ``/v1/health``), overruns and
   late ticks over the run.
-* **ingestion**: on top of the fleet, extra states from vehicles waiting outside the
-  cooperation zone (decoded, map-matched and kept, not planned) at increasing offered
-  rates; the maximum rate is the highest step at which the RSU accepted at least 98 %
-  of what was offered with no overrun and no late tick.
+* **ingestion**: on top of the fleet (at the count nearest 16), a second process
+  offers extra states from 200 vehicles waiting outside the cooperation zone
+  (decoded, map-matched and kept, not planned) at increasing rates; the maximum is
+  the highest rate the RSU accepted (at least 98 % of what was offered) with no
+  overrun and no late tick.
 """
 
 from __future__ import annotations
 
 import asyncio
 import contextlib
+import multiprocessing as mp
 import os
 import signal
 import socket
@@ -192,33 +194,56 @@ async def _drive(
     await asyncio.gather(*(one(v, float(rng.uniform(0, period))) for v in fleet.vehicles))
 
 
-async def _flood(
-    imap: IntersectionMap, link: ZenohLink, rate: float, seconds: float, first_id: int
-) -> int:
-    """Offer ``rate`` states per second for ``seconds`` from vehicles waiting outside the
-    cooperation zone (200 of them, each with increasing seq); returns the count sent."""
-    paths = [p.index for p in imap.paths]
-    waiting = [(f"w{first_id + k}", paths[k % len(paths)]) for k in range(200)]
-    payloads = []
+def _flood_payloads(imap: IntersectionMap, rate: float, seconds: float, first_id: int
+                    ) -> list[tuple[str, bytes]]:  # fmt: skip
+    """``rate * seconds`` states of 200 vehicles waiting outside the cooperation zone,
+    each with increasing seq (decoded, map-matched and kept by the RSU, not planned)."""
+    waiting = [(f"w{first_id + k}", imap.paths[k % len(imap.paths)].index) for k in range(200)]
+    total = int(rate * seconds)
     t0 = time.time()
-    per_vehicle = int(rate * seconds / len(waiting)) + 1
-    for seq in range(1, per_vehicle + 1):
-        for vid, path in waiting:
+    out: list[tuple[str, bytes]] = []
+    seq = 0
+    while len(out) < total:
+        seq += 1
+        for vid, path in waiting[: total - len(out)]:
             lo, _ = _zone_bounds(imap, path)
             st = state_message(imap, vid, "cav", path, max(lo - 10.0, 0.0), 0.0, 0.0, seq, t0)
-            payloads.append((vid, msg.encode(st)))
-    total = int(rate * seconds)
-    payloads = payloads[:total]
-    batch = max(int(rate / 100), 1)  # one batch every 10 ms
-    start = time.monotonic()
-    for k in range(0, len(payloads), batch):
-        due = start + (k / batch) * 0.01
-        now = time.monotonic()
-        if due > now:
-            await asyncio.sleep(due - now)
-        for vid, raw in payloads[k : k + batch]:
-            await link.publish_state(vid, raw)
-    return len(payloads)
+            out.append((vid, msg.encode(st)))
+    return out
+
+
+def _flood_main(rsu_id: str, endpoint: str, rate: float, seconds: float, first_id: int,
+                ready: Any, go: Any, result: Any) -> None:  # fmt: skip
+    """A flooding vehicle process: connect, say ready, wait for go, offer ``rate``
+    states a second for ``seconds`` in batches every 10 ms, report (sent, took)."""
+    imap = default_map()
+    payloads = _flood_payloads(imap, rate, seconds, first_id)
+
+    async def main() -> None:
+        link = ZenohLink(rsu_id, connect=[endpoint])
+        await link.start()
+        try:
+            # the route to the RSU is up once a state gets through: send a few first
+            for vid, raw in payloads[:5]:
+                await link.publish_state(vid, raw)
+            await asyncio.sleep(1.0)
+            ready.set()
+            await asyncio.to_thread(go.wait)
+            batch = max(int(rate / 100), 1)
+            start = time.monotonic()
+            for k in range(0, len(payloads), batch):
+                due = start + (k / batch) * 0.01
+                now = time.monotonic()
+                if due > now:
+                    await asyncio.sleep(due - now)
+                for vid, raw in payloads[k : k + batch]:
+                    await link.publish_state(vid, raw)
+            result.put((len(payloads), time.monotonic() - start))
+            await asyncio.sleep(0.5)  # let the last batch leave before closing
+        finally:
+            await link.close()
+
+    asyncio.run(main())
 
 
 def _stats(values: Sequence[float]) -> dict[str, float]:
@@ -238,10 +263,12 @@ def bench_tick(
     ingestion: bool = True,
     ingest_rates: Sequence[int] = INGEST_RATES,
     ingest_seconds: float = 3.0,
+    ingest_at: int = 16,
     progress: Callable[[str], None] | None = None,
 ) -> dict[str, Any]:
-    """Run every vehicle count (and the ingestion ramp at the largest count); the
-    document ``--json`` prints."""
+    """Run every vehicle count, and the ingestion ramp at the count nearest
+    ``ingest_at`` (the load the RSU is sized for); the document ``--json`` prints."""
+    ingest_n = min(vehicles, key=lambda n: (abs(n - ingest_at), n))
     imap = default_map()
     out: dict[str, Any] = {"seconds": seconds, "tick_hz": tick_hz, "runs": []}
     for n in vehicles:
@@ -257,7 +284,7 @@ def bench_tick(
                     n,
                     seconds,
                     seed,
-                    ingestion and n == max(vehicles),
+                    ingestion and n == ingest_n,
                     ingest_rates,
                     ingest_seconds,
                     progress,
@@ -328,15 +355,24 @@ async def _ingest(
     for k, rate in enumerate(rates):
         if progress is not None:
             progress(f"ingestion at {rate} states/s")
+        ctx = mp.get_context("spawn")
+        ready, go, result = ctx.Event(), ctx.Event(), ctx.Queue()
+        proc = ctx.Process(
+            target=_flood_main,
+            args=(f"bench{len(fleet.vehicles)}", rsu.endpoint, rate, seconds, 1000 * (k + 1),
+                  ready, go, result),
+        )  # fmt: skip
+        proc.start()
+        await asyncio.to_thread(ready.wait, 60.0)
         before = await asyncio.to_thread(rsu.health)
         fleet_before = fleet.states
         drive = asyncio.create_task(
-            _drive(fleet, link, seconds + 0.5, np.random.default_rng(k), None)
+            _drive(fleet, link, seconds + 1.5, np.random.default_rng(k), None)
         )
-        t0 = time.monotonic()
-        offered = await _flood(imap, link, rate, seconds, first_id=1000 * (k + 1))
-        took = time.monotonic() - t0
+        go.set()
+        offered, took = await asyncio.to_thread(result.get, True, 120.0)
         await drive
+        await asyncio.to_thread(proc.join, 30.0)
         after = await asyncio.to_thread(rsu.health)
         fleet_states = fleet.states - fleet_before  # accepted too: counted apart
         accepted = after["states_accepted"] - before["states_accepted"]
@@ -384,16 +420,18 @@ def format_table(doc: dict[str, Any]) -> str:
     for r in doc["runs"]:
         if "ingestion" in r:
             ing = r["ingestion"]
-            lines += ["", f"Ingestion (with {r['vehicles']} vehicles planned): max "
-                      f"{ing['max_rate_per_s']} states/s accepted without overrun", ""]  # fmt: skip
+            rate = ing["max_rate_per_s"]
+            head = f"Ingestion (with {r['vehicles']} vehicles planned): max {rate:.0f} states/s"
+            lines += ["", head + " accepted without overrun", ""]
             lines.append(
-                "| offered /s | sent /s | accepted | overruns | late ticks | tick p99 ms |"
+                "| offered /s | sent /s | accepted /s | accepted | overruns | late ticks "
+                "| tick p99 ms |"
             )
-            lines.append("|---:|---:|---:|---:|---:|---:|")
+            lines.append("|---:|---:|---:|---:|---:|---:|---:|")
             for s in ing["steps"]:
                 lines.append(
-                    f"| {s['offered_per_s']} | {s['sent_per_s']:.0f} | "
-                    f"{s['accepted']}/{s['offered']} | {s['overruns']} | {s['late_ticks']} | "
-                    f"{s['tick_ms_p99']:.1f} |"
+                    f"| {s['offered_per_s']} | {s['sent_per_s']:.0f} | {s['accepted_per_s']:.0f} "
+                    f"| {s['accepted']}/{s['offered']} | {s['overruns']} | {s['late_ticks']} "
+                    f"| {s['tick_ms_p99']:.1f} |"
                 )
     return "\n".join(lines) + "\n"
