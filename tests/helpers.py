@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterable
+import time
+from collections.abc import Callable, Iterable, Sequence
 
 import numpy as np
 
+from solver.apg import Plan, VehicleSnapshot
 from solver.geometry import IntersectionMap
 from solver.problem import Problem, build_problem
 
@@ -60,3 +62,20 @@ def central_diff(
         e[k] = h
         out.append((np.atleast_1d(fn(x + e)) - np.atleast_1d(fn(x - e))) / (2 * h))
     return np.stack(out, axis=1)
+
+
+class SlowPlanner:
+    """The APG planner held back ``delay_s`` per solve: a planner over its budget."""
+
+    def __init__(self, imap: IntersectionMap, delay_s: float) -> None:
+        from solver.apg import APGPlanner
+
+        self.inner = APGPlanner(imap)
+        self.delay_s = delay_s
+
+    def plan(self, vehicles: Sequence[VehicleSnapshot], t_s: float) -> Plan:
+        time.sleep(self.delay_s)
+        return self.inner.plan(vehicles, t_s)
+
+    def reset(self) -> None:
+        self.inner.reset()

@@ -17,7 +17,7 @@ import subprocess
 import sys
 import threading
 import time
-from collections.abc import AsyncIterator, Iterator, Sequence
+from collections.abc import AsyncIterator, Iterator
 from typing import Any
 
 import httpx
@@ -33,8 +33,8 @@ from service.bus.redis import RedisLink
 from service.bus.zenoh import ZenohLink
 from service.config import Settings
 from service.rsu import make_bus, warm_up
-from solver.apg import APGPlanner, Plan, VehicleSnapshot
 from solver.geometry import default_map
+from tests.helpers import SlowPlanner
 from tests.net import Collector, delete_redis_keys, free_port, new_rsu_id
 
 MAP = default_map()
@@ -69,21 +69,6 @@ class Server:
     @property
     def url(self) -> str:
         return f"http://127.0.0.1:{self.port}"
-
-
-class SlowPlanner:
-    """The APG planner held back ``delay_s`` per solve: a planner over its budget."""
-
-    def __init__(self, delay_s: float) -> None:
-        self.inner = APGPlanner(MAP)
-        self.delay_s = delay_s
-
-    def plan(self, vehicles: Sequence[VehicleSnapshot], t_s: float) -> Plan:
-        time.sleep(self.delay_s)
-        return self.inner.plan(vehicles, t_s)
-
-    def reset(self) -> None:
-        self.inner.reset()
 
 
 @pytest.fixture(scope="module", autouse=True)
@@ -275,7 +260,7 @@ def test_a_stale_vehicle_leaves_the_plan(redis_url: str) -> None:
 
 
 def test_a_planner_over_budget_yields_fallback_advisories(redis_url: str) -> None:
-    with rsu(redis_url, planner=SlowPlanner(0.15), solve_budget_ms=40.0) as (
+    with rsu(redis_url, planner=SlowPlanner(MAP, 0.15), solve_budget_ms=40.0) as (
         settings, server, endpoint,
     ):  # fmt: skip
 

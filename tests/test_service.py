@@ -5,7 +5,6 @@ from __future__ import annotations
 import asyncio
 import json
 import time
-from collections.abc import Sequence
 
 import numpy as np
 import pytest
@@ -18,9 +17,9 @@ from service.config import Settings
 from service.errors import Rejected
 from service.registry import Registry
 from service.rsu import warm_up
-from solver.apg import APGPlanner, Plan, VehicleSnapshot
 from solver.fallback import stop_before_next_zone
 from solver.geometry import default_map
+from tests.helpers import SlowPlanner
 
 MAP = default_map()
 S_N = MAP.route_index("S", "N")
@@ -78,21 +77,6 @@ def test_the_fallback_stops_before_the_next_zone_unless_committed() -> None:
     near = fb.stop_at_m[0] + 0.5 - 2.0
     fb2 = stop_before_next_zone(MAP, [S_N, W_E], [near, 50.0], [10.0, 8.0])
     assert fb2.committed[0] and fb2.accel[0] == 0.0 and not fb2.committed[1]
-
-
-class SlowPlanner:
-    """The APG planner, held back ``delay_s`` per solve (a planner over its budget)."""
-
-    def __init__(self, delay_s: float) -> None:
-        self.inner = APGPlanner(MAP)
-        self.delay_s = delay_s
-
-    def plan(self, vehicles: Sequence[VehicleSnapshot], t_s: float) -> Plan:
-        time.sleep(self.delay_s)
-        return self.inner.plan(vehicles, t_s)
-
-    def reset(self) -> None:
-        self.inner.reset()
 
 
 def run_rsu(rsu: Rsu, hub: MemoryHub, body) -> None:  # type: ignore[no-untyped-def]
@@ -167,7 +151,7 @@ def test_states_in_advisories_out_and_bad_messages_counted_on_the_tick() -> None
 
 def test_a_planner_over_its_budget_yields_fallback_advisories() -> None:
     hub = MemoryHub()
-    rsu = Rsu(settings(solve_budget_ms=30.0), MemoryBus(hub, "t1"), planner=SlowPlanner(0.06))
+    rsu = Rsu(settings(solve_budget_ms=30.0), MemoryBus(hub, "t1"), planner=SlowPlanner(MAP, 0.06))
     got: list[msg.Advisory] = []
 
     async def body(link: MemoryLink) -> None:
