@@ -32,6 +32,7 @@ from typing import Protocol
 
 import numpy as np
 
+from solver.fallback import stop_before_next_zone
 from solver.geometry import IntersectionMap
 
 __all__ = [
@@ -524,19 +525,16 @@ class CavDriver:
         return max(command, self.params.a_min_mps2)
 
     def fallback(self, k: int, traffic: Traffic) -> float:
-        """Stop before the next conflict zone not yet entered; free road after it."""
-        ct = traffic.imap.conflicts
-        s, v = float(traffic.s[k]), float(traffic.v[k])
-        ahead = [
-            float(ct.zone_a_in[r])
-            for o in range(traffic.s.shape[0])
-            if o != k
-            for r in ct.zones_for(int(traffic.path_index[k]), int(traffic.path_index[o]))
-            if ct.zone_a_in[r] > s
-        ]
-        if not ahead:
-            return 0.0
-        return _stop_before(min(ahead) - s - 0.5, v, self.params)
+        """Stop before the next conflict zone not yet entered, unless committed to it
+        (the RSU's own fallback rule, :func:`solver.fallback.stop_before_next_zone`)."""
+        fb = stop_before_next_zone(
+            traffic.imap,
+            traffic.path_index,
+            traffic.s,
+            traffic.v,
+            a_min_mps2=self.params.a_min_mps2,
+        )
+        return float(fb.accel[k])
 
 
 @dataclass

@@ -66,8 +66,9 @@ def stop_before_next_zone(
                 next_in[i] = min(next_in[i], float(a_in[ahead].min()))
     to_zone = next_in - s  # > 0 where there is a zone ahead
     committed = inside | (np.isfinite(next_in) & (v * v > 2.0 * -a_min_mps2 * to_zone))
-    room = np.maximum(to_zone - margin_m, 0.05)
-    with np.errstate(invalid="ignore"):
-        need = np.maximum(-(v * v) / (2.0 * room), a_min_mps2)
+    room = to_zone - margin_m
+    with np.errstate(invalid="ignore", divide="ignore"):
+        # at the stop point (within 5 cm, or past it): stop now, hold still
+        need = np.where(room > 0.05, np.maximum(-(v * v) / (2.0 * room), a_min_mps2), a_min_mps2)
     accel = np.where(np.isfinite(next_in) & ~committed & (v > 0.0), need, 0.0)
     return Fallback(accel=accel, committed=committed, stop_at_m=next_in - margin_m)
