@@ -39,6 +39,21 @@ __all__ = ["NoPlanYet", "Rsu", "UnknownVehicle", "create_app"]
 
 log = logging.getLogger("apg.rsu")
 
+# OpenAPI has no place for a WebSocket or a pub/sub topic: the description says them
+API_DESCRIPTION = """\
+Vehicles report `VehicleState` messages (JSON, schema_version 1) over Zenoh
+(`apg/{rsu_id}/state/{{vehicle_id}}`), Redis (stream `apg:{rsu_id}:state`, field
+`data`) or `POST /v1/states`. Every tick (10 Hz by default) the RSU publishes each
+CAV's `Advisory` on `apg/{rsu_id}/advisory/{{vehicle_id}}` and Redis channel
+`apg:{rsu_id}:advisory:{{vehicle_id}}`, and the `Plan` on `apg/{rsu_id}/plan` and
+Redis key `apg:{rsu_id}:plan` (history: stream `apg:{rsu_id}:plans`).
+
+**WebSocket** `GET /v1/ws` (upgrade): every `Plan` as a JSON text message, as it is
+made; with `?vehicle_id=ID` only that vehicle's `Advisory` messages. A client that
+falls 32 messages behind is closed with code 1013. The `Plan` and `Advisory` schemas
+are those of `GET /v1/plan`.
+"""
+
 
 class UnknownVehicle(LookupError):
     """No vehicle of that id is known to this RSU."""
@@ -409,6 +424,7 @@ def create_app(
         title="APG-RSU",
         version="1",
         summary="Adaptive Potential Game roadside unit: vehicle states in, advisories out",
+        description=API_DESCRIPTION.format(rsu_id=settings.rsu_id),
         lifespan=lifespan,
     )
     app.state.rsu = rsu

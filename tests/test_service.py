@@ -171,3 +171,19 @@ def test_a_planner_over_its_budget_yields_fallback_advisories() -> None:
     assert rsu.ticker.stats.overruns >= len(got) - 1
     text = rsu.metrics.render().decode()
     assert "apg_overruns_total" in text and 'apg_fallback_ticks_total{cause="overrun"}' in text
+
+
+def test_openapi_describes_every_endpoint_and_the_websocket() -> None:
+    from service.api import create_app
+
+    app = create_app(settings(), MemoryBus(MemoryHub(), "t1"), imap=MAP)
+    doc = app.openapi()
+    paths = set(doc["paths"])
+    assert paths >= {"/v1/health", "/v1/intersection", "/v1/vehicles", "/v1/vehicles/{vehicle_id}",
+                     "/v1/plan", "/v1/plan/history", "/v1/states", "/metrics"}  # fmt: skip
+    assert "VehicleState" in doc["components"]["schemas"] and "Plan" in doc["components"]["schemas"]
+    assert (
+        "/v1/ws" in doc["info"]["description"] and "apg/t1/advisory/" in doc["info"]["description"]
+    )
+    post = doc["paths"]["/v1/states"]["post"]
+    assert {"200", "413", "422"} <= set(post["responses"])
