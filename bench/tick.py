@@ -81,6 +81,7 @@ class _Fleet:
     advisories: int = 0
     respawns: int = 0
     states: int = 0
+    serial: int = 0  # ids given so far: a respawned vehicle gets a new one, never reused
 
     def on_advisory(self, raw: bytes) -> None:
         now = time.time()
@@ -154,7 +155,7 @@ async def _drive(
     imap = fleet.imap
     period = 0.1
     t_end = time.monotonic() + seconds
-    serial = [len(fleet.vehicles)]
+    fleet.serial = max(fleet.serial, len(fleet.vehicles))
 
     async def one(veh: _Vehicle, phase: float) -> None:
         start = time.monotonic() + phase
@@ -179,8 +180,8 @@ async def _drive(
                 )
                 if not clear:
                     continue
-                serial[0] += 1
-                veh.vid, veh.s, veh.v, veh.a, veh.seq = f"v{serial[0]}", lo + 0.5, 9.0, 0.0, 0
+                fleet.serial += 1
+                veh.vid, veh.s, veh.v, veh.a, veh.seq = f"v{fleet.serial}", lo + 0.5, 9.0, 0.0, 0
                 fleet.respawns += 1
                 await link.subscribe_advisories(veh.vid, fleet.on_advisory)
             veh.seq += 1
@@ -386,6 +387,11 @@ async def _ingest(
             "overruns": after["overruns"] - before["overruns"],
             "late_ticks": after["late_ticks"] - before["late_ticks"],
             "tick_ms_p99": after["tick_ms_p99"],
+            "rejects": {
+                k: v - before["rejects"].get(k, 0)
+                for k, v in after["rejects"].items()
+                if v > before["rejects"].get(k, 0)
+            },
         }
         ok = flood_accepted >= 0.98 * offered and step["overruns"] == 0 and step["late_ticks"] == 0
         step["ok"] = ok

@@ -31,8 +31,9 @@ from service.config import Settings
 from service.errors import Rejected
 from service.metrics import CONTENT_TYPE_LATEST, Metrics
 from service.registry import Registry, Tracked
+from service.solving import ProcessSolver, Solver, ThreadSolver, apg_factory
 from service.ticker import Ticker
-from solver.apg import APGPlanner, Planner, PlannerConfig
+from solver.apg import Planner
 from solver.geometry import IntersectionMap, default_map, load_map
 
 __all__ = ["NoPlanYet", "Rsu", "UnknownVehicle", "create_app"]
@@ -83,13 +84,15 @@ class Rsu:
         budget = settings.solve_budget_ms / 1e3
         if planner is None:
             # each start gets a share of the budget; the rest is the ticker's margin
-            planner = APGPlanner(self.imap, PlannerConfig(time_budget_s=0.8 * budget))
-        self.planner = planner
+            path = str(settings.map) if settings.map else None
+            self.solver: Solver = ProcessSolver(apg_factory(path, 0.8 * budget))
+        else:
+            self.solver = ThreadSolver(planner)
         self.ticker = Ticker(
             rsu_id=settings.rsu_id,
             imap=self.imap,
             registry=self.registry,
-            planner=planner,
+            solver=self.solver,
             bus=bus,
             metrics=self.metrics,
             period_s=period,
@@ -406,6 +409,8 @@ def create_app(
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         stop = asyncio.Event()
+        took = await asyncio.to_thread(rsu.solver.prepare)
+        log.info("solver ready in %.1f s", took)
         await bus.start(rsu.on_state)
         task = asyncio.create_task(rsu.run(stop), name="apg-rsu")
         log.info("RSU %s up: bus %s, %.0f Hz, budget %.0f ms", settings.rsu_id, bus.name,

@@ -76,9 +76,6 @@ def serve(settings: Settings) -> int:
     """Run the RSU until SIGINT/SIGTERM; the exit code."""
     bus = make_bus(settings)
     app = create_app(settings, bus)
-    rsu = app.state.rsu
-    took = warm_up(rsu.imap)
-    log.info("solver warmed up in %.1f s", took)
     config = uvicorn.Config(
         app,
         host=settings.http_host,

@@ -4,9 +4,9 @@
   whatever the previous ones took.  A tick that starts more than a period late is run
   at once and counted (``late_ticks``); the schedule then skips ahead to the next due
   time, and the skipped slots are logged — a tick is never skipped silently.
-* **Off the loop**: the planner runs in one worker thread (one solve at a time; the
-  planner keeps warm-start memory), so the event loop keeps taking states and serving
-  the API while it solves.
+* **Off the loop**: the planner runs in a worker process of its own (or a thread,
+  :mod:`service.solving`), one solve at a time, so the event loop keeps taking states
+  and serving the API while it solves.
 * **Budget**: a solve that has not returned within ``budget_s`` is an overrun: the
   tick publishes fallback advisories at once (every CAV stops before its next conflict
   zone unless already committed to it, :func:`solver.fallback.stop_before_next_zone`)
@@ -25,7 +25,7 @@ import math
 import time
 from collections import deque
 from collections.abc import Callable
-from concurrent.futures import Future, ThreadPoolExecutor
+from concurrent.futures import Future
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -34,7 +34,8 @@ from service import messages as msg
 from service.bus import Bus
 from service.metrics import Metrics
 from service.registry import Registry
-from solver.apg import Plan, Planner, VehicleSnapshot
+from service.solving import Solver
+from solver.apg import Plan, VehicleSnapshot
 from solver.fallback import stop_before_next_zone
 from solver.geometry import IntersectionMap
 
@@ -66,7 +67,7 @@ class Ticker:
         rsu_id: str,
         imap: IntersectionMap,
         registry: Registry,
-        planner: Planner,
+        solver: Solver,
         bus: Bus,
         metrics: Metrics,
         period_s: float = 0.1,
@@ -80,7 +81,7 @@ class Ticker:
         self.rsu_id = rsu_id
         self.imap = imap
         self.registry = registry
-        self.planner = planner
+        self.solver = solver
         self.bus = bus
         self.metrics = metrics
         self.period_s = period_s
@@ -94,7 +95,6 @@ class Ticker:
         self.current: msg.Plan | None = None
         self.history: deque[msg.Plan] = deque(maxlen=plan_history)
         self._listeners: set[Callable[[msg.Plan], None]] = set()
-        self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="apg-solve")
         self._running: Future[Plan] | None = None
         self._seqs: dict[str, int] = {}  # the seq of each vehicle's state this tick used
 
@@ -151,7 +151,7 @@ class Ticker:
         elif self._running is not None and not self._running.done():
             cause = "busy"  # the previous solve still runs
         else:
-            self._running = self._pool.submit(self.planner.plan, snap, t0)
+            self._running = self.solver.submit(snap, t0)
             try:
                 plan = await asyncio.wait_for(
                     asyncio.shield(asyncio.wrap_future(self._running)), timeout=self.budget_s
@@ -290,7 +290,7 @@ class Ticker:
             fn(message)
 
     def close(self) -> None:
-        self._pool.shutdown(wait=False, cancel_futures=True)
+        self.solver.close()
 
 
 def _constant_accel(

@@ -16,7 +16,6 @@ from service.bus.memory import MemoryBus, MemoryHub, MemoryLink
 from service.config import Settings
 from service.errors import Rejected
 from service.registry import Registry
-from service.rsu import warm_up
 from solver.fallback import stop_before_next_zone
 from solver.geometry import default_map
 from tests.helpers import SlowPlanner
@@ -80,7 +79,7 @@ def test_the_fallback_stops_before_the_next_zone_unless_committed() -> None:
 
 
 def run_rsu(rsu: Rsu, hub: MemoryHub, body) -> None:  # type: ignore[no-untyped-def]
-    warm_up(MAP)  # compile the kernels first, as `apg rsu` does
+    rsu.solver.prepare()  # start and warm the solver first, as `apg rsu` does
 
     async def main() -> None:
         stop = asyncio.Event()

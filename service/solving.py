@@ -1,0 +1,119 @@
+"""Where the planner runs: in a process of its own, or in a thread.
+
+The RSU's event loop decodes and map-matches every state it receives; the planner is
+CPU-bound Python around compiled kernels.  In one process they share the GIL, and
+the measured cost was both ways: solves slowed by ingestion, and Zenoh's receive
+thread stalled behind the solver so that states were dropped on congestion.  With
+the planner in a worker process of its own (:class:`ProcessSolver`, the default of
+``apg rsu``) each has a core; the snapshot goes over and the plan comes back pickled
+(about 1.5 kB and 0.2 ms at 8 vehicles).  The worker keeps the planner, and with it
+the warm starts, for the life of the RSU.
+
+:class:`ThreadSolver` runs a given planner object in one thread of this process: for
+a planner built in code (tests, embedding), which need not be picklable.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import os
+from collections.abc import Callable, Sequence
+from concurrent.futures import Future, ProcessPoolExecutor, ThreadPoolExecutor
+from typing import Protocol
+
+from solver.apg import APGPlanner, Plan, Planner, PlannerConfig, VehicleSnapshot
+from solver.geometry import IntersectionMap, default_map, load_map
+
+__all__ = ["ProcessSolver", "Solver", "ThreadSolver", "apg_factory"]
+
+
+class Solver(Protocol):
+    def submit(self, vehicles: Sequence[VehicleSnapshot], t_s: float) -> Future[Plan]: ...
+
+    def prepare(self) -> float:
+        """Make the next solve a normal one (start the worker, compile); seconds taken."""
+        ...
+
+    def close(self) -> None: ...
+
+
+class ThreadSolver:
+    """``planner.plan`` in one worker thread (one solve at a time)."""
+
+    def __init__(self, planner: Planner) -> None:
+        self.planner = planner
+        self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="apg-solve")
+
+    def submit(self, vehicles: Sequence[VehicleSnapshot], t_s: float) -> Future[Plan]:
+        return self._pool.submit(self.planner.plan, list(vehicles), t_s)
+
+    def prepare(self) -> float:
+        return 0.0
+
+    def close(self) -> None:
+        self._pool.shutdown(wait=False, cancel_futures=True)
+
+
+# --- the worker process's side ------------------------------------------------------
+_PLANNER: Planner | None = None
+
+
+def _init(factory: Callable[[], Planner]) -> None:
+    global _PLANNER
+    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+    _PLANNER = factory()
+
+
+def _plan(vehicles: Sequence[VehicleSnapshot], t_s: float) -> Plan:
+    assert _PLANNER is not None, "the worker was not initialised"
+    return _PLANNER.plan(vehicles, t_s)
+
+
+def _warm() -> float:
+    """Compile the kernels (from numba's cache when there is one) with a throwaway
+    planner of the same map, so the real planner's memory stays clean."""
+    import time
+
+    assert _PLANNER is not None
+    t0 = time.perf_counter()
+    imap: IntersectionMap = _PLANNER.map  # type: ignore[attr-defined]
+    pl = APGPlanner(imap)
+    a, b = imap.route_index("S", "N"), imap.route_index("W", "E")
+    pl.plan([VehicleSnapshot("warm-a", "cav", a, 50.0, 8.0),
+             VehicleSnapshot("warm-b", "hdv", b, 50.0, 8.0)], 0.0)  # fmt: skip
+    return time.perf_counter() - t0
+
+
+class ApgFactory:
+    """Builds the APG planner in the worker (picklable: a map path and numbers)."""
+
+    def __init__(self, map_path: str | None, time_budget_s: float | None) -> None:
+        self.map_path = map_path
+        self.time_budget_s = time_budget_s
+
+    def __call__(self) -> Planner:
+        imap = load_map(self.map_path) if self.map_path else default_map()
+        return APGPlanner(imap, PlannerConfig(time_budget_s=self.time_budget_s))
+
+
+def apg_factory(map_path: str | None, time_budget_s: float | None) -> ApgFactory:
+    return ApgFactory(map_path, time_budget_s)
+
+
+class ProcessSolver:
+    """The planner ``factory()`` builds, in a worker process of its own."""
+
+    def __init__(self, factory: Callable[[], Planner]) -> None:
+        self._pool = ProcessPoolExecutor(
+            max_workers=1, mp_context=mp.get_context("spawn"), initializer=_init,
+            initargs=(factory,),
+        )  # fmt: skip
+
+    def submit(self, vehicles: Sequence[VehicleSnapshot], t_s: float) -> Future[Plan]:
+        return self._pool.submit(_plan, list(vehicles), t_s)
+
+    def prepare(self) -> float:
+        return float(self._pool.submit(_warm).result(timeout=300.0))
+
+    def close(self) -> None:
+        self._pool.shutdown(wait=True, cancel_futures=True)
