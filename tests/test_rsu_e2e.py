@@ -150,11 +150,14 @@ async def advisories_everywhere(
                 on_ws.append(json.loads(text))
 
         reader = asyncio.create_task(read())
-        t0 = time.monotonic()
-        await drive(sender, lambda: on_zenoh.items and on_redis.items and on_ws)
-        took = time.monotonic() - t0
+        sent = await drive(sender, lambda: on_zenoh.items and on_redis.items and on_ws)
         reader.cancel()
-    assert took < 3.0, f"advisories took {took:.1f} s"  # a few ticks, with set-up
+    # within a few ticks, counted in states sent (one a tick): the first advisory on each
+    # channel was planned from one of the first states, and all three had one by the 10th
+    assert sent <= 10, f"{sent} states sent before advisories arrived on all three"
+    for raw in (on_zenoh.items[0], on_redis.items[0]):
+        first = msg.Advisory.model_validate_json(raw)
+        assert first.state_seq is not None and first.state_seq <= 5, first.state_seq
     for raw in (on_zenoh.items[-1], on_redis.items[-1]):
         adv = msg.Advisory.model_validate_json(raw)
         assert adv.vehicle_id == "a" and adv.rsu_id == settings.rsu_id
