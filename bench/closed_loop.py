@@ -78,15 +78,7 @@ def run_ideal(
     a_cmd = np.zeros(n)
     box_exit = np.array([imap.paths[p].box_exit_s for p in path])
     # keep a vehicle in the plan until it leaves the cooperation zone
-    leave = np.array(
-        [
-            min(
-                imap.paths[p].length_m,
-                imap.paths[p].box_exit_s + imap.cooperation_radius_m - imap.box_half_m,
-            )
-            for p in path
-        ]
-    )
+    leave = np.array([imap.cooperation_zone_m(int(p))[1] for p in path])
     s_start = s.copy()
     zi, zj, ain, aout, bin_, bout = _zone_pairs(imap, path)
     conflicted = np.zeros(zi.shape[0], dtype=bool)

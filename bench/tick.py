@@ -141,12 +141,6 @@ class _Rsu:
         self.log.close()
 
 
-def _zone_bounds(imap: IntersectionMap, path: int) -> tuple[float, float]:
-    p = imap.paths[path]
-    reach = imap.cooperation_radius_m - imap.box_half_m
-    return p.box_entry_s - reach, min(p.box_exit_s + reach, p.length_m)
-
-
 async def _drive(
     fleet: _Fleet, link: ZenohLink, seconds: float, rng: np.random.Generator,
     tick: Callable[[], None] | None,
@@ -173,7 +167,7 @@ async def _drive(
             dt = min(period, veh.v / -a) if a < 0 and veh.v > 0 else (0.0 if a < 0 else period)
             veh.s += veh.v * dt + 0.5 * a * dt * dt
             veh.v = max(min(veh.v + a * dt, 15.0), 0.0)
-            lo, hi = _zone_bounds(imap, veh.path)
+            lo, hi = imap.cooperation_zone_m(veh.path)
             if veh.s >= hi:  # out: come back at the zone's edge once the lane is clear
                 clear = all(
                     o is veh or o.path != veh.path or o.s > lo + 20.0 for o in fleet.vehicles
@@ -207,7 +201,7 @@ def _flood_payloads(imap: IntersectionMap, rate: float, seconds: float, first_id
     while len(out) < total:
         seq += 1
         for vid, path in waiting[: total - len(out)]:
-            lo, _ = _zone_bounds(imap, path)
+            lo, _ = imap.cooperation_zone_m(path)
             st = state_message(imap, vid, "cav", path, max(lo - 10.0, 0.0), 0.0, 0.0, seq, t0)
             out.append((vid, msg.encode(st)))
     return out

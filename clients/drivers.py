@@ -264,25 +264,18 @@ def _most_relevant_conflict(
     return None if best is None else best[1:]
 
 
-def _zones_ahead(k: int, traffic: Traffic) -> tuple[float, bool, bool]:
-    """Over the zones ``k`` shares with vehicles that have not passed their side yet:
-    the entry of the nearest one ahead, whether ``k`` is inside one now, and whether
-    one ahead of it is occupied by the other vehicle right now."""
+def _inside_a_zone(k: int, traffic: Traffic) -> bool:
+    """Whether ``k`` is inside one of the zones it shares with a vehicle that has not
+    passed its side yet."""
     ct = traffic.imap.conflicts
     s, path = traffic.s, traffic.path_index
-    nearest, inside, occupied = math.inf, False, False
     for o in range(s.shape[0]):
         if o == k:
             continue
         for r in ct.zones_for(int(path[k]), int(path[o])):
-            if s[o] >= ct.zone_b_out[r] or s[k] >= ct.zone_a_out[r]:
-                continue
-            if s[k] >= ct.zone_a_in[r]:
-                inside = True
-            else:
-                nearest = min(nearest, float(ct.zone_a_in[r]))
-                occupied = occupied or bool(s[o] >= ct.zone_b_in[r])
-    return nearest, inside, occupied
+            if s[o] < ct.zone_b_out[r] and ct.zone_a_in[r] <= s[k] < ct.zone_a_out[r]:
+                return True
+    return False
 
 
 def _leader_gap(k: int, traffic: Traffic) -> tuple[float, float] | None:
@@ -316,15 +309,6 @@ def idm_accel(v: float, v0: float, leader: tuple[float, float] | None, prm: Driv
         return prm.a_min_mps2
     want = prm.standstill_m + v * prm.headway_s + v * (v - v_lead) / (2.0 * math.sqrt(a_max * b))
     return max(free - a_max * (max(want, 0.0) / gap) ** 2, prm.a_min_mps2)
-
-
-def _stop_before(distance_m: float, v: float, prm: DriverParams) -> float:
-    """The constant deceleration that stops within ``distance_m`` (0 when far enough)."""
-    if v <= 0.0:
-        return 0.0
-    if distance_m <= 0.05:
-        return prm.a_min_mps2
-    return max(-(v * v) / (2.0 * distance_m), prm.a_min_mps2)
 
 
 def arrival_time_s(distance_m: float, v: float, prm: DriverParams) -> float:
@@ -417,7 +401,6 @@ class HdvDriver:
     kind: HdvType
     rng: np.random.Generator
     params: DriverParams = field(default_factory=DriverParams)
-    yielded_ticks: int = 0  # ticks spent holding for a conflict (for the type tests)
     yields: int = 0  # times the driver began to hold for one
     waited_s: float = 0.0  # time at a standstill while holding
     holding: bool = False
@@ -458,21 +441,20 @@ class HdvDriver:
             ttc_s=ttc,
         )  # fmt: skip
         go, wait_before = right_of_way(k, traffic, gap, tickets, prm, self.kind.lag_s)
+        # at speed the game sets the pace; from a crawl the driver moves off by car
+        # following (the game's one-second look would keep a crawling car crawling)
+        target = min(follow, a_game) if v >= prm.move_off_mps else follow
         if go:
             self.holding, self.waited_s = False, 0.0
-            if _zones_ahead(k, traffic)[1]:  # inside a zone: clear it rather than dawdle
+            if _inside_a_zone(k, traffic):  # clear the zone rather than dawdle in it
                 return max(min(follow, a_game), min(1.0, follow))
-            # the way is clear: the game sets the pace at speed; from a crawl the driver
-            # moves off (the game's one-second look would keep a crawling car crawling)
-            return min(follow, a_game) if v >= prm.move_off_mps else follow
+            return target
         # not first: hold at the stop line, or once past it before the zone
-        hold_at = path.stop_line_s if s < path.stop_line_s else wait_before - prm.stop_margin_m
-        hold_at = min(hold_at, wait_before - prm.stop_margin_m)
-        target = min(follow, a_game) if v >= prm.move_off_mps else follow
+        line_s = path.stop_line_s if s < path.stop_line_s else math.inf
+        hold_at = min(line_s, wait_before - prm.stop_margin_m)
         self.yields += int(s < hold_at and not self.holding)
         self.holding = s < hold_at
         if self.holding:
-            self.yielded_ticks += 1
             # drive up to the line as to a standing car there, and stop at it
             line = (hold_at - s + prm.standstill_m, 0.0)
             target = min(target, idm_accel(v, self.kind.v_max_mps, line, prm))

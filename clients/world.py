@@ -200,10 +200,8 @@ class World:
         self.v = np.array([v.v_mps for v in veh], dtype=float)
         self.a = np.zeros(len(veh))
         self.t = 0.0
-        paths = [imap.paths[p] for p in self.path_index]
-        self.box_exit_m = np.array([p.box_exit_s for p in paths])
-        reach = imap.cooperation_radius_m - imap.box_half_m  # exit road inside the zone
-        self.zone_exit_m = np.array([min(p.length_m, p.box_exit_s + reach) for p in paths])
+        self.box_exit_m = np.array([imap.paths[p].box_exit_s for p in self.path_index])
+        self.zone_exit_m = np.array([imap.cooperation_zone_m(int(p))[1] for p in self.path_index])
         self.v_desired = np.broadcast_to(np.asarray(v_desired_mps, dtype=float), self.s.shape)
         self._s0 = self.s.copy()
         self._times = [0.0]

@@ -72,8 +72,7 @@ class Registry:
         self.max_lateral_m = max_lateral_m
         self.clock = clock
         self._vehicles: dict[str, Tracked] = {}
-        reach = imap.cooperation_radius_m - imap.box_half_m
-        self._zone = [(p.box_entry_s - reach, p.box_exit_s + reach) for p in imap.paths]
+        self._zone = [imap.cooperation_zone_m(p.index) for p in imap.paths]
 
     def __len__(self) -> int:
         return len(self._vehicles)

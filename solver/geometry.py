@@ -197,6 +197,13 @@ class IntersectionMap:
     approach_length_m: float = 100.0
     exit_length_m: float = 100.0
 
+    def cooperation_zone_m(self, path_index: int) -> tuple[float, float]:
+        """Arc lengths [m] where path ``path_index`` enters and leaves the cooperation
+        zone: ``cooperation_radius_m`` of road on each side of the junction box."""
+        p = self.paths[path_index]
+        reach = self.cooperation_radius_m - self.box_half_m
+        return max(p.box_entry_s - reach, 0.0), min(p.box_exit_s + reach, p.length_m)
+
     def route_index(self, entry: str, exit: str, lane: int | None = None) -> int:
         """Index of the route entry -> exit (lane = inbound lane; None -> innermost serving)."""
         hits = [p for p in self._candidates(entry, exit, lane)]
