@@ -11,7 +11,6 @@ import asyncio
 import contextlib
 import logging
 import signal
-import time
 from collections.abc import Iterator
 
 import uvicorn
@@ -20,10 +19,8 @@ from service.api import create_app
 from service.bus import Bus
 from service.config import Settings
 from service.errors import Fatal
-from solver.apg import APGPlanner, PlannerConfig, VehicleSnapshot
-from solver.geometry import IntersectionMap
 
-__all__ = ["make_bus", "serve", "warm_up"]
+__all__ = ["make_bus", "serve"]
 
 log = logging.getLogger("apg.rsu")
 
@@ -57,19 +54,6 @@ def make_bus(settings: Settings) -> Bus:
     from service.bus.fanout import FanoutBus
 
     return FanoutBus(buses)
-
-
-def warm_up(imap: IntersectionMap, planner: APGPlanner | None = None) -> float:
-    """Compile the solver's kernels with one solve on two crossing vehicles, so that the
-    first real tick is not a two-second compile.  Returns the time it took [s]."""
-    t0 = time.perf_counter()
-    pl = planner or APGPlanner(imap, PlannerConfig())
-    a = imap.route_index("S", "N")
-    b = imap.route_index("W", "E")
-    pl.plan([VehicleSnapshot("warm-a", "cav", a, 50.0, 8.0),
-             VehicleSnapshot("warm-b", "hdv", b, 50.0, 8.0)], 0.0)  # fmt: skip
-    pl.reset()
-    return time.perf_counter() - t0
 
 
 def serve(settings: Settings) -> int:

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import multiprocessing as mp
 import os
+import time
 from collections.abc import Callable, Sequence
 from concurrent.futures import Future, ProcessPoolExecutor, ThreadPoolExecutor
 from typing import Protocol
@@ -24,7 +25,7 @@ from typing import Protocol
 from solver.apg import APGPlanner, Plan, Planner, PlannerConfig, VehicleSnapshot
 from solver.geometry import IntersectionMap, default_map, load_map
 
-__all__ = ["ProcessSolver", "Solver", "ThreadSolver", "apg_factory"]
+__all__ = ["ProcessSolver", "Solver", "ThreadSolver", "apg_factory", "warm_up"]
 
 
 class Solver(Protocol):
@@ -69,19 +70,21 @@ def _plan(vehicles: Sequence[VehicleSnapshot], t_s: float) -> Plan:
     return _PLANNER.plan(vehicles, t_s)
 
 
-def _warm() -> float:
-    """Compile the kernels (from numba's cache when there is one) with a throwaway
-    planner of the same map, so the real planner's memory stays clean."""
-    import time
-
-    assert _PLANNER is not None
+def warm_up(imap: IntersectionMap) -> float:
+    """Compile the solver's kernels (from numba's cache when there is one) with one
+    solve of a throwaway planner on two crossing vehicles, so that the first real tick
+    is not a two-second compile and the real planner's memory stays clean.  Returns
+    the time it took [s]."""
     t0 = time.perf_counter()
-    imap: IntersectionMap = _PLANNER.map  # type: ignore[attr-defined]
-    pl = APGPlanner(imap)
     a, b = imap.route_index("S", "N"), imap.route_index("W", "E")
-    pl.plan([VehicleSnapshot("warm-a", "cav", a, 50.0, 8.0),
-             VehicleSnapshot("warm-b", "hdv", b, 50.0, 8.0)], 0.0)  # fmt: skip
+    APGPlanner(imap).plan([VehicleSnapshot("warm-a", "cav", a, 50.0, 8.0),
+                           VehicleSnapshot("warm-b", "hdv", b, 50.0, 8.0)], 0.0)  # fmt: skip
     return time.perf_counter() - t0
+
+
+def _warm() -> float:
+    assert _PLANNER is not None
+    return warm_up(_PLANNER.map)  # type: ignore[attr-defined]
 
 
 class ApgFactory:

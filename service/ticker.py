@@ -166,7 +166,7 @@ class Ticker:
         if cause in ("overrun", "busy"):
             self.stats.overruns += 1
             self.metrics.overruns.inc()
-        message = self._message(snap, plan, cause, now_wall)
+        message = self._message(snap, plan, now_wall)
         if plan is not None:
             solve = 1e3 * plan.elapsed_s
             self.stats.solve_ms.append(solve)
@@ -189,30 +189,31 @@ class Ticker:
         return finite and plan.result.max_violation <= self.max_violation
 
     # -- building the messages ----------------------------------------------------
-    def _message(
-        self, snap: list[VehicleSnapshot], plan: Plan | None, cause: str, now_wall: float
-    ) -> msg.Plan:
-        valid_until = now_wall + self.advisory_valid_s
+    def _message(self, snap: list[VehicleSnapshot], plan: Plan | None, now_wall: float) -> msg.Plan:
+        def advisory(vid: str, s_plan: list[float], v_plan: list[float], accel: float,
+                     mode: msg.Mode) -> msg.Advisory:  # fmt: skip
+            return msg.Advisory(
+                rsu_id=self.rsu_id,
+                vehicle_id=vid,
+                tick=self.tick_no,
+                t=now_wall,
+                acceleration=accel,
+                target_speed=v_plan[0],
+                planned_s=s_plan,
+                planned_v=v_plan,
+                valid_until=now_wall + self.advisory_valid_s,
+                mode=mode,
+                state_seq=self._seqs.get(vid),
+            )
+
         advisories: list[msg.Advisory] = []
         if plan is not None:
             for row, vid in enumerate(plan.vehicle_ids):
-                if plan.kinds[row] == "hdv":
-                    continue
-                advisories.append(
-                    msg.Advisory(
-                        rsu_id=self.rsu_id,
-                        vehicle_id=vid,
-                        tick=self.tick_no,
-                        t=now_wall,
-                        acceleration=float(plan.accel[row, 0]),
-                        target_speed=max(float(plan.v_mps[row, 0]), 0.0),
-                        planned_s=[float(x) for x in plan.s_m[row]],
-                        planned_v=[max(float(x), 0.0) for x in plan.v_mps[row]],
-                        valid_until=valid_until,
-                        mode="optimal",
-                        state_seq=self._seqs.get(vid),
-                    )
-                )
+                if plan.kinds[row] != "hdv":
+                    s_plan = [float(x) for x in plan.s_m[row]]
+                    v_plan = [max(float(x), 0.0) for x in plan.v_mps[row]]
+                    accel = float(plan.accel[row, 0])
+                    advisories.append(advisory(vid, s_plan, v_plan, accel, "optimal"))
             ids = plan.vehicle_ids
             return msg.Plan(
                 rsu_id=self.rsu_id,
@@ -237,25 +238,10 @@ class Ticker:
             )  # fmt: skip
             dt, steps = 0.1, 8
             for row, veh in enumerate(snap):
-                if veh.kind == "hdv":
-                    continue
-                a = float(fb.accel[row])
-                s_plan, v_plan = _constant_accel(veh.s_m, veh.v_mps, a, dt, steps)
-                advisories.append(
-                    msg.Advisory(
-                        rsu_id=self.rsu_id,
-                        vehicle_id=veh.vehicle_id,
-                        tick=self.tick_no,
-                        t=now_wall,
-                        acceleration=a,
-                        target_speed=v_plan[0],
-                        planned_s=s_plan,
-                        planned_v=v_plan,
-                        valid_until=valid_until,
-                        mode="fallback",
-                        state_seq=self._seqs.get(veh.vehicle_id),
-                    )
-                )
+                if veh.kind != "hdv":
+                    a = float(fb.accel[row])
+                    s_plan, v_plan = _constant_accel(veh.s_m, veh.v_mps, a, dt, steps)
+                    advisories.append(advisory(veh.vehicle_id, s_plan, v_plan, a, "fallback"))
         return msg.Plan(
             rsu_id=self.rsu_id,
             tick=self.tick_no,
