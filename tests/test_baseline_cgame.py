@@ -1,6 +1,7 @@
-"""The CGame baseline: bounded plans, a clean two-car crossing, and what makes it the
-APG's ablation — the same game as ``APGPlanner(use_shapley=False, use_bp=False)``, with
-the HDVs' rows taken as commands they follow and preferences that never move."""
+"""The CGame baseline: what makes it the APG's ablation — the same game as
+``APGPlanner(use_shapley=False, use_bp=False)``, with the HDVs' rows taken as commands
+they follow and preferences that never move (what every baseline keeps is in
+``test_baselines.py``)."""
 
 from __future__ import annotations
 
@@ -11,27 +12,15 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from clients.scenario import Scenario, ScenarioVehicle, sample_scenario
-from clients.world import drivers_for, run_closed_loop
-from solver.apg import APGPlanner, Plan, Planner, VehicleSnapshot
+from clients.scenario import sample_scenario
+from solver.apg import APGPlanner, Plan, VehicleSnapshot
 from solver.baselines.cgame import CgamePlanner
 from solver.geometry import default_map
+from tests.baseline_helpers import snap, snapshots
 
 MAP = default_map()
 PRIOR_ALPHA = [2.0, 1.0, 0.05]
 PRIOR_BETA = 10.0
-
-
-def snapshots(scenario: Scenario) -> list[VehicleSnapshot]:
-    return [
-        VehicleSnapshot(v.vehicle_id, v.kind, v.path_index, v.s_m, v.v_mps)
-        for v in scenario.vehicles
-    ]
-
-
-def snap(vid: str, route: str, s: float, v: float) -> VehicleSnapshot:
-    entry, exit_ = route.split("-")
-    return VehicleSnapshot(vid, "cav", MAP.route_index(entry, exit_), s, v)
 
 
 def advance(
@@ -49,57 +38,6 @@ def disobeyed(plan: Plan, vehicles: Sequence[VehicleSnapshot]) -> np.ndarray:
     """The CAVs apply their command; the humans do something else (-2 m/s^2 off it)."""
     hdv = np.array([v.kind != "cav" for v in vehicles])
     return np.where(hdv, np.clip(plan.first_accel - 2.0, -4.0, 2.0), plan.first_accel)
-
-
-class Recorder:
-    """The planner under test, keeping every plan it returned in a closed loop."""
-
-    def __init__(self, inner: CgamePlanner) -> None:
-        self.inner = inner
-        self.plans: list[Plan] = []
-
-    def plan(
-        self, vehicles: Sequence[VehicleSnapshot], t_s: float, deadline_s: float | None = None
-    ) -> Plan:
-        p = self.inner.plan(vehicles, t_s, deadline_s)
-        self.plans.append(p)
-        return p
-
-    def reset(self) -> None:
-        self.inner.reset()
-
-
-def test_the_planner_meets_the_protocol() -> None:
-    assert isinstance(CgamePlanner(MAP), Planner)
-
-
-@pytest.mark.parametrize("penetration", [0.5, 1.0])
-@pytest.mark.parametrize("seed", [0, 1])
-def test_closed_loop_plans_are_bounded_and_finite(seed: int, penetration: float) -> None:
-    """Every tick of a seeded 8-vehicle run: a whole plan, finite, within [-4, 2]."""
-    scenario = sample_scenario(MAP, seed, 8, penetration=penetration)
-    rec = Recorder(CgamePlanner(MAP))
-    run_closed_loop(MAP, scenario, rec, drivers_for(scenario, seed), time_limit_s=15.0)
-    assert rec.plans
-    for p in rec.plans:
-        assert p.accel.shape == (len(p.vehicle_ids), 8)
-        assert np.all(np.isfinite(p.accel))
-        assert np.all(p.accel >= -4.0) and np.all(p.accel <= 2.0)
-
-
-def test_two_cavs_crossing_clear_without_collision() -> None:
-    """S->N and W->E arriving at the stop line together."""
-    sn, we = MAP.route_index("S", "N"), MAP.route_index("W", "E")
-    stop = MAP.paths[sn].stop_line_s
-    scenario = Scenario(
-        seed=0,
-        vehicles=(
-            ScenarioVehicle("s", "cav", sn, stop - 40.0, 8.0),
-            ScenarioVehicle("w", "cav", we, MAP.paths[we].stop_line_s - 40.0, 8.0),
-        ),
-    )
-    res = run_closed_loop(MAP, scenario, CgamePlanner(MAP), drivers_for(scenario, 0))
-    assert not res.collided and res.cleared
 
 
 def test_all_cav_plans_equal_the_apg_without_shapley_and_bp() -> None:

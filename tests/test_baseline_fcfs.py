@@ -1,45 +1,20 @@
-"""First-come-first-served reservations (AIM): bounds, a crossing, the order of arrival."""
+"""First-come-first-served reservations (AIM): the buffer in a crossing, the order of
+arrival (what every baseline keeps is in ``test_baselines.py``)."""
 
 from __future__ import annotations
-
-from collections.abc import Sequence
 
 import numpy as np
 import pytest
 
-from clients.scenario import Scenario, ScenarioVehicle, sample_scenario
-from clients.world import drivers_for, run_closed_loop
-from solver.apg import Plan, Planner, VehicleSnapshot
+from solver.apg import VehicleSnapshot
 from solver.baselines import conflict_view
 from solver.baselines._reservations import constant_speed
 from solver.baselines.fcfs import FcfsConfig, FcfsPlanner
 from solver.geometry import default_map
+from tests.baseline_helpers import snap, two_cavs_crossing
 
 MAP = default_map()
 BUFFER_S = FcfsConfig().buffer_s
-
-
-def snap(vid: str, route: str, s: float, v: float, kind: str = "cav") -> VehicleSnapshot:
-    entry, exit_ = route.split("-")
-    return VehicleSnapshot(vid, kind, MAP.route_index(entry, exit_), s, v)
-
-
-class Recorder:
-    """A planner that keeps every plan it hands out."""
-
-    def __init__(self, inner: FcfsPlanner) -> None:
-        self.inner = inner
-        self.plans: list[Plan] = []
-
-    def plan(
-        self, vehicles: Sequence[VehicleSnapshot], t_s: float, deadline_s: float | None = None
-    ) -> Plan:
-        plan = self.inner.plan(vehicles, t_s, deadline_s)
-        self.plans.append(plan)
-        return plan
-
-    def reset(self) -> None:
-        self.inner.reset()
 
 
 def shared_windows(
@@ -56,54 +31,10 @@ def shared_windows(
     return out
 
 
-def test_the_planner_meets_the_protocol() -> None:
-    assert isinstance(FcfsPlanner(MAP), Planner)
-
-
-@pytest.mark.parametrize("penetration", [0.5, 1.0])
-@pytest.mark.parametrize("seed", [0, 1])
-def test_accelerations_are_finite_and_bounded_in_closed_loop(seed: int, penetration: float) -> None:
-    scenario = sample_scenario(MAP, seed, 8, penetration=penetration)
-    rec = Recorder(FcfsPlanner(MAP))
-    run_closed_loop(MAP, scenario, rec, drivers_for(scenario, seed), time_limit_s=15.0)
-    assert rec.plans
-    for plan in rec.plans:
-        assert plan.accel.shape == (len(plan.vehicle_ids), 8)
-        assert np.all(np.isfinite(plan.accel))
-        assert np.all(plan.accel >= -4.0) and np.all(plan.accel <= 2.0)
-
-
-def test_odd_but_legal_states_get_finite_plans() -> None:
-    stop = MAP.paths[MAP.route_index("S", "N")].stop_line_s
-    end = MAP.paths[MAP.route_index("W", "E")].length_m
-    vehicles = [
-        snap("a", "S-N", stop - 1, 0.0),
-        snap("b", "S-N", stop - 8, 0.0),
-        snap("c", "E-W", stop - 20, 14.0),
-        snap("d", "W-E", end + 2, 10.0),
-        snap("e", "N-S", stop + 20, 3.0, "hdv"),
-    ]
-    plan = FcfsPlanner(MAP).plan(vehicles, 0.0)
-    assert np.all(np.isfinite(plan.accel))
-    assert np.all(plan.accel >= -4.0) and np.all(plan.accel <= 2.0)
-    assert plan.accel[2, 0] < 0.0  # the speeder slows down first
-    assert FcfsPlanner(MAP).plan([], 0.0).accel.shape == (0, 8)
-    with pytest.raises(ValueError):
-        FcfsPlanner(MAP).plan([snap("a", "S-N", 40, 8), snap("a", "W-E", 40, 8)], 0.0)
-
-
-def test_two_cavs_crossing_clear_without_collision() -> None:
-    """S->N and W->E, the same distance out at the same speed: one waits its turn."""
-    sn, we = MAP.route_index("S", "N"), MAP.route_index("W", "E")
-    scenario = Scenario(
-        seed=0,
-        vehicles=(
-            ScenarioVehicle("a", "cav", sn, 30.0, 8.0),
-            ScenarioVehicle("b", "cav", we, 30.0, 8.0),
-        ),
-    )
-    res = run_closed_loop(MAP, scenario, FcfsPlanner(MAP), drivers_for(scenario, 0))
-    assert res.success and not res.collided and res.cleared
+def test_in_a_level_crossing_the_buffer_holds_and_the_lower_id_goes_first() -> None:
+    """S->N and W->E, the same distance out at the same speed: the one that waits its
+    turn enters a buffer after the other left (the clean crossing: test_baselines.py)."""
+    res = two_cavs_crossing(FcfsPlanner(MAP), 30.0, 30.0)
     assert res.pet and min(e.pet_s for e in res.pet) >= BUFFER_S - 0.05  # the buffer held
     assert all(e.first == 0 for e in res.pet)  # a tie in arrival goes to the lower id
 

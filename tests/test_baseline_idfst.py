@@ -1,87 +1,20 @@
-"""The iDFST baseline: bounded plans in closed loop, a clean two-car crossing, and the
-tree itself — a linear extension in which no two conflicting vehicles share a rank."""
+"""The iDFST baseline: the tree itself — a linear extension in which no two conflicting
+vehicles share a rank (what every baseline keeps is in ``test_baselines.py``)."""
 
 from __future__ import annotations
 
-from collections.abc import Sequence
 from dataclasses import replace
 
 import numpy as np
 import pytest
 
-from clients.scenario import Scenario, ScenarioVehicle, sample_scenario
-from clients.world import drivers_for, run_closed_loop
-from solver.apg import Plan, Planner, VehicleSnapshot
+from clients.scenario import sample_scenario
 from solver.baselines import conflict_view
 from solver.baselines.idfst import IdfstPlanner, spanning_tree
 from solver.geometry import default_map
+from tests.baseline_helpers import snap, snapshots
 
 MAP = default_map()
-
-
-def snapshots(scenario: Scenario, ahead_m: float = 0.0) -> list[VehicleSnapshot]:
-    """The scenario's vehicles, each ``ahead_m`` further along its path."""
-    return [
-        VehicleSnapshot(v.vehicle_id, v.kind, v.path_index, v.s_m + ahead_m, v.v_mps)
-        for v in scenario.vehicles
-    ]
-
-
-def snap(vid: str, route: str, s: float, v: float, kind: str = "cav") -> VehicleSnapshot:
-    entry, exit_ = route.split("-")
-    return VehicleSnapshot(vid, kind, MAP.route_index(entry, exit_), s, v)
-
-
-class Recorder:
-    """The planner under test, keeping every plan it returned in a closed loop."""
-
-    def __init__(self, inner: IdfstPlanner) -> None:
-        self.inner = inner
-        self.plans: list[Plan] = []
-
-    def plan(
-        self, vehicles: Sequence[VehicleSnapshot], t_s: float, deadline_s: float | None = None
-    ) -> Plan:
-        plan = self.inner.plan(vehicles, t_s, deadline_s)
-        self.plans.append(plan)
-        return plan
-
-    def reset(self) -> None:
-        self.inner.reset()
-
-
-def test_the_planner_meets_the_protocol() -> None:
-    assert isinstance(IdfstPlanner(MAP), Planner)
-
-
-@pytest.mark.parametrize("penetration", [0.5, 1.0])
-@pytest.mark.parametrize("seed", [0, 1, 2])
-def test_closed_loop_plans_are_bounded_and_finite(seed: int, penetration: float) -> None:
-    sc = sample_scenario(MAP, seed, 8, penetration=penetration)
-    rec = Recorder(IdfstPlanner(MAP))
-    run_closed_loop(MAP, sc, rec, drivers_for(sc, seed))
-    assert rec.plans
-    for plan in rec.plans:
-        assert plan.accel.shape == (len(plan.vehicle_ids), 8)
-        assert np.all(np.isfinite(plan.accel))
-        assert np.all(plan.accel >= -4.0) and np.all(plan.accel <= 2.0)
-        hdv = np.array([k == "hdv" for k in plan.kinds])
-        assert np.all(plan.accel[hdv] == 0.0)  # the constant-speed prediction
-
-
-def test_two_cavs_crossing_pass_without_collision() -> None:
-    """S->N and W->E arriving at about the same time: one waits its turn."""
-    stop = MAP.paths[MAP.route_index("S", "N")].stop_line_s
-    sc = Scenario(
-        seed=0,
-        vehicles=(
-            ScenarioVehicle("s", "cav", MAP.route_index("S", "N"), stop - 40.0, 8.0),
-            ScenarioVehicle("w", "cav", MAP.route_index("W", "E"), stop - 41.0, 8.0),
-        ),
-    )
-    res = run_closed_loop(MAP, sc, IdfstPlanner(MAP), drivers_for(sc, 0))
-    assert res.success and not res.collided and res.cleared
-    assert res.pet and all(e.pet_s > 0.0 for e in res.pet)  # never both in the zone
 
 
 def test_each_vehicle_hangs_under_the_deepest_conflicting_vehicle_ahead() -> None:

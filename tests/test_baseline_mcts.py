@@ -1,5 +1,5 @@
-"""The MCTS baseline: bounded plans, a clean two-car crossing, and the search itself —
-it picks the order a brute-force evaluation with the same score ranks best."""
+"""The MCTS baseline: the search itself — it picks the order a brute-force evaluation
+with the same score ranks best (what every baseline keeps is in ``test_baselines.py``)."""
 
 from __future__ import annotations
 
@@ -9,60 +9,12 @@ import time
 import numpy as np
 import pytest
 
-from clients.scenario import Scenario, ScenarioVehicle, sample_scenario
-from clients.world import drivers_for, run_closed_loop
-from solver.apg import Planner, VehicleSnapshot
+from clients.scenario import sample_scenario
 from solver.baselines.mcts import MctsPlanner
 from solver.geometry import default_map
+from tests.baseline_helpers import snap, snapshots
 
 MAP = default_map()
-
-
-def snapshots(scenario: Scenario, ahead_m: float = 0.0) -> list[VehicleSnapshot]:
-    """The scenario's vehicles, each ``ahead_m`` further along its path."""
-    return [
-        VehicleSnapshot(v.vehicle_id, v.kind, v.path_index, v.s_m + ahead_m, v.v_mps)
-        for v in scenario.vehicles
-    ]
-
-
-def snap(vid: str, route: str, s: float, v: float, kind: str = "cav") -> VehicleSnapshot:
-    entry, exit_ = route.split("-")
-    return VehicleSnapshot(vid, kind, MAP.route_index(entry, exit_), s, v)
-
-
-def test_the_planner_meets_the_protocol() -> None:
-    assert isinstance(MctsPlanner(MAP), Planner)
-
-
-@pytest.mark.parametrize("penetration", [0.5, 1.0])
-@pytest.mark.parametrize("seed", [0, 1, 2])
-def test_plans_are_bounded_and_finite(seed: int, penetration: float) -> None:
-    sc = sample_scenario(MAP, seed, 8, penetration=penetration)
-    pl = MctsPlanner(MAP)
-    for ahead in (0.0, 20.0, 40.0):  # approaching, at the stop line, inside the box
-        plan = pl.plan(snapshots(sc, ahead), 0.0)
-        assert plan.accel.shape == (8, 8)
-        assert np.all(np.isfinite(plan.accel))
-        assert np.all(plan.accel >= -4.0) and np.all(plan.accel <= 2.0)
-        hdv = np.array([k == "hdv" for k in plan.kinds])
-        assert np.all(plan.accel[hdv] == 0.0)  # the constant-speed prediction
-        assert np.all(plan.v_mps >= -1e-9) and np.all(plan.v_mps <= 10.0 + 1e-9)
-
-
-def test_two_cavs_crossing_pass_without_collision() -> None:
-    """S->N and W->E arriving at about the same time: one waits its turn."""
-    stop = MAP.paths[MAP.route_index("S", "N")].stop_line_s
-    sc = Scenario(
-        seed=0,
-        vehicles=(
-            ScenarioVehicle("s", "cav", MAP.route_index("S", "N"), stop - 40.0, 8.0),
-            ScenarioVehicle("w", "cav", MAP.route_index("W", "E"), stop - 41.0, 8.0),
-        ),
-    )
-    res = run_closed_loop(MAP, sc, MctsPlanner(MAP), drivers_for(sc, 0))
-    assert res.success and not res.collided and res.cleared
-    assert res.pet and all(e.pet_s > 0.0 for e in res.pet)  # never both in the zone
 
 
 @pytest.mark.parametrize(

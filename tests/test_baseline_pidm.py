@@ -1,18 +1,17 @@
-"""Projected IDM: bounded plans, a clean two-vehicle crossing, the projected leader and
-the free-road equilibrium."""
+"""Projected IDM: the projected leader and the free-road equilibrium (what every baseline
+keeps is in ``test_baselines.py``)."""
 
 from __future__ import annotations
-
-from collections.abc import Sequence
 
 import numpy as np
 import pytest
 
-from clients.scenario import Scenario, ScenarioVehicle, sample_scenario
+from clients.scenario import Scenario, ScenarioVehicle
 from clients.world import RunResult, drivers_for, run_closed_loop
-from solver.apg import Plan, Planner, VehicleSnapshot
+from solver.apg import VehicleSnapshot
 from solver.baselines.pidm import IdmParams, PidmPlanner
 from solver.geometry import default_map
+from tests.baseline_helpers import two_cavs_crossing
 
 MAP = default_map()
 SN = MAP.route_index("S", "N")
@@ -22,74 +21,9 @@ CP_SN = float(MAP.conflicts.zone_a_cp[ZONE])
 CP_WE = float(MAP.conflicts.zone_b_cp[ZONE])
 
 
-class Recording:
-    """A planner that keeps every plan it hands out."""
-
-    def __init__(self, inner: Planner) -> None:
-        self.inner = inner
-        self.plans: list[Plan] = []
-
-    def reset(self) -> None:
-        self.inner.reset()
-
-    def plan(
-        self, vehicles: Sequence[VehicleSnapshot], t_s: float, deadline_s: float | None = None
-    ) -> Plan:
-        plan = self.inner.plan(vehicles, t_s, deadline_s)
-        self.plans.append(plan)
-        return plan
-
-
 def crossing(d_sn_m: float, v_sn: float, d_we_m: float, v_we: float) -> RunResult:
     """CAVs on S->N and W->E at the given distances [m] to their shared conflict point."""
-    sc = Scenario(
-        0,
-        (
-            ScenarioVehicle("sn", "cav", SN, CP_SN - d_sn_m, v_sn),
-            ScenarioVehicle("we", "cav", WE, CP_WE - d_we_m, v_we),
-        ),
-    )
-    return run_closed_loop(MAP, sc, PidmPlanner(MAP), drivers_for(sc, 0))
-
-
-def test_the_planner_meets_the_protocol() -> None:
-    pl = PidmPlanner(MAP)
-    assert isinstance(pl, Planner)
-    assert pl.plan([], 0.0).accel.shape == (0, 8)
-    v = VehicleSnapshot("a", "cav", SN, 40.0, 8.0)
-    with pytest.raises(ValueError):
-        pl.plan([v, v], 0.0)
-
-
-@pytest.mark.parametrize("penetration", [0.5, 1.0])
-@pytest.mark.parametrize("seed", [0, 1, 2, 3])
-def test_sampled_snapshots_get_bounded_finite_plans(seed: int, penetration: float) -> None:
-    sc = sample_scenario(MAP, seed, 8, penetration=penetration)
-    snap = [VehicleSnapshot(v.vehicle_id, v.kind, v.path_index, v.s_m, v.v_mps)
-            for v in sc.vehicles]  # fmt: skip
-    plan = PidmPlanner(MAP).plan(snap, 0.0)
-    assert plan.accel.shape == (8, 8) and np.all(np.isfinite(plan.accel))
-    assert np.all(plan.accel >= -4.0) and np.all(plan.accel <= 2.0)
-    assert np.all(plan.v_mps >= -1e-9)
-    hdv = [k for k, v in enumerate(snap) if v.kind == "hdv"]
-    np.testing.assert_array_equal(plan.accel[hdv], 0.0)  # predicted at constant speed
-
-
-@pytest.mark.parametrize("penetration", [0.5, 1.0])
-def test_closed_loop_plans_stay_bounded(penetration: float) -> None:
-    sc = sample_scenario(MAP, 1, 8, penetration=penetration)
-    rec = Recording(PidmPlanner(MAP))
-    run_closed_loop(MAP, sc, rec, drivers_for(sc, 1))
-    assert rec.plans
-    for plan in rec.plans:
-        assert np.all(np.isfinite(plan.accel))
-        assert np.all(plan.accel >= -4.0) and np.all(plan.accel <= 2.0)
-
-
-def test_two_cavs_arriving_together_cross_without_collision() -> None:
-    res = crossing(55.0, 8.0, 55.0, 8.0)
-    assert not res.collided and res.cleared and res.success
-    assert all(e.pet_s > 0.0 for e in res.pet)
+    return two_cavs_crossing(PidmPlanner(MAP), CP_SN - d_sn_m, CP_WE - d_we_m, v_sn=v_sn, v_we=v_we)
 
 
 def test_the_one_nearer_the_conflict_point_leads_and_the_other_keeps_the_gap() -> None:

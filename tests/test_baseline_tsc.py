@@ -1,16 +1,11 @@
-"""Temporal safety constraints: bounded plans, a clean two-vehicle crossing, occupancy
-intervals that do not overlap, orders that are kept, HDVs yielded to."""
+"""Temporal safety constraints: occupancy intervals that do not overlap, orders that are
+kept, HDVs yielded to (what every baseline keeps is in ``test_baselines.py``)."""
 
 from __future__ import annotations
 
-from collections.abc import Sequence
-
 import numpy as np
-import pytest
 
-from clients.scenario import Scenario, ScenarioVehicle, sample_scenario
-from clients.world import drivers_for, run_closed_loop
-from solver.apg import Plan, Planner, VehicleSnapshot
+from solver.apg import VehicleSnapshot
 from solver.baselines.tsc import TscParams, TscPlanner
 from solver.geometry import default_map
 from solver.model import Horizon, rollout
@@ -21,24 +16,6 @@ WE = MAP.route_index("W", "E")
 ZONE = int(MAP.conflicts.zones_for(SN, WE)[0])  # the one zone S->N and W->E share
 SN_IN, SN_OUT = float(MAP.conflicts.zone_a_in[ZONE]), float(MAP.conflicts.zone_a_out[ZONE])
 WE_IN, WE_OUT = float(MAP.conflicts.zone_b_in[ZONE]), float(MAP.conflicts.zone_b_out[ZONE])
-
-
-class Recording:
-    """A planner that keeps every plan it hands out."""
-
-    def __init__(self, inner: Planner) -> None:
-        self.inner = inner
-        self.plans: list[Plan] = []
-
-    def reset(self) -> None:
-        self.inner.reset()
-
-    def plan(
-        self, vehicles: Sequence[VehicleSnapshot], t_s: float, deadline_s: float | None = None
-    ) -> Plan:
-        plan = self.inner.plan(vehicles, t_s, deadline_s)
-        self.plans.append(plan)
-        return plan
 
 
 def interval(
@@ -60,54 +37,6 @@ def interval(
         return float(times[k - 1] + frac * (times[k] - times[k - 1]))
 
     return first(x_in), first(x_out)
-
-
-def test_the_planner_meets_the_protocol() -> None:
-    pl = TscPlanner(MAP)
-    assert isinstance(pl, Planner)
-    assert pl.plan([], 0.0).accel.shape == (0, 8)
-    v = VehicleSnapshot("a", "cav", SN, 40.0, 8.0)
-    with pytest.raises(ValueError):
-        pl.plan([v, v], 0.0)
-
-
-@pytest.mark.parametrize("penetration", [0.5, 1.0])
-@pytest.mark.parametrize("seed", [0, 1, 2, 3])
-def test_sampled_snapshots_get_bounded_finite_plans(seed: int, penetration: float) -> None:
-    sc = sample_scenario(MAP, seed, 8, penetration=penetration)
-    snap = [VehicleSnapshot(v.vehicle_id, v.kind, v.path_index, v.s_m, v.v_mps)
-            for v in sc.vehicles]  # fmt: skip
-    plan = TscPlanner(MAP).plan(snap, 0.0)
-    assert plan.accel.shape == (8, 8) and np.all(np.isfinite(plan.accel))
-    assert np.all(plan.accel >= -4.0 - 1e-9) and np.all(plan.accel <= 2.0 + 1e-9)
-    assert np.all(plan.v_mps >= -1e-9) and np.all(plan.v_mps <= 10.0 + 1e-9)
-    hdv = [k for k, v in enumerate(snap) if v.kind == "hdv"]
-    np.testing.assert_array_equal(plan.accel[hdv], 0.0)  # predicted at constant speed
-
-
-@pytest.mark.parametrize("penetration", [0.5, 1.0])
-def test_closed_loop_plans_stay_bounded(penetration: float) -> None:
-    sc = sample_scenario(MAP, 1, 8, penetration=penetration)
-    rec = Recording(TscPlanner(MAP))
-    run_closed_loop(MAP, sc, rec, drivers_for(sc, 1))
-    assert rec.plans
-    for plan in rec.plans:
-        assert np.all(np.isfinite(plan.accel))
-        assert np.all(plan.accel >= -4.0) and np.all(plan.accel <= 2.0)
-
-
-def test_two_cavs_arriving_together_cross_without_collision() -> None:
-    sc = Scenario(
-        0,
-        (
-            ScenarioVehicle("sn", "cav", SN, SN_IN - 50.0, 8.0),
-            ScenarioVehicle("we", "cav", WE, WE_IN - 50.0, 8.0),
-        ),
-    )
-    res = run_closed_loop(MAP, sc, TscPlanner(MAP), drivers_for(sc, 0))
-    assert not res.collided and res.cleared and res.success
-    (event,) = res.pet
-    assert event.pet_s > 0.0  # the intervals did not overlap on the road either
 
 
 def test_planned_occupancy_intervals_do_not_overlap_and_the_later_one_waits() -> None:
