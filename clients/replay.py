@@ -19,7 +19,8 @@ import numpy as np
 
 from clients.scenario import Scenario, sample_scenario
 from clients.world import RunResult, drivers_for, run_closed_loop
-from solver.apg import APGPlanner
+from solver.apg import APGPlanner, Planner
+from solver.baselines import METHODS, make_planner
 from solver.geometry import IntersectionMap, default_map
 
 __all__ = ["Replay", "draw", "replay", "summary"]
@@ -39,7 +40,7 @@ class Replay:
     imap: IntersectionMap
     scenario: Scenario
     result: RunResult
-    planner: str  # "apg" or "none"
+    planner: str  # one of solver.baselines.METHODS, or "none"
 
 
 def replay(
@@ -52,18 +53,43 @@ def replay(
     imap: IntersectionMap | None = None,
 ) -> Replay:
     """Run case ``seed`` at ``penetration`` with the APG (``planner="apg"``, its updates
-    switched by ``shapley`` and ``bp``) or with no RSU at all (``"none"``)."""
-    if planner not in ("apg", "none"):
-        raise ValueError(f"planner must be 'apg' or 'none', not {planner!r}")
+    switched by ``shapley`` and ``bp``), a baseline of the comparison (any other name of
+    ``solver.baselines.METHODS``, as ``apg experiment compare`` runs it) or with no RSU
+    at all (``"none"``)."""
+    if planner not in (*METHODS, "none"):
+        raise ValueError(f"planner must be one of {', '.join(METHODS)} or 'none', not {planner!r}")
     imap = imap or default_map()
     scenario = sample_scenario(imap, seed, penetration=penetration)
-    pl = APGPlanner(imap, use_shapley=shapley, use_bp=bp) if planner == "apg" else None
+    pl: Planner | None = None
+    if planner == "apg":
+        pl = APGPlanner(imap, use_shapley=shapley, use_bp=bp)
+    elif planner != "none":
+        pl = make_planner(planner, imap)
     result = run_closed_loop(imap, scenario, pl, drivers_for(scenario, seed))
     return Replay(imap, scenario, result, planner)
 
 
 def _label(kind: str, driver_type: str | None) -> str:
     return "cav" if kind == "cav" else ("chdv" if kind == "chdv" else driver_type or "normal")
+
+
+STANDING_MPS = 0.1  # below this a vehicle counts as standing
+
+
+def _end_state(res: RunResult, k: int, stop_line_s: float, box_entry_s: float) -> dict[str, Any]:
+    """Where vehicle ``k`` (not out of the box) was when the run ended: before its stop
+    line, between the line and the box, or inside the box; its speed; and the time from
+    which it stood still to the end (None: moving at the end)."""
+    s, v = float(res.s_m[-1, k]), float(res.v_mps[-1, k])
+    where = "in the box"
+    if s < box_entry_s:
+        where = "before the line" if s < stop_line_s else "at the box"
+    moving = np.flatnonzero(res.v_mps[:, k] >= STANDING_MPS)
+    since = None
+    if v < STANDING_MPS:
+        since = float(res.times[moving[-1] + 1]) if moving.size else float(res.times[0])
+    return {"where": where, "to_stop_line_m": round(stop_line_s - s, 2),
+            "v_mps": round(v, 2), "standing_since_s": since}  # fmt: skip
 
 
 def summary(rep: Replay) -> dict[str, Any]:
@@ -83,6 +109,8 @@ def summary(rep: Replay) -> dict[str, Any]:
                 "delay_s": None if np.isnan(res.delay_s[k]) else float(res.delay_s[k]),
             }
         )
+        if np.isnan(res.box_exit_s[k]):  # still in: where it ended, and since when it stood
+            vehicles[-1]["end"] = _end_state(res, k, path.stop_line_s, path.box_entry_s)
     pets = [e.pet_s for e in res.pet]
     ids = [v.vehicle_id for v in rep.scenario.vehicles]
     return {

@@ -34,7 +34,7 @@ def _parser() -> argparse.ArgumentParser:
         prog="apg", description="APG-RSU: the Adaptive Potential Game RSU"
     )
     sub = parser.add_subparsers(dest="command", required=True)
-    from service.config import add_arguments
+    from service.config import PLANNERS, add_arguments
 
     rsu = sub.add_parser(
         "rsu",
@@ -120,14 +120,20 @@ def _parser() -> argparse.ArgumentParser:
         "replay",
         help="one case drawn: trajectories, speed and distance to exit per vehicle",
         description=(
-            "Runs case --seed at --penetration exactly as the ablation does and writes "
-            "replay.png and replay.json to --out."
+            "Runs case --seed at --penetration exactly as the ablation and the comparison "
+            "do and writes replay.png and replay.json to --out (replay.json: every "
+            "vehicle's exit, and where each one still in stood when the run ended)."
         ),
     )
     rep.add_argument("--seed", type=int, required=True, help="the case (the ablation's case seed)")
     rep.add_argument("--penetration", type=_rate, required=True, help="CAV share in [0, 1]")
     rep.add_argument("--out", default="results/replay", help="output directory")
-    rep.add_argument("--planner", choices=("apg", "none"), default="apg", help="none: no RSU")
+    rep.add_argument(
+        "--planner",
+        choices=(*PLANNERS, "none"),
+        default="apg",
+        help="the APG, a baseline of the comparison, or none: no RSU",
+    )
     rep.add_argument("--no-shapley", action="store_true", help="every phi stays 1")
     rep.add_argument("--no-bp", action="store_true", help="HDV preferences stay at the prior")
     rep.add_argument("--json", action="store_true", help="print replay.json on stdout")

@@ -34,3 +34,29 @@ def test_unknown_methods_are_refused(capsys: pytest.CaptureFixture[str]) -> None
         compare(trials=1, seed=0, methods=("apg", "nope"))
     assert main(["experiment", "compare", "--methods", "apg,nope", "--trials", "1"]) == 2
     assert "unknown methods" in capsys.readouterr().err
+
+
+def test_a_baseline_case_replays_as_the_comparison_ran_it(tmp_path: pathlib.Path) -> None:
+    """``apg experiment replay --planner pidm`` runs the comparison's case: the same
+    outcome; a vehicle still in at the end says where it stood and since when."""
+    from clients.replay import replay, summary
+
+    case = run_method_case(("pidm", 0.5, 0))
+    doc = summary(replay(0, 0.5, planner="pidm"))
+    assert doc["planner"] == "pidm"
+    assert (doc["success"], doc["collided"], doc["cleared"]) == (
+        case.success,
+        case.collided,
+        case.cleared,
+    )
+    assert not case.cleared  # PIDM leaves this case stalled (a known failure)
+    stuck = [v for v in doc["vehicles"] if v["box_exit_s"] is None]
+    assert stuck and all(
+        v["end"]["where"] in ("before the line", "at the box", "in the box") for v in stuck
+    )
+    assert any(v["end"]["standing_since_s"] is not None for v in stuck)
+    assert all("end" not in v for v in doc["vehicles"] if v["box_exit_s"] is not None)
+    out = tmp_path / "rep"
+    args = ["experiment", "replay", "--seed", "0", "--penetration", "0.5", "--planner", "mcts"]
+    assert main([*args, "--out", str(out)]) == 0
+    assert json.loads((out / "replay.json").read_text())["planner"] == "mcts"
