@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import csv
 import json
+import math
 import pathlib
 from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor
@@ -20,6 +21,7 @@ from typing import Any
 
 import numpy as np
 
+from clients.drivers import DriverParams
 from clients.experiments import RATES, _cell, _pct, run_case
 from solver.baselines import METHODS, make_planner
 
@@ -54,10 +56,12 @@ class MethodCase:
     cav_rms_jerk: float
 
 
-def run_method_case(task: tuple[str, float, int]) -> MethodCase:
-    """One case of one method (a worker's unit of work)."""
-    method, rate, case_seed = task
-    res, jerk = run_case(rate, case_seed, lambda imap: make_planner(method, imap))
+def run_method_case(task: tuple[str, float, int] | tuple[str, float, int, float]) -> MethodCase:
+    """One case of one method (a worker's unit of work); a fourth element is the human
+    model's ``ticket_reach_m`` (default: anywhere)."""
+    method, rate, case_seed = task[:3]
+    human = DriverParams(ticket_reach_m=task[3]) if len(task) > 3 else None
+    res, jerk = run_case(rate, case_seed, lambda imap: make_planner(method, imap), human)
     return MethodCase(method, rate, case_seed, res.success, res.collided, res.cleared,
                       res.mean_delay_s, tuple(e.pet_s for e in res.pet), jerk)  # fmt: skip
 
@@ -69,12 +73,19 @@ def compare(
     rates: Sequence[float] = RATES,
     methods: Sequence[str] = METHODS,
     progress: Callable[[], None] | None = None,
+    ticket_reach_m: float = math.inf,
 ) -> dict[str, Any]:
-    """Run every (method, rate, trial) case; the document ``--json`` prints."""
+    """Run every (method, rate, trial) case; the document ``--json`` prints.
+    ``ticket_reach_m``: the human model's all-way-stop reach (``DriverParams``)."""
     unknown = [m for m in methods if m not in METHODS]
     if unknown:
         raise ValueError(f"unknown methods {unknown}; the methods are {', '.join(METHODS)}")
-    tasks = [(m, rate, seed + t) for m in methods for rate in rates for t in range(trials)]
+    tasks: list[tuple[str, float, int] | tuple[str, float, int, float]] = [
+        (m, rate, seed + t) if math.isinf(ticket_reach_m) else (m, rate, seed + t, ticket_reach_m)
+        for m in methods
+        for rate in rates
+        for t in range(trials)
+    ]
     out: list[MethodCase] = []
     if workers <= 1:
         for task in tasks:
@@ -93,7 +104,9 @@ def compare(
             _cell([r for r in out if (r.method, r.penetration) == (m, rate)]) for rate in rates
         ]
         doc_methods.append({"name": m, "rates": cells})
-    return {"trials": trials, "seed": seed, "methods": doc_methods, "cases": out}
+    reach = None if math.isinf(ticket_reach_m) else ticket_reach_m
+    return {"trials": trials, "seed": seed, "ticket_reach_m": reach, "methods": doc_methods,
+            "cases": out}  # fmt: skip
 
 
 def _paper(method: str, rate: float) -> float | None:
@@ -108,9 +121,14 @@ def compare_markdown(doc: dict[str, Any]) -> str:
     took = ""
     if "elapsed_s" in doc:
         took = f" Took {doc['elapsed_s'] / 60:.1f} min on {doc['workers']} worker processes."
+    human = ""
+    if doc.get("ticket_reach_m") is not None:
+        human = (f" Humans take their all-way-stop turn only within {doc['ticket_reach_m']:g} m"
+                 " of their stop line (--ticket-reach-m).")  # fmt: skip
     lines = [
         f"Collision rate, ours (paper's), {doc['trials']} trials per cell, seed {doc['seed']}."
-        + took,
+        + took
+        + human,
         "",
         "| method | " + " | ".join(f"{100 * r:g}%" for r in rates) + " |",
         "|---|" + "---:|" * len(rates),

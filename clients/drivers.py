@@ -107,6 +107,11 @@ class DriverParams:
     standing_mps: float = 0.3
     move_off_mps: float = 4.0
     head_gap_m: float = 6.0  # standing with no leader this close: at the head of the lane
+    # a vehicle standing at the head of its lane takes its place in the all-way-stop
+    # order only this close before its stop line (or past it); inf: anywhere on its
+    # approach, the model every committed result ran (a vehicle held far upstream then
+    # counts as first at the stop, see docs/results.md, "The comparison")
+    ticket_reach_m: float = math.inf
     # a driver stopped at the head of its lane goes unless one coming would arrive at
     # its zone this much sooner than it (both sides read the same lag)
     lag_s: float = 1.5
@@ -415,7 +420,12 @@ class HdvDriver:
         if self._tickets is None or self._tickets.shape != v.shape:
             self._tickets = np.full(v.shape, np.nan)
         self._clock_s += DT_S
+        reach = self.params.ticket_reach_m
         for o in np.flatnonzero(np.isnan(self._tickets) & (v < self.params.standing_mps)):
+            if math.isfinite(reach):
+                line = traffic.imap.paths[int(traffic.path_index[o])].stop_line_s
+                if float(traffic.s[o]) < line - reach:
+                    continue
             leader = _leader_gap(int(o), traffic)
             if leader is None or leader[0] > self.params.head_gap_m:
                 self._tickets[o] = self._clock_s

@@ -23,6 +23,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from clients.drivers import DriverParams
 from clients.scenario import sample_scenario
 from clients.world import RunResult, drivers_for, run_closed_loop
 from solver.apg import APGPlanner, Planner
@@ -68,13 +69,18 @@ class CaseResult:
 
 
 def run_case(
-    rate: float, case_seed: int, make: Callable[[IntersectionMap], Planner]
+    rate: float,
+    case_seed: int,
+    make: Callable[[IntersectionMap], Planner],
+    human: DriverParams | None = None,
 ) -> tuple[RunResult, float]:
-    """Case ``case_seed`` at ``rate`` with the planner ``make(imap)`` builds: the run and
-    the CAVs' RMS jerk (the unit of work of the ablation and of the comparison)."""
+    """Case ``case_seed`` at ``rate`` with the planner ``make(imap)`` builds (and the
+    human model's numbers ``human``, default ``DriverParams()``): the run and the CAVs'
+    RMS jerk (the unit of work of the ablation and of the comparison)."""
     imap = default_map()
     scenario = sample_scenario(imap, case_seed, penetration=rate)
-    res = run_closed_loop(imap, scenario, make(imap), drivers_for(scenario, case_seed))
+    drivers = drivers_for(scenario, case_seed, human=human)
+    res = run_closed_loop(imap, scenario, make(imap), drivers)
     cav = np.array([v.kind == "cav" for v in scenario.vehicles])
     jerk = np.diff(res.a_mps2[:, cav], axis=0) / np.diff(res.times)[:, None]
     return res, float(np.sqrt(np.mean(jerk**2))) if jerk.size else float("nan")

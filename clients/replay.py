@@ -11,12 +11,14 @@ marked where they happened.  ``replay.json`` beside it holds the run's measures.
 from __future__ import annotations
 
 import json
+import math
 import pathlib
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
+from clients.drivers import DriverParams
 from clients.scenario import Scenario, sample_scenario
 from clients.world import RunResult, drivers_for, run_closed_loop
 from solver.apg import APGPlanner, Planner
@@ -41,6 +43,7 @@ class Replay:
     scenario: Scenario
     result: RunResult
     planner: str  # one of solver.baselines.METHODS, or "none"
+    human: DriverParams = field(default_factory=DriverParams)  # the human model's numbers
 
 
 def replay(
@@ -51,11 +54,13 @@ def replay(
     shapley: bool = True,
     bp: bool = True,
     imap: IntersectionMap | None = None,
+    human: DriverParams | None = None,
 ) -> Replay:
     """Run case ``seed`` at ``penetration`` with the APG (``planner="apg"``, its updates
     switched by ``shapley`` and ``bp``), a baseline of the comparison (any other name of
     ``solver.baselines.METHODS``, as ``apg experiment compare`` runs it) or with no RSU
-    at all (``"none"``)."""
+    at all (``"none"``); ``human``: the human model's numbers (default
+    ``DriverParams()``, as the experiments run)."""
     if planner not in (*METHODS, "none"):
         raise ValueError(f"planner must be one of {', '.join(METHODS)} or 'none', not {planner!r}")
     imap = imap or default_map()
@@ -65,8 +70,8 @@ def replay(
         pl = APGPlanner(imap, use_shapley=shapley, use_bp=bp)
     elif planner != "none":
         pl = make_planner(planner, imap)
-    result = run_closed_loop(imap, scenario, pl, drivers_for(scenario, seed))
-    return Replay(imap, scenario, result, planner)
+    result = run_closed_loop(imap, scenario, pl, drivers_for(scenario, seed, human=human))
+    return Replay(imap, scenario, result, planner, human or DriverParams())
 
 
 def _label(kind: str, driver_type: str | None) -> str:
@@ -94,8 +99,8 @@ def _end_state(res: RunResult, k: int, stop_line_s: float, box_entry_s: float) -
 
 def summary(rep: Replay) -> dict[str, Any]:
     """The run's measures, per vehicle and overall (what ``replay.json`` holds)."""
-    res = rep.result
-    vehicles = []
+    res, reach = rep.result, rep.human.ticket_reach_m
+    vehicles: list[dict[str, Any]] = []
     for k, veh in enumerate(rep.scenario.vehicles):
         path = rep.imap.paths[veh.path_index]
         vehicles.append(
@@ -116,6 +121,7 @@ def summary(rep: Replay) -> dict[str, Any]:
     return {
         "seed": rep.scenario.seed,
         "planner": rep.planner,
+        "ticket_reach_m": None if math.isinf(reach) else reach,  # None: anywhere
         "success": res.success,
         "collided": res.collided,
         "cleared": res.cleared,

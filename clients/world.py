@@ -26,7 +26,14 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from clients.drivers import HDV_TYPES, CavDriver, ConnectedHdvDriver, Driver, HdvDriver
+from clients.drivers import (
+    HDV_TYPES,
+    CavDriver,
+    ConnectedHdvDriver,
+    Driver,
+    DriverParams,
+    HdvDriver,
+)
 from clients.scenario import Scenario
 from solver.apg import Planner, VehicleSnapshot
 from solver.geometry import IntersectionMap
@@ -301,17 +308,19 @@ def drivers_for(
     latency_ticks: int = 0,
     loss: float = 0.0,
     compliance: float = 0.7,
+    human: DriverParams | None = None,
 ) -> list[Driver]:
     """One driver per vehicle of ``scenario``: CAVs follow their advisories, HDVs drive as
-    their type, connected HDVs follow with ``compliance``; all noise from ``seed``."""
+    their type (with the human model's numbers ``human``, default ``DriverParams()``),
+    connected HDVs follow with ``compliance``; all noise from ``seed``."""
     out: list[Driver] = []
     for k, veh in enumerate(scenario.vehicles):
         rng = np.random.default_rng([seed, 2, k])
         if veh.kind == "cav":
             out.append(CavDriver(latency_ticks=latency_ticks, loss=loss, rng=rng))
             continue
-        human = HdvDriver(HDV_TYPES[veh.driver_type or "normal"], rng)
-        out.append(ConnectedHdvDriver(human, compliance) if veh.kind == "chdv" else human)
+        hdv = HdvDriver(HDV_TYPES[veh.driver_type or "normal"], rng, human or DriverParams())
+        out.append(ConnectedHdvDriver(hdv, compliance) if veh.kind == "chdv" else hdv)
     return out
 
 

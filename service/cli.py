@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 import time
 from collections.abc import Sequence
@@ -65,6 +66,21 @@ def _parser() -> argparse.ArgumentParser:
     )
     solver.add_argument("--json", action="store_true", help="print one JSON document on stdout")
     solver.add_argument("--plot", metavar="PNG", help="also write the results as a PNG plot")
+    pls = bench_sub.add_parser(
+        "planners",
+        help="every method's tick time in the comparison's closed loop (the APG as baseline)",
+        description=(
+            "Runs --cases seeded cases per rate and vehicle count with each method and times "
+            "every plan() call (no deadline). Prints a table, or one JSON document with --json."
+        ),
+    )
+    pls.add_argument("--vehicles", type=_int_list, default=[8], help="e.g. 8,16")
+    pls.add_argument("--rates", type=_float_list, default=[0.5, 1.0], help="e.g. 0.5,1.0")
+    pls.add_argument("--cases", type=int, default=10, help="cases per rate")
+    pls.add_argument("--seed", type=int, default=0)
+    pls.add_argument("--methods", default=None, help="comma-separated (default all eight)")
+    pls.add_argument("--json", action="store_true", help="print one JSON document on stdout")
+    pls.add_argument("--plot", metavar="PNG", help="also write box plots as a PNG")
     tick = bench_sub.add_parser(
         "tick",
         help="the RSU daemon under load: virtual CAVs at 10 Hz over Zenoh to apg rsu",
@@ -115,6 +131,13 @@ def _parser() -> argparse.ArgumentParser:
         "--rates", type=_float_list, default=None, help="penetration rates (default the six)"
     )
     cmp_.add_argument("--methods", default=None, help="comma-separated (default all eight)")
+    cmp_.add_argument(
+        "--ticket-reach-m",
+        type=float,
+        default=None,
+        help="humans count a standing vehicle as first at the all-way stop only this "
+        "close before its stop line (default: anywhere, the committed tables' model)",
+    )
     cmp_.add_argument("--json", action="store_true", help="print the JSON document on stdout")
     rep = exp_sub.add_parser(
         "replay",
@@ -136,7 +159,30 @@ def _parser() -> argparse.ArgumentParser:
     )
     rep.add_argument("--no-shapley", action="store_true", help="every phi stays 1")
     rep.add_argument("--no-bp", action="store_true", help="HDV preferences stay at the prior")
+    rep.add_argument(
+        "--ticket-reach-m",
+        type=float,
+        default=None,
+        help="humans count a standing vehicle as first at the all-way stop only this "
+        "close before its stop line (default: anywhere, as the experiments ran)",
+    )
     rep.add_argument("--json", action="store_true", help="print replay.json on stdout")
+    fail = exp_sub.add_parser(
+        "failures",
+        help="how the comparison's failed cases failed: collision pairs, stall patterns",
+        description=(
+            "Replays every failed case of a comparison's cases.csv as the comparison ran "
+            "it and writes failures.csv (one row per case: collision or stall, who was "
+            "left, where, standing or not) and failures.md (per method, and each method's "
+            "delay against the APG's on the cases both cleared) to --out."
+        ),
+    )
+    fail.add_argument(
+        "--cases", default="results/compare/cases.csv", help="apg experiment compare's cases.csv"
+    )
+    fail.add_argument("--methods", default=None, help="comma-separated (default all in the file)")
+    fail.add_argument("--workers", type=int, default=2, help="worker processes")
+    fail.add_argument("--out", default="results/compare", help="output directory")
     return parser
 
 
@@ -292,9 +338,10 @@ def _experiment_compare(args: argparse.Namespace) -> int:
 
     methods = tuple(m.strip() for m in args.methods.split(",")) if args.methods else METHODS
     unknown = [m for m in methods if m not in METHODS]
-    if args.trials < 1 or args.workers < 1 or unknown:
+    reach = math.inf if args.ticket_reach_m is None else args.ticket_reach_m
+    if args.trials < 1 or args.workers < 1 or unknown or reach < 0:
         why = f"unknown methods {unknown}" if unknown else "--trials and --workers must be >= 1"
-        print(f"apg: {why}", file=sys.stderr)
+        print(f"apg: {why if reach >= 0 else '--ticket-reach-m must be >= 0'}", file=sys.stderr)
         return 2
     rates = tuple(args.rates) if args.rates else RATES
     total = len(methods) * len(rates) * args.trials
@@ -304,7 +351,7 @@ def _experiment_compare(args: argparse.Namespace) -> int:
     with Progress(*columns, console=Console(stderr=True), transient=True) as progress:
         task = progress.add_task("comparison cases", total=total)
         doc = compare(args.trials, args.seed, args.workers, rates, methods,
-                      progress=lambda: progress.advance(task))  # fmt: skip
+                      progress=lambda: progress.advance(task), ticket_reach_m=reach)  # fmt: skip
     doc["elapsed_s"] = round(time.monotonic() - started, 1)
     doc["workers"] = args.workers
     write_compare(doc, args.out)
@@ -313,14 +360,22 @@ def _experiment_compare(args: argparse.Namespace) -> int:
 
 
 def _experiment_replay(args: argparse.Namespace) -> int:
+    from clients.drivers import DriverParams
     from clients.replay import replay, summary, write_replay
 
+    human = None
+    if args.ticket_reach_m is not None:
+        if args.ticket_reach_m < 0:
+            print("apg: --ticket-reach-m must be >= 0", file=sys.stderr)
+            return 2
+        human = DriverParams(ticket_reach_m=args.ticket_reach_m)
     rep = replay(
         args.seed,
         args.penetration,
         planner=args.planner,
         shapley=not args.no_shapley,
         bp=not args.no_bp,
+        human=human,
     )
     png, _ = write_replay(rep, args.out)
     doc = summary(rep)
@@ -334,6 +389,35 @@ def _experiment_replay(args: argparse.Namespace) -> int:
             f"last out of the box at {doc['time_s']:.1f} s, mean delay "
             f"{'n/a' if delay is None else f'{delay:.2f} s'}; wrote {png}"
         )
+    return 0
+
+
+def _experiment_failures(args: argparse.Namespace) -> int:
+    from rich.console import Console
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeRemainingColumn
+
+    from clients.failures import (
+        failed_cases,
+        failures,
+        failures_markdown,
+        paired_delays,
+        write_failures,
+    )
+
+    methods = [m.strip() for m in args.methods.split(",")] if args.methods else None
+    try:
+        tasks = failed_cases(args.cases, methods)
+    except (OSError, KeyError, ValueError) as exc:
+        print(f"apg: cannot read {args.cases}: {exc}", file=sys.stderr)
+        return 2
+    columns = (*Progress.get_default_columns()[:1], BarColumn(), MofNCompleteColumn(),
+               TimeRemainingColumn())  # fmt: skip
+    with Progress(*columns, console=Console(stderr=True), transient=True) as progress:
+        task = progress.add_task("failed cases", total=len(tasks))
+        found = failures(tasks, max(args.workers, 1), progress=lambda: progress.advance(task))
+    paired = paired_delays(args.cases)
+    write_failures(found, args.out, paired)
+    print(failures_markdown(found, paired), end="")
     return 0
 
 
@@ -363,6 +447,36 @@ def _bench_solver(args: argparse.Namespace) -> int:
         print(json.dumps(doc, indent=2))
     else:
         print(main_table(doc))
+    return 0
+
+
+def _bench_planners(args: argparse.Namespace) -> int:
+    from rich.console import Console
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeRemainingColumn
+
+    from bench.planners import bench_planners, format_table, plot_doc
+    from solver.baselines import METHODS
+
+    methods = [m.strip() for m in args.methods.split(",")] if args.methods else list(METHODS)
+    unknown = [m for m in methods if m not in METHODS]
+    if unknown or args.cases < 1:
+        why = f"unknown methods {unknown}" if unknown else "--cases must be at least 1"
+        print(f"apg: {why}", file=sys.stderr)
+        return 2
+    total = len(methods) * len(args.vehicles) * len(args.rates) * args.cases
+    columns = (*Progress.get_default_columns()[:1], BarColumn(), MofNCompleteColumn(),
+               TimeRemainingColumn())  # fmt: skip
+    with Progress(*columns, console=Console(stderr=True), transient=True) as progress:
+        task = progress.add_task("closed-loop cases", total=total)
+        doc = bench_planners(methods, args.vehicles, args.rates, args.cases, args.seed,
+                             progress=lambda: progress.advance(task))  # fmt: skip
+    if args.plot:
+        plot_doc(doc, args.plot)
+    if args.json:
+        print(json.dumps({**doc, "rows": [{k: v for k, v in r.items() if k != "ms"}
+                                          for r in doc["rows"]]}, indent=2))  # fmt: skip
+    else:
+        print(format_table(doc), end="")
     return 0
 
 
@@ -538,6 +652,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         return _demo(args)
     if args.command == "bench" and args.bench == "solver":
         return _bench_solver(args)
+    if args.command == "bench" and args.bench == "planners":
+        return _bench_planners(args)
     if args.command == "bench" and args.bench == "tick":
         return _bench_tick(args)
     if args.command == "experiment" and args.experiment == "ablation":
@@ -546,6 +662,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         return _experiment_compare(args)
     if args.command == "experiment" and args.experiment == "replay":
         return _experiment_replay(args)
+    if args.command == "experiment" and args.experiment == "failures":
+        return _experiment_failures(args)
     raise AssertionError("unreachable: argparse enforces the subcommands")
 
 

@@ -55,3 +55,22 @@ def test_bench_tick_drives_a_real_rsu_process(capsys: pytest.CaptureFixture[str]
     assert steps[0]["offered"] == 500 and steps[0]["accepted"] > 0
     assert "| vehicles |" in format_table(doc) and "Ingestion" in format_table(doc)
     assert main(["bench", "tick", "--seconds", "0"]) == 2
+
+
+def test_bench_planners_times_every_tick_of_each_methods_runs(
+    tmp_path: pathlib.Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    png = tmp_path / "planners.png"
+    argv = ["bench", "planners", "--vehicles", "4", "--rates", "1.0", "--cases", "1",
+            "--methods", "apg,fcfs", "--json", "--plot", str(png)]  # fmt: skip
+    assert main(argv) == 0
+    doc = json.loads(capsys.readouterr().out)
+    rows = {r["method"]: r for r in doc["rows"]}
+    assert set(rows) == {"apg", "fcfs"} and doc["cases"] == 1
+    for r in rows.values():
+        assert r["vehicles"] == 4 and r["ticks"] > 10  # one tick per 0.1 s of the run
+        assert 0 < r["median_ms"] <= r["p90_ms"] <= r["p99_ms"] <= r["max_ms"]
+        assert 0.0 <= r["over_period"] <= 1.0 and "ms" not in r
+    assert rows["apg"]["median_vs_apg"] == pytest.approx(1.0)
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert main(["bench", "planners", "--methods", "apg,nope"]) == 2

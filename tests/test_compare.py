@@ -60,3 +60,33 @@ def test_a_baseline_case_replays_as_the_comparison_ran_it(tmp_path: pathlib.Path
     args = ["experiment", "replay", "--seed", "0", "--penetration", "0.5", "--planner", "mcts"]
     assert main([*args, "--out", str(out)]) == 0
     assert json.loads((out / "replay.json").read_text())["planner"] == "mcts"
+
+
+def test_failures_replays_each_failed_case_and_names_its_shape(tmp_path: pathlib.Path) -> None:
+    """``apg experiment failures`` reads cases.csv, replays only the failed cases and
+    says how each failed: PIDM's case 0 at 50 % is a stall with vehicles left."""
+    from clients.failures import PATTERNS, explain, read_failures
+
+    cases = tmp_path / "cases.csv"
+    cases.write_text(
+        "method,penetration,case_seed,success,collided,cleared,mean_delay_s,min_pet_s,"
+        "pet_events,cav_rms_jerk\n"
+        "pidm,0.5,0,False,False,False,nan,1.2,3,1.0\n"
+        "apg,0.5,0,True,False,True,5.0,1.2,3,1.0\n"
+        "pidm,0.5,1,True,False,True,4.0,1.2,3,1.0\n"
+        "apg,0.5,1,True,False,True,3.0,1.2,3,1.0\n"
+    )
+    out = tmp_path / "out"
+    assert main(["experiment", "failures", "--cases", str(cases), "--workers", "1",
+                 "--out", str(out)]) == 0  # fmt: skip
+    rows = (out / "failures.csv").read_text().splitlines()
+    assert len(rows) == 2 and rows[1].startswith("pidm,0.5,0,stall,")  # the success is skipped
+    f = explain(("pidm", 0.5, 0))
+    assert f.mode == "stall" and f.pattern in PATTERNS
+    assert f.stuck_cavs + f.stuck_humans > 0 and f.detail
+    assert (f.stuck_humans == 0) == (f.pattern == "cavs only")
+    table = (out / "failures.md").read_text()
+    assert "| PIDM | 1 | 0 |" in table
+    assert "| PIDM | 4.00 (3.00) [1] |" in table  # the delays on the one case both cleared
+    assert read_failures(out / "failures.csv") == [f]
+    assert main(["experiment", "failures", "--cases", str(tmp_path / "none.csv")]) == 2

@@ -194,3 +194,23 @@ def test_a_cav_told_to_accelerate_does_not_rear_end_the_human_ahead() -> None:
         world.step(np.array([0.0, cav.act(1, world, 2.0, tick)]))
     assert not world.result().collided
     assert world.v[1] < 0.5 and world.s[0] - world.s[1] > MAP.vehicle_length_m
+
+
+def test_the_all_way_stop_ticket_reach() -> None:
+    """By default a vehicle standing anywhere at the head of its approach takes its place
+    in the all-way-stop order (the model every committed result ran); with
+    ``ticket_reach_m`` only one standing that close before its stop line does."""
+    from types import SimpleNamespace
+
+    from clients.drivers import DriverParams
+
+    paths = np.array([MAP.route_index("S", "N"), MAP.route_index("W", "E")])
+    line = MAP.paths[int(paths[1])].stop_line_s
+    traffic = SimpleNamespace(
+        imap=MAP, s=np.array([line - 30.0, line - 3.0]), v=np.zeros(2), path_index=paths
+    )  # both stand: one 30 m before its line, one 3 m before
+    rng = np.random.default_rng(0)
+    anywhere = HdvDriver(HDV_TYPES["normal"], rng)._watch(traffic)
+    assert np.all(np.isfinite(anywhere))
+    at_line = HdvDriver(HDV_TYPES["normal"], rng, DriverParams(ticket_reach_m=5.0))._watch(traffic)
+    assert np.isnan(at_line[0]) and np.isfinite(at_line[1])
