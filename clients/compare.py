@@ -15,14 +15,13 @@ import json
 import math
 import pathlib
 from collections.abc import Callable, Sequence
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
 from clients.drivers import DriverParams
-from clients.experiments import RATES, _cell, _pct, run_case
+from clients.experiments import RATES, _cell, _pct, map_cases, public, run_case
 from solver.baselines import METHODS, make_planner
 
 __all__ = ["PAPER_COLLISION", "compare", "compare_markdown", "run_method_case", "write_compare"]
@@ -86,18 +85,7 @@ def compare(
         for rate in rates
         for t in range(trials)
     ]
-    out: list[MethodCase] = []
-    if workers <= 1:
-        for task in tasks:
-            out.append(run_method_case(task))
-            if progress is not None:
-                progress()
-    else:
-        with ProcessPoolExecutor(max_workers=workers) as pool:
-            for res in pool.map(run_method_case, tasks, chunksize=2):
-                out.append(res)
-                if progress is not None:
-                    progress()
+    out = map_cases(run_method_case, tasks, workers, progress)
     doc_methods = []
     for m in methods:
         cells = [
@@ -158,10 +146,6 @@ def compare_markdown(doc: dict[str, Any]) -> str:
                 f"| {_pct(c['high_risk_pet'])} | {c['cav_rms_jerk']:.2f} |"
             )
     return "\n".join(lines) + "\n"
-
-
-def public(doc: dict[str, Any]) -> dict[str, Any]:
-    return {k: v for k, v in doc.items() if k != "cases"}
 
 
 def write_compare(doc: dict[str, Any], out_dir: str | pathlib.Path) -> list[pathlib.Path]:

@@ -19,7 +19,7 @@ import pathlib
 from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
-from typing import Any, Protocol
+from typing import Any, Protocol, TypeVar
 
 import numpy as np
 
@@ -34,11 +34,15 @@ __all__ = [
     "PAPER_SUCCESS",
     "RATES",
     "ablation",
+    "map_cases",
     "public",
     "run_case",
     "run_cell_case",
     "write_results",
 ]
+
+T = TypeVar("T")
+R = TypeVar("R")
 
 RATES = (0.375, 0.5, 0.625, 0.75, 0.875, 1.0)
 CONFIGS = ((False, False), (False, True), (True, False), (True, True))  # (shapley, bp)
@@ -84,6 +88,30 @@ def run_case(
     cav = np.array([v.kind == "cav" for v in scenario.vehicles])
     jerk = np.diff(res.a_mps2[:, cav], axis=0) / np.diff(res.times)[:, None]
     return res, float(np.sqrt(np.mean(jerk**2))) if jerk.size else float("nan")
+
+
+def map_cases(
+    fn: Callable[[T], R],
+    tasks: Sequence[T],
+    workers: int = 1,
+    progress: Callable[[], None] | None = None,
+    chunksize: int = 2,
+) -> list[R]:
+    """``[fn(t) for t in tasks]``, in ``workers`` processes when more than one, in
+    order; ``progress()`` after each (the experiments' one loop over their cases)."""
+    out: list[R] = []
+    if workers <= 1:
+        for task in tasks:
+            out.append(fn(task))
+            if progress is not None:
+                progress()
+        return out
+    with ProcessPoolExecutor(max_workers=workers) as pool:
+        for res in pool.map(fn, tasks, chunksize=chunksize):
+            out.append(res)
+            if progress is not None:
+                progress()
+    return out
 
 
 def run_cell_case(task: tuple[bool, bool, float, int]) -> CaseResult:
@@ -141,18 +169,7 @@ def ablation(
     tasks = [
         (sh, bp, rate, seed + t) for sh, bp in configs for rate in rates for t in range(trials)
     ]
-    out: list[CaseResult] = []
-    if workers <= 1:
-        for task in tasks:
-            out.append(run_cell_case(task))
-            if progress is not None:
-                progress()
-    else:
-        with ProcessPoolExecutor(max_workers=workers) as pool:
-            for res in pool.map(run_cell_case, tasks, chunksize=4):
-                out.append(res)
-                if progress is not None:
-                    progress()
+    out = map_cases(run_cell_case, tasks, workers, progress, chunksize=4)
     doc_configs = []
     for sh, bp in configs:
         cells = [

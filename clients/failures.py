@@ -26,10 +26,10 @@ import csv
 import pathlib
 from collections import Counter
 from collections.abc import Callable, Sequence
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass, fields
 
 from clients.compare import NAMES
+from clients.experiments import map_cases
 from clients.replay import replay, summary
 
 __all__ = [
@@ -118,19 +118,7 @@ def failures(
     progress: Callable[[], None] | None = None,
 ) -> list[Failure]:
     """:func:`explain` every task, in worker processes when ``workers > 1``."""
-    out: list[Failure] = []
-    if workers <= 1:
-        for task in tasks:
-            out.append(explain(task))
-            if progress is not None:
-                progress()
-        return out
-    with ProcessPoolExecutor(max_workers=workers) as pool:
-        for res in pool.map(explain, tasks, chunksize=2):
-            out.append(res)
-            if progress is not None:
-                progress()
-    return out
+    return map_cases(explain, tasks, workers, progress)
 
 
 def paired_delays(
