@@ -147,6 +147,15 @@ class _Memory:
     hess_inv: np.ndarray | None  # final BFGS matrix, rows in the order of ids
 
 
+def snapshot_ids(vehicles: Sequence[VehicleSnapshot]) -> tuple[str, ...]:
+    """The vehicle ids of a tick's snapshot, in order; a ``ValueError`` when one repeats
+    (every planner refuses such a snapshot the same way)."""
+    ids = tuple(v.vehicle_id for v in vehicles)
+    if len(set(ids)) != len(ids):
+        raise ValueError("duplicate vehicle ids in snapshot")
+    return ids
+
+
 class APGPlanner:
     """The Adaptive Potential Game planner (Algorithm 1); one instance per intersection."""
 
@@ -180,9 +189,7 @@ class APGPlanner:
     ) -> Plan:
         t0 = time.perf_counter()
         cfg, h = self.config, self.config.horizon
-        ids = tuple(v.vehicle_id for v in vehicles)
-        if len(set(ids)) != len(ids):
-            raise ValueError("duplicate vehicle ids in snapshot")
+        ids = snapshot_ids(vehicles)
         n = len(vehicles)
         path = np.array([v.path_index for v in vehicles], dtype=np.intp)
         s0 = np.array([v.s_m for v in vehicles], dtype=float)

@@ -50,7 +50,7 @@ from typing import Any
 
 import numpy as np
 
-from solver.apg import Plan, PlannerConfig, VehicleSnapshot
+from solver.apg import Plan, PlannerConfig, VehicleSnapshot, snapshot_ids
 from solver.geometry import IntersectionMap
 from solver.model import free_flow_plan, rollout, shift_plan
 from solver.optimize import solve_multistart
@@ -91,9 +91,7 @@ class CgamePlanner:
     ) -> Plan:
         t0 = time.perf_counter()
         cfg, h = self.config, self.config.horizon
-        ids = tuple(v.vehicle_id for v in vehicles)
-        if len(set(ids)) != len(ids):
-            raise ValueError("duplicate vehicle ids in snapshot")
+        ids = snapshot_ids(vehicles)
         n = len(vehicles)
         path = np.array([v.path_index for v in vehicles], dtype=np.intp)
         s0 = np.array([v.s_m for v in vehicles], dtype=float)

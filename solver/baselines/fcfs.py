@@ -45,7 +45,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from solver.apg import Plan, VehicleSnapshot
+from solver.apg import Plan, VehicleSnapshot, snapshot_ids
 from solver.baselines import plan_from_accel
 from solver.baselines._reservations import (
     Follow,
@@ -117,9 +117,7 @@ class FcfsPlanner:
     ) -> Plan:
         """One tick; ``deadline_s`` is ignored (a tick takes a few milliseconds)."""
         t0 = time.perf_counter()
-        ids = [v.vehicle_id for v in vehicles]
-        if len(set(ids)) != len(ids):
-            raise ValueError("duplicate vehicle ids in snapshot")
+        ids = snapshot_ids(vehicles)
         cfg, h = self.config, self.horizon
         table = ReservationTable(self.map, vehicles, cfg.buffer_s + cfg.hdv_margin_s)
         self._register(vehicles, t_s, table.follows)

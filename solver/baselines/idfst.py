@@ -60,7 +60,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from solver.apg import Plan, VehicleSnapshot
+from solver.apg import Plan, VehicleSnapshot, snapshot_ids
 from solver.baselines import plan_from_accel
 from solver.baselines._order import Relations, relations
 from solver.geometry import IntersectionMap
@@ -140,9 +140,7 @@ class IdfstPlanner:
     ) -> Plan:
         """The tick's plan (rule-based and fast: ``deadline_s`` is not needed)."""
         t0 = time.perf_counter()
-        ids = [v.vehicle_id for v in vehicles]
-        if len(set(ids)) != len(ids):
-            raise ValueError("duplicate vehicle ids in snapshot")
+        ids = snapshot_ids(vehicles)
         rel = relations(self.map, vehicles)
         seq = self._sequence(vehicles, rel)
         edge = rel.zone | rel.lane_lead | rel.lane_lead.T

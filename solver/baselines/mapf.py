@@ -42,7 +42,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from solver.apg import Plan, VehicleSnapshot
+from solver.apg import Plan, VehicleSnapshot, snapshot_ids
 from solver.baselines import plan_from_accel
 from solver.baselines._reservations import (
     Profiles,
@@ -107,9 +107,7 @@ class MapfPlanner:
     ) -> Plan:
         """One tick; ``deadline_s`` is ignored (the searches are bounded by the lattice)."""
         t0 = time.perf_counter()
-        ids = [v.vehicle_id for v in vehicles]
-        if len(set(ids)) != len(ids):
-            raise ValueError("duplicate vehicle ids in snapshot")
+        ids = snapshot_ids(vehicles)
         cfg, h = self.config, self.horizon
         table = ReservationTable(self.map, vehicles, cfg.buffer_s + cfg.hdv_margin_s)
         accel = np.zeros((len(vehicles), h.steps))

@@ -62,7 +62,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from solver.apg import Plan, VehicleSnapshot
+from solver.apg import Plan, VehicleSnapshot, snapshot_ids
 from solver.baselines import plan_from_accel
 from solver.baselines._order import Relations, relations
 from solver.geometry import IntersectionMap
@@ -255,9 +255,7 @@ class MctsPlanner:
         self, vehicles: Sequence[VehicleSnapshot], t_s: float, deadline_s: float | None = None
     ) -> Plan:
         t0 = time.perf_counter()
-        ids = [v.vehicle_id for v in vehicles]
-        if len(set(ids)) != len(ids):
-            raise ValueError("duplicate vehicle ids in snapshot")
+        ids = snapshot_ids(vehicles)
         h, prm = self.horizon, self.params
         v0 = np.array([max(v.v_mps, 0.0) for v in vehicles], dtype=float)
         accel = (

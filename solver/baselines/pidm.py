@@ -51,7 +51,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from solver.apg import Plan, VehicleSnapshot
+from solver.apg import Plan, VehicleSnapshot, snapshot_ids
 from solver.baselines import conflict_view, plan_from_accel
 from solver.baselines._occupancy import lane_links
 from solver.geometry import IntersectionMap
@@ -121,9 +121,7 @@ class PidmPlanner:
         """Roll every vehicle's IDM forward over the horizon (``deadline_s`` is ignored:
         the rollout costs a few milliseconds)."""
         started = time.perf_counter()
-        ids = [v.vehicle_id for v in vehicles]
-        if len(set(ids)) != len(ids):
-            raise ValueError("duplicate vehicle ids in snapshot")
+        snapshot_ids(vehicles)  # refuses a repeated id
         accel = self.rollout(vehicles)
         plan = plan_from_accel(
             self.map,

@@ -59,7 +59,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from solver.apg import Plan, VehicleSnapshot
+from solver.apg import Plan, VehicleSnapshot, snapshot_ids
 from solver.baselines import ZonePair, conflict_view, plan_from_accel
 from solver.baselines._occupancy import LaneLinks, lane_links
 from solver.geometry import IntersectionMap
@@ -251,9 +251,7 @@ class TscPlanner:
         """Corridors vehicle after vehicle in priority order (``deadline_s`` is ignored:
         a tick costs a few milliseconds)."""
         started = time.perf_counter()
-        ids = [v.vehicle_id for v in vehicles]
-        if len(set(ids)) != len(ids):
-            raise ValueError("duplicate vehicle ids in snapshot")
+        snapshot_ids(vehicles)  # refuses a repeated id
         accel = _Tick(self, vehicles).solve()
         plan = plan_from_accel(
             self.map,
