@@ -29,6 +29,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, fields
 
 from clients.compare import NAMES
+from clients.drivers import DriverParams
 from clients.experiments import map_cases
 from clients.replay import replay, summary
 
@@ -65,10 +66,12 @@ def _who(v: dict[str, object]) -> str:
     return kind if kind == "cav" else f"{kind} ({v['driver_type']})"
 
 
-def explain(task: tuple[str, float, int]) -> Failure:
-    """Replay failed case ``(method, penetration, case_seed)`` and say how it failed."""
-    method, rate, seed = task
-    doc = summary(replay(seed, rate, planner=method))
+def explain(task: tuple[str, float, int] | tuple[str, float, int, float]) -> Failure:
+    """Replay failed case ``(method, penetration, case_seed)`` and say how it failed; a
+    fourth element is the human model's ``ticket_reach_m`` the comparison ran with."""
+    method, rate, seed = task[:3]
+    human = DriverParams(ticket_reach_m=task[3]) if len(task) > 3 else None
+    doc = summary(replay(seed, rate, planner=method, human=human))
     by_id = {v["vehicle_id"]: v for v in doc["vehicles"]}
     stuck = [v for v in doc["vehicles"] if "end" in v]
     n_cav = sum(v["kind"] == "cav" for v in stuck)
@@ -113,7 +116,7 @@ def failed_cases(
 
 
 def failures(
-    tasks: Sequence[tuple[str, float, int]],
+    tasks: Sequence[tuple[str, float, int] | tuple[str, float, int, float]],
     workers: int = 1,
     progress: Callable[[], None] | None = None,
 ) -> list[Failure]:

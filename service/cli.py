@@ -182,6 +182,12 @@ def _parser() -> argparse.ArgumentParser:
     )
     fail.add_argument("--methods", default=None, help="comma-separated (default all in the file)")
     fail.add_argument("--workers", type=int, default=2, help="worker processes")
+    fail.add_argument(
+        "--ticket-reach-m",
+        type=float,
+        default=None,
+        help="the --ticket-reach-m the comparison ran with (default: anywhere)",
+    )
     fail.add_argument("--out", default="results/compare", help="output directory")
     return parser
 
@@ -406,10 +412,15 @@ def _experiment_failures(args: argparse.Namespace) -> int:
 
     methods = [m.strip() for m in args.methods.split(",")] if args.methods else None
     try:
-        tasks = failed_cases(args.cases, methods)
+        found_cases = failed_cases(args.cases, methods)
     except (OSError, KeyError, ValueError) as exc:
         print(f"apg: cannot read {args.cases}: {exc}", file=sys.stderr)
         return 2
+    reach = args.ticket_reach_m
+    if reach is not None and reach < 0:
+        print("apg: --ticket-reach-m must be >= 0", file=sys.stderr)
+        return 2
+    tasks = [t if reach is None else (*t, reach) for t in found_cases]
     columns = (*Progress.get_default_columns()[:1], BarColumn(), MofNCompleteColumn(),
                TimeRemainingColumn())  # fmt: skip
     with Progress(*columns, console=Console(stderr=True), transient=True) as progress:

@@ -90,3 +90,7 @@ def test_failures_replays_each_failed_case_and_names_its_shape(tmp_path: pathlib
     assert "| PIDM | 4.00 (3.00) [1] |" in table  # the delays on the one case both cleared
     assert read_failures(out / "failures.csv") == [f]
     assert main(["experiment", "failures", "--cases", str(tmp_path / "none.csv")]) == 2
+    assert main(["experiment", "failures", "--cases", str(cases), "--ticket-reach-m", "-1"]) == 2
+    # replayed with the human model the comparison ran with (a 4th element)
+    g = explain(("pidm", 0.5, 0, 5.0))
+    assert (g.method, g.penetration, g.case_seed) == ("pidm", 0.5, 0) and g.detail != f.detail
