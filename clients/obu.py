@@ -1,10 +1,10 @@
 """The on-board-unit client (``apg obu``): one vehicle's advisories, as they come.
 
-Usable as a library by a real vehicle's software::
+Usable as a library by a real vehicle's software, which builds the transport and hands
+it over (``apg obu`` does the same in ``service/cli.py``; this module never imports one)::
 
-    from service.bus.zenoh import ZenohLink
-
-    obu = Obu("cav-7", link=ZenohLink("rsu1", connect=["tcp/10.0.0.5:7447"]))
+    link = ZenohLink("rsu1", connect=["tcp/10.0.0.5:7447"])  # the service's bus link
+    obu = Obu("cav-7", link=link)
     await obu.run(on_advisory=lambda adv: controller.apply(adv))
 
 or ``Obu("cav-7", url="http://10.0.0.5:8000")`` for the RSU's WebSocket.
