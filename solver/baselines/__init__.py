@@ -72,15 +72,26 @@ class ZonePair:
     j_cp: float
 
 
-def conflict_view(imap: IntersectionMap, vehicles: Sequence[VehicleSnapshot]) -> list[ZonePair]:
-    """Every zone shared by two of ``vehicles`` that neither has left yet (i < j)."""
+def conflict_view(
+    imap: IntersectionMap, vehicles: Sequence[VehicleSnapshot], keep_s: float = 0.0
+) -> list[ZonePair]:
+    """Every zone shared by two of ``vehicles`` that neither has left yet (i < j) — or,
+    with ``keep_s`` > 0, left less than ``keep_s`` ago (dated by its distance past the
+    zone at its present speed, at least 0.5 m/s, which dates the exit no earlier than
+    it was for a vehicle speeding up): a reservation holds its safety buffer after its
+    holder is out, where the view alone would free the zone the moment the holder's
+    centre leaves it."""
     ct = imap.conflicts
     out: list[ZonePair] = []
+
+    def in_view(v: VehicleSnapshot, out_m: float) -> bool:
+        return v.s_m < out_m or (v.s_m - out_m) / max(v.v_mps, 0.5) < keep_s
+
     for i, vi in enumerate(vehicles):
         for j in range(i + 1, len(vehicles)):
             vj = vehicles[j]
             for r in ct.zones_for(vi.path_index, vj.path_index):
-                if vi.s_m >= ct.zone_a_out[r] or vj.s_m >= ct.zone_b_out[r]:
+                if not (in_view(vi, ct.zone_a_out[r]) and in_view(vj, ct.zone_b_out[r])):
                     continue
                 pair = ZonePair(i, j, int(ct.zone_kind[r]),
                                 float(ct.zone_a_in[r]), float(ct.zone_a_out[r]),

@@ -19,7 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from solver.apg import VehicleSnapshot
-from solver.baselines import ZonePair
+from solver.baselines import conflict_view
 from solver.fallback import stop_before_next_zone
 from solver.geometry import IntersectionMap
 from solver.model import Horizon
@@ -34,7 +34,6 @@ __all__ = [
     "follow_pairs",
     "free_flow",
     "horizon_accel",
-    "reservation_pairs",
     "stop_track",
 ]
 
@@ -195,36 +194,6 @@ def follow_pairs(imap: IntersectionMap, vehicles: Sequence[VehicleSnapshot]) -> 
     return out
 
 
-def reservation_pairs(
-    imap: IntersectionMap, vehicles: Sequence[VehicleSnapshot], keep_s: float
-) -> list[ZonePair]:
-    """:func:`solver.baselines.conflict_view`, plus the zones one of the two left less
-    than ``keep_s`` ago (by its distance past the zone at its present speed, which
-    dates the exit no earlier than it was for a vehicle speeding up): a reservation
-    holds its safety buffer after the holder is out, and the view alone would free the
-    zone the moment the holder's centre leaves it."""
-    ct = imap.conflicts
-    out: list[ZonePair] = []
-
-    def recent(v: VehicleSnapshot, out_m: float) -> bool:
-        return v.s_m < out_m or (v.s_m - out_m) / max(v.v_mps, 0.5) < keep_s
-
-    for i, vi in enumerate(vehicles):
-        for j in range(i + 1, len(vehicles)):
-            vj = vehicles[j]
-            for r in ct.zones_for(vi.path_index, vj.path_index):
-                a_out, b_out = float(ct.zone_a_out[r]), float(ct.zone_b_out[r])
-                if (vi.s_m >= a_out and vj.s_m >= b_out) or not (
-                    recent(vi, a_out) and recent(vj, b_out)
-                ):
-                    continue
-                a_in, b_in = float(ct.zone_a_in[r]), float(ct.zone_b_in[r])
-                a_cp, b_cp = float(ct.zone_a_cp[r]), float(ct.zone_b_cp[r])
-                kind = int(ct.zone_kind[r])
-                out.append(ZonePair(i, j, kind, a_in, a_out, b_in, b_out, a_cp, b_cp))
-    return out
-
-
 def clear_of(
     t_in: np.ndarray, t_out: np.ndarray, o_in: np.ndarray, o_out: np.ndarray, buffer_s: float
 ) -> np.ndarray:
@@ -257,13 +226,13 @@ class ReservationTable:
     the margin [s] its zone windows are widened by (0 for a controlled vehicle).
 
     Built per tick from the snapshot: the zone pairs whose reservations still hold
-    (:func:`reservation_pairs`, kept ``keep_s`` after the first of two has left) and the
-    lane relations (:func:`follow_pairs`)."""
+    (:func:`solver.baselines.conflict_view` with ``keep_s``: kept that long after the
+    first of two has left) and the lane relations (:func:`follow_pairs`)."""
 
     def __init__(
         self, imap: IntersectionMap, vehicles: Sequence[VehicleSnapshot], keep_s: float
     ) -> None:
-        self.pairs = tuple(reservation_pairs(imap, vehicles, keep_s))
+        self.pairs = tuple(conflict_view(imap, vehicles, keep_s))
         self.follows = tuple(follow_pairs(imap, vehicles))
         self._s = [v.s_m for v in vehicles]
         self._tracks: dict[int, tuple[Profiles, float]] = {}
