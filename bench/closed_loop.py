@@ -15,8 +15,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from clients.scenario import Scenario
-from solver.apg import Plan, Planner, VehicleSnapshot
 from solver.geometry import IntersectionMap
+from solver.planning import Plan, Planner, VehicleSnapshot
 
 __all__ = ["ClosedLoopResult", "run_ideal"]
 

@@ -18,9 +18,8 @@ import numpy as np
 
 from clients.scenario import sample_scenario
 from clients.world import drivers_for, run_closed_loop
-from solver.apg import Plan, Planner, VehicleSnapshot
-from solver.baselines import METHODS, make_planner
 from solver.geometry import default_map
+from solver.planning import METHODS, Plan, Planner, VehicleSnapshot, make_planner
 
 __all__ = ["bench_planners", "format_table", "plot_doc"]
 

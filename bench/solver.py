@@ -25,9 +25,10 @@ import numpy as np
 
 from bench.closed_loop import run_ideal
 from clients.scenario import sample_scenario
-from solver.apg import APGPlanner, Plan, PlannerConfig
+from solver.apg import APGPlanner, PlannerConfig
 from solver.geometry import IntersectionMap, default_map
 from solver.optimize import minimize, solve_multistart
+from solver.planning import Plan
 from solver.problem import Problem
 
 __all__ = ["bench_solver", "collect_ticks", "main_table", "plot_doc", "upstream_for"]

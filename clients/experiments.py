@@ -26,8 +26,9 @@ import numpy as np
 from clients.drivers import DriverParams
 from clients.scenario import sample_scenario
 from clients.world import RunResult, drivers_for, run_closed_loop
-from solver.apg import APGPlanner, Planner
+from solver.apg import APGPlanner
 from solver.geometry import IntersectionMap, default_map
+from solver.planning import Planner
 
 __all__ = [
     "CONFIGS",

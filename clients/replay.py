@@ -21,9 +21,9 @@ import numpy as np
 from clients.drivers import DriverParams
 from clients.scenario import Scenario, sample_scenario
 from clients.world import RunResult, drivers_for, run_closed_loop
-from solver.apg import APGPlanner, Planner
-from solver.baselines import METHODS, make_planner
+from solver.apg import APGPlanner
 from solver.geometry import IntersectionMap, default_map
+from solver.planning import METHODS, Planner, make_planner
 
 __all__ = ["Replay", "draw", "replay", "summary"]
 

@@ -35,8 +35,9 @@ from clients.drivers import (
     HdvDriver,
 )
 from clients.scenario import Scenario
-from solver.apg import Planner, VehicleSnapshot
+from solver.advice import AdviceConfig, Decision, decide
 from solver.geometry import IntersectionMap
+from solver.planning import Planner, VehicleSnapshot
 
 __all__ = [
     "PetEvent",
@@ -268,6 +269,33 @@ class World:
                 new.append(key)
         return new
 
+    def snapshot(self) -> tuple[np.ndarray, list[VehicleSnapshot]]:
+        """What an RSU sees now: the indices of the vehicles inside the cooperation zone
+        and their snapshot (path, arc length, speed, executed acceleration, kind)."""
+        inside = np.flatnonzero(self.s < self.zone_exit_m)
+        snap = [
+            VehicleSnapshot(
+                self.ids[k],
+                self.kinds[k],
+                int(self.path_index[k]),
+                float(self.s[k]),
+                float(self.v[k]),
+                float(self.a[k]),
+            )
+            for k in inside
+        ]
+        return inside, snap
+
+    def advise(
+        self, planner: Planner, config: AdviceConfig | None = None
+    ) -> tuple[np.ndarray, Decision]:
+        """One RSU tick on the ground truth: the snapshot, the planner's plan of it (no
+        deadline: experiments replay from their seed) and the advice the RSU's decision
+        step makes of it.  Returns the snapshot's vehicle indices and the decision."""
+        inside, snap = self.snapshot()
+        plan = planner.plan(snap, self.t) if snap else None
+        return inside, decide(self.imap, snap, plan, config=config)
+
     def result(self) -> RunResult:
         times = np.array(self._times)
         s_traj = np.array(self._s)
@@ -332,10 +360,13 @@ def run_closed_loop(
     *,
     dt_s: float = 0.1,
     time_limit_s: float = 40.0,
+    advice_config: AdviceConfig | None = None,
 ) -> RunResult:
     """One case: every 0.1 s the planner sees what an RSU would (states of the vehicles
-    in the cooperation zone, their kinds, no driver types), each driver acts on its
-    advisory (or on its own), and the world steps.  ``planner=None``: no RSU."""
+    in the cooperation zone, their kinds, no driver types), its plan becomes advice
+    through the RSU's own decision step (:func:`solver.advice.decide`: the feasibility
+    check and the braking fallback), each driver acts on its advice (or on its own),
+    and the world steps.  ``planner=None``: no RSU."""
     v_des = np.array(
         [
             HDV_TYPES[v.driver_type].v_max_mps if v.kind != "cav" and v.driver_type else 10.0
@@ -348,23 +379,9 @@ def run_closed_loop(
     tick = 0
     while not world.done():
         advice: dict[int, float] = {}
-        inside = np.flatnonzero(world.s < world.zone_exit_m)
-        if planner is not None and inside.size:
-            snap = [
-                VehicleSnapshot(
-                    world.ids[k],
-                    world.kinds[k],
-                    int(world.path_index[k]),
-                    float(world.s[k]),
-                    float(world.v[k]),
-                    float(world.a[k]),
-                )
-                for k in inside
-            ]
-            plan = planner.plan(snap, world.t)
-            for row, k in enumerate(inside):
-                if world.kinds[k] != "hdv":
-                    advice[int(k)] = float(plan.first_accel[row])
+        if planner is not None:
+            inside, decision = world.advise(planner, advice_config)
+            advice = {int(inside[row]): a for row, a in decision.accel_by_row().items()}
         accel = np.array([drv.act(k, world, advice.get(k), tick) for k, drv in enumerate(drivers)])
         world.step(accel)
         tick += 1

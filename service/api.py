@@ -33,8 +33,8 @@ from service.metrics import CONTENT_TYPE_LATEST, Metrics
 from service.registry import Registry, Tracked
 from service.solving import PlannerFactory, ProcessSolver, Solver, ThreadSolver
 from service.ticker import Ticker
-from solver.apg import Planner
 from solver.geometry import IntersectionMap, default_map, load_map
+from solver.planning import Planner
 
 __all__ = ["NoPlanYet", "Rsu", "UnknownVehicle", "create_app"]
 

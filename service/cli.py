@@ -340,7 +340,7 @@ def _experiment_compare(args: argparse.Namespace) -> int:
 
     from clients.compare import compare, compare_markdown, public, write_compare
     from clients.experiments import RATES
-    from solver.baselines import METHODS
+    from solver.planning import METHODS
 
     methods = tuple(m.strip() for m in args.methods.split(",")) if args.methods else METHODS
     unknown = [m for m in methods if m not in METHODS]
@@ -466,7 +466,7 @@ def _bench_planners(args: argparse.Namespace) -> int:
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeRemainingColumn
 
     from bench.planners import bench_planners, format_table, plot_doc
-    from solver.baselines import METHODS
+    from solver.planning import METHODS
 
     methods = [m.strip() for m in args.methods.split(",")] if args.methods else list(METHODS)
     unknown = [m for m in methods if m not in METHODS]

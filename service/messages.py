@@ -185,6 +185,11 @@ class Advisory(_Message):
     planned_v: list[float] = Field(
         description="Planned speed at each step [m/s]; as many as planned_s."
     )
+    dt: float = Field(
+        gt=0.0,
+        description="Length of each planned step [s]: planned_s[k] and planned_v[k] hold "
+        "at t + (k + 1) * dt (0.5 s for an optimal advisory, 0.1 s for a fallback).",
+    )
     valid_until: float = Field(
         description="RSU's UNIX time after which the advisory must not be followed [s]; >= t."
     )

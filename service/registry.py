@@ -28,8 +28,8 @@ from dataclasses import dataclass
 
 from service.errors import Rejected
 from service.messages import VehicleState
-from solver.apg import VehicleSnapshot
 from solver.geometry import IntersectionMap
+from solver.planning import VehicleSnapshot
 
 __all__ = ["Registry", "Tracked"]
 
@@ -139,7 +139,9 @@ class Registry:
             lo, hi = self._zone[tr.path_index]
             if not lo <= s < hi:
                 continue
-            out.append(VehicleSnapshot(vid, tr.state.kind, tr.path_index, s, v, tr.state.a))
+            out.append(
+                VehicleSnapshot(vid, tr.state.kind, tr.path_index, s, v, tr.state.a, tr.state.seq)
+            )
         return out
 
     def prune(self, now_s: float | None = None) -> list[str]:

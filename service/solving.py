@@ -22,8 +22,9 @@ from collections.abc import Callable, Sequence
 from concurrent.futures import Future, ProcessPoolExecutor, ThreadPoolExecutor
 from typing import Protocol
 
-from solver.apg import APGPlanner, Plan, Planner, VehicleSnapshot
+from solver.apg import APGPlanner
 from solver.geometry import IntersectionMap, default_map, load_map
+from solver.planning import Plan, Planner, VehicleSnapshot
 
 __all__ = ["PlannerFactory", "ProcessSolver", "Solver", "ThreadSolver", "warm_up"]
 
@@ -103,7 +104,7 @@ class PlannerFactory:
         self.map_path = map_path
 
     def __call__(self) -> Planner:
-        from solver.baselines import make_planner
+        from solver.planning import make_planner
 
         imap = load_map(self.map_path) if self.map_path else default_map()
         planner = make_planner(self.name, imap)

@@ -37,16 +37,14 @@ from collections.abc import Callable
 from concurrent.futures import Future
 from dataclasses import dataclass, field
 
-import numpy as np
-
 from service import messages as msg
 from service.bus import Bus
 from service.metrics import Metrics
 from service.registry import Registry
 from service.solving import Solver
-from solver.apg import Plan, VehicleSnapshot
-from solver.fallback import stop_before_next_zone
+from solver.advice import AdviceConfig, Decision, decide
 from solver.geometry import IntersectionMap
+from solver.planning import Plan
 
 __all__ = ["TickStats", "Ticker"]
 
@@ -106,7 +104,7 @@ class Ticker:
         self.period_s = period_s
         self.budget_s = budget_s
         self.advisory_valid_s = advisory_valid_s
-        self.max_violation = max_violation
+        self.advice = AdviceConfig(max_violation=max_violation)
         # the least margin, unless given: a fifth of the budget, and at least 12 ms
         if return_margin_s is None:
             return_margin_s = min(max(0.2 * budget_s, _MARGIN_FLOOR_S), _MARGIN_CAP * budget_s)
@@ -120,7 +118,6 @@ class Ticker:
         self.history: deque[msg.Plan] = deque(maxlen=plan_history)
         self._listeners: set[Callable[[msg.Plan], None]] = set()
         self._running: Future[Plan] | None = None
-        self._seqs: dict[str, int] = {}  # the seq of each vehicle's state this tick used
 
     # -- listeners (the WebSocket endpoint) ---------------------------------------
     def add_listener(self, fn: Callable[[msg.Plan], None]) -> None:
@@ -162,11 +159,6 @@ class Ticker:
         t0 = self.clock()
         now_wall = self.wall()
         snap = self.registry.snapshot(t0)
-        self._seqs = {}
-        for veh in snap:
-            tracked = self.registry.get(veh.vehicle_id)
-            if tracked is not None:
-                self._seqs[veh.vehicle_id] = tracked.state.seq
         self.tick_no += 1
         plan: Plan | None = None
         cause = ""
@@ -190,12 +182,12 @@ class Ticker:
             except Exception:
                 log.exception("planner failed at tick %d", self.tick_no)
                 cause = "error"
-            if plan is not None and not self._feasible(plan):
-                plan, cause = None, "infeasible"
         if cause in ("overrun", "busy"):
             self.stats.overruns += 1
             self.metrics.overruns.inc()
-        message = self._message(snap, plan, now_wall)
+        decision = decide(self.imap, snap, plan, config=self.advice, cause=cause)
+        cause = decision.cause
+        message = self._message(decision, now_wall)
         if plan is not None:
             solve = 1e3 * plan.elapsed_s
             self.stats.solve_ms.append(solve)
@@ -240,77 +232,48 @@ class Ticker:
 
         return landed
 
-    def _feasible(self, plan: Plan) -> bool:
-        finite = bool(np.all(np.isfinite(plan.accel)) and np.all(np.isfinite(plan.v_mps)))
-        return finite and plan.result.max_violation <= self.max_violation
-
     # -- building the messages ----------------------------------------------------
-    def _message(self, snap: list[VehicleSnapshot], plan: Plan | None, now_wall: float) -> msg.Plan:
-        def advisory(vid: str, s_plan: list[float], v_plan: list[float], accel: float,
-                     mode: msg.Mode) -> msg.Advisory:  # fmt: skip
-            return msg.Advisory(
+    def _message(self, decision: Decision, now_wall: float) -> msg.Plan:
+        """The tick's plan message: the decision's advice, and what the plan says of
+        every vehicle when there is one."""
+        advisories = [
+            msg.Advisory(
                 rsu_id=self.rsu_id,
-                vehicle_id=vid,
+                vehicle_id=a.vehicle_id,
                 tick=self.tick_no,
                 t=now_wall,
-                acceleration=accel,
-                target_speed=v_plan[0],
-                planned_s=s_plan,
-                planned_v=v_plan,
+                acceleration=a.accel_mps2,
+                target_speed=a.target_speed_mps,
+                planned_s=list(a.planned_s_m),
+                planned_v=list(a.planned_v_mps),
+                dt=a.dt_s,
                 valid_until=now_wall + self.advisory_valid_s,
-                mode=mode,
-                state_seq=self._seqs.get(vid),
+                mode=a.mode,
+                state_seq=a.state_seq,
             )
-
-        advisories: list[msg.Advisory] = []
-        if plan is not None:
-            for row, vid in enumerate(plan.vehicle_ids):
-                if plan.kinds[row] != "hdv":
-                    s_plan = [float(x) for x in plan.s_m[row]]
-                    v_plan = [max(float(x), 0.0) for x in plan.v_mps[row]]
-                    accel = float(plan.accel[row, 0])
-                    advisories.append(advisory(vid, s_plan, v_plan, accel, "optimal"))
-            ids = plan.vehicle_ids
-            return msg.Plan(
-                rsu_id=self.rsu_id,
-                tick=self.tick_no,
-                t=now_wall,
-                solve_ms=1e3 * plan.elapsed_s,
-                converged=bool(plan.result.converged),
-                objective=float(plan.result.objective),
-                advisories=advisories,
-                phi={v: float(x) for v, x in zip(ids, plan.phi, strict=True)},
-                alpha={v: [float(x) for x in row] for v, row in zip(ids, plan.alpha, strict=True)},
-                beta={v: float(x) for v, x in zip(ids, plan.beta, strict=True)},
-                hdv_actions={
-                    v: float(plan.accel[r, 0]) for r, v in enumerate(ids) if plan.kinds[r] == "hdv"
-                },
-                mode="optimal",
-            )
-        if snap:
-            fb = stop_before_next_zone(
-                self.imap, [v.path_index for v in snap], [v.s_m for v in snap],
-                [v.v_mps for v in snap],
-            )  # fmt: skip
-            dt, steps = 0.1, 8
-            for row, veh in enumerate(snap):
-                if veh.kind != "hdv":
-                    a = float(fb.accel[row])
-                    s_plan, v_plan = _constant_accel(veh.s_m, veh.v_mps, a, dt, steps)
-                    advisories.append(advisory(veh.vehicle_id, s_plan, v_plan, a, "fallback"))
+            for a in decision.advice
+        ]
+        plan = decision.plan
+        if plan is None:
+            return msg.Plan(rsu_id=self.rsu_id, tick=self.tick_no, t=now_wall, solve_ms=0.0,
+                            converged=False, objective=0.0, advisories=advisories, phi={},
+                            alpha={}, beta={}, hdv_actions={}, mode=decision.mode)  # fmt: skip
+        ids = plan.vehicle_ids
         return msg.Plan(
             rsu_id=self.rsu_id,
             tick=self.tick_no,
             t=now_wall,
-            solve_ms=0.0,
-            converged=False,
-            objective=0.0,
+            solve_ms=1e3 * plan.elapsed_s,
+            converged=bool(plan.result.converged),
+            objective=float(plan.result.objective),
             advisories=advisories,
-            phi={},
-            alpha={},
-            beta={},
-            hdv_actions={},
-            mode="fallback" if snap else "optimal",
+            phi={v: float(x) for v, x in zip(ids, plan.phi, strict=True)},
+            alpha={v: [float(x) for x in row] for v, row in zip(ids, plan.alpha, strict=True)},
+            beta={v: float(x) for v, x in zip(ids, plan.beta, strict=True)},
+            hdv_actions={
+                v: float(plan.accel[r, 0]) for r, v in enumerate(ids) if plan.kinds[r] == "hdv"
+            },
+            mode="optimal",
         )
 
     async def _publish(self, message: msg.Plan) -> None:
@@ -333,17 +296,3 @@ class Ticker:
 
     def close(self) -> None:
         self.solver.close()
-
-
-def _constant_accel(
-    s: float, v: float, a: float, dt: float, steps: int
-) -> tuple[list[float], list[float]]:
-    """Arc length and speed at the ends of ``steps`` steps of ``a``, no reversing."""
-    out_s, out_v = [], []
-    for _ in range(steps):
-        t_move = min(dt, v / -a) if a < 0 and v > 0 else (0.0 if a < 0 else dt)
-        s = s + v * t_move + 0.5 * a * t_move * t_move
-        v = max(v + a * t_move, 0.0)
-        out_s.append(s)
-        out_v.append(v)
-    return out_s, out_v

@@ -3,9 +3,10 @@
 Public names: the planner and its protocol, the map, the problem, the solver.
 """
 
-from solver.apg import APGPlanner, Plan, Planner, PlannerConfig, VehicleSnapshot
+from solver.apg import APGPlanner, PlannerConfig
 from solver.geometry import IntersectionMap, default_map, load_map
 from solver.optimize import OptimizeResult, minimize, solve_multistart
+from solver.planning import Plan, Planner, VehicleSnapshot
 from solver.problem import Params, Problem, build_problem
 
 __all__ = [

@@ -26,39 +26,20 @@ from __future__ import annotations
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Any, Protocol, runtime_checkable
+from typing import Any
 
 import numpy as np
 
 from solver.geometry import IntersectionMap
 from solver.model import Horizon, free_flow_plan, rollout, shift_plan
-from solver.optimize import OptimizeResult, solve_multistart
+from solver.optimize import solve_multistart
+from solver.planning import Plan, VehicleSnapshot, snapshot_ids
 from solver.preferences import PreferenceConfig, observed_features, update_preferences
 from solver.problem import Params, Problem, build_problem
 from solver.shapley import pairwise_shapley, weights_from_shapley
 from solver.utility import pair_group_rewards
 
-__all__ = ["KINDS", "APGPlanner", "Plan", "Planner", "PlannerConfig", "VehicleSnapshot"]
-
-KINDS = ("cav", "hdv", "chdv")
-
-
-@dataclass(frozen=True)
-class VehicleSnapshot:
-    """What the RSU knows of one vehicle at a tick, already map-matched to a path."""
-
-    vehicle_id: str
-    kind: str  # "cav" | "hdv" | "chdv"
-    path_index: int
-    s_m: float  # arc length along the path [m]
-    v_mps: float  # speed [m/s]
-    a_mps2: float = float("nan")  # reported acceleration [m/s^2], NaN if unknown
-
-    def __post_init__(self) -> None:
-        if self.kind not in KINDS:
-            raise ValueError(f"kind must be one of {KINDS}, got {self.kind!r}")
-        if not (np.isfinite(self.s_m) and np.isfinite(self.v_mps)):
-            raise ValueError(f"vehicle {self.vehicle_id}: state must be finite")
+__all__ = ["APGPlanner", "PlannerConfig"]
 
 
 @dataclass(frozen=True)
@@ -82,57 +63,6 @@ class PlannerConfig:
     prune: bool = True
 
 
-@dataclass(frozen=True)
-class Plan:
-    """One tick's outcome, rows in the order of ``vehicle_ids``.
-
-    ``accel`` (N, T) [m/s^2]: the plan; row i's first step is CAV i's command and, for an
-    HDV, its estimated action.  ``s_m``/``v_mps`` (N, T): planned arc length and speed at
-    the step ends.  ``shapley`` (N,) Shapley values of the risk game on this plan,
-    ``weight`` (N,) their raw normalisation (null player -> 0), ``phi`` (N,) the weights
-    this plan was solved with, ``alpha`` (N, 3) / ``beta`` (N,) the preferences used.
-    """
-
-    tick: int
-    t_s: float
-    vehicle_ids: tuple[str, ...]
-    kinds: tuple[str, ...]
-    accel: np.ndarray
-    s_m: np.ndarray
-    v_mps: np.ndarray
-    phi: np.ndarray
-    shapley: np.ndarray
-    weight: np.ndarray
-    alpha: np.ndarray
-    beta: np.ndarray
-    result: OptimizeResult
-    n_zone_pairs: int
-    n_follow_pairs: int
-    elapsed_s: float
-
-    @property
-    def first_accel(self) -> np.ndarray:
-        return self.accel[:, 0] if self.accel.size else np.zeros(0)
-
-    def row(self, vehicle_id: str) -> int:
-        return self.vehicle_ids.index(vehicle_id)
-
-
-@runtime_checkable
-class Planner(Protocol):
-    """What the service's ticker and the simulator call; baselines implement it too."""
-
-    def plan(
-        self, vehicles: Sequence[VehicleSnapshot], t_s: float, deadline_s: float | None = None
-    ) -> Plan:
-        """The tick's plan; ``deadline_s`` (``time.monotonic()`` seconds), when given, is
-        when it must be back: a planner that can stop early does, one that cannot ignores
-        it."""
-        ...
-
-    def reset(self) -> None: ...
-
-
 @dataclass
 class _Memory:
     """What the planner carries from one tick to the next, per vehicle id."""
@@ -145,15 +75,6 @@ class _Memory:
     alpha: dict[str, np.ndarray]
     beta: dict[str, float]
     hess_inv: np.ndarray | None  # final BFGS matrix, rows in the order of ids
-
-
-def snapshot_ids(vehicles: Sequence[VehicleSnapshot]) -> tuple[str, ...]:
-    """The vehicle ids of a tick's snapshot, in order; a ``ValueError`` when one repeats
-    (every planner refuses such a snapshot the same way)."""
-    ids = tuple(v.vehicle_id for v in vehicles)
-    if len(set(ids)) != len(ids):
-        raise ValueError("duplicate vehicle ids in snapshot")
-    return ids
 
 
 class APGPlanner:
@@ -303,6 +224,7 @@ class APGPlanner:
             n_zone_pairs=problem.n_zone_rows,
             n_follow_pairs=problem.n_follow_rows,
             elapsed_s=time.perf_counter() - t0,
+            dt_s=h.dt_s,
         )
 
     def _update_preferences(

@@ -7,8 +7,8 @@ from collections.abc import Sequence
 
 from clients.scenario import Scenario, ScenarioVehicle
 from clients.world import RunResult, drivers_for, run_closed_loop
-from solver.apg import Plan, Planner, VehicleSnapshot
 from solver.geometry import default_map
+from solver.planning import Plan, Planner, VehicleSnapshot
 
 MAP = default_map()
 

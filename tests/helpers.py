@@ -7,8 +7,8 @@ from collections.abc import Callable, Iterable, Sequence
 
 import numpy as np
 
-from solver.apg import Plan, VehicleSnapshot
 from solver.geometry import IntersectionMap
+from solver.planning import Plan, VehicleSnapshot
 from solver.problem import Problem, build_problem
 
 

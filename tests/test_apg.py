@@ -9,8 +9,9 @@ import pytest
 
 from bench.closed_loop import run_ideal
 from clients.scenario import sample_scenario
-from solver.apg import APGPlanner, Planner, VehicleSnapshot
+from solver.apg import APGPlanner
 from solver.geometry import default_map
+from solver.planning import Planner, VehicleSnapshot
 
 MAP = default_map()
 

@@ -13,9 +13,10 @@ import numpy as np
 import pytest
 
 from clients.scenario import sample_scenario
-from solver.apg import APGPlanner, Plan, VehicleSnapshot
+from solver.apg import APGPlanner
 from solver.baselines.cgame import CgamePlanner
 from solver.geometry import default_map
+from solver.planning import Plan, VehicleSnapshot
 from tests.baseline_helpers import snap, snapshots
 
 MAP = default_map()

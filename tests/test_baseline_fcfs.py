@@ -6,11 +6,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from solver.apg import VehicleSnapshot
 from solver.baselines import conflict_view
 from solver.baselines._reservations import constant_speed
 from solver.baselines.fcfs import FcfsConfig, FcfsPlanner
 from solver.geometry import default_map
+from solver.planning import VehicleSnapshot
 from tests.baseline_helpers import snap, two_cavs_crossing
 
 MAP = default_map()

@@ -8,9 +8,9 @@ import pytest
 
 from clients.scenario import Scenario, ScenarioVehicle
 from clients.world import RunResult, drivers_for, run_closed_loop
-from solver.apg import VehicleSnapshot
 from solver.baselines.pidm import IdmParams, PidmPlanner
 from solver.geometry import default_map
+from solver.planning import VehicleSnapshot
 from tests.baseline_helpers import two_cavs_crossing
 
 MAP = default_map()

@@ -5,10 +5,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from solver.apg import VehicleSnapshot
 from solver.baselines.tsc import TscParams, TscPlanner
 from solver.geometry import default_map
 from solver.model import Horizon, rollout
+from solver.planning import VehicleSnapshot
 
 MAP = default_map()
 SN = MAP.route_index("S", "N")

@@ -13,9 +13,8 @@ import pytest
 
 from clients.scenario import sample_scenario
 from clients.world import drivers_for, run_closed_loop
-from solver.apg import Planner
-from solver.baselines import METHODS, make_planner
 from solver.geometry import default_map
+from solver.planning import METHODS, Planner, make_planner
 from tests.baseline_helpers import Recorder, snap, snapshots, two_cavs_crossing
 
 MAP = default_map()

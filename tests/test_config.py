@@ -9,7 +9,7 @@ import pytest
 
 from service.config import PLANNERS, Settings, add_arguments, settings_from_args
 from service.errors import Fatal
-from solver.baselines import METHODS
+from solver.planning import METHODS
 
 
 def _parser() -> argparse.ArgumentParser:

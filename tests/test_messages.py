@@ -54,6 +54,7 @@ def _advisory(**changes: Any) -> dict[str, Any]:
         "target_speed": 9.75,
         "planned_s": [0.0, 4.9, 9.7],
         "planned_v": [9.8, 9.7, 9.6],
+        "dt": 0.5,
         "valid_until": 1734130000.8,
         "mode": "optimal",
     }

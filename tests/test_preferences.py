@@ -6,8 +6,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from solver.apg import APGPlanner, Plan, VehicleSnapshot
+from solver.apg import APGPlanner
 from solver.geometry import default_map
+from solver.planning import Plan, VehicleSnapshot
 from solver.preferences import PreferenceConfig, update_preferences
 
 MAP = default_map()

@@ -16,9 +16,9 @@ from service.bus.memory import MemoryBus, MemoryHub, MemoryLink
 from service.config import Settings
 from service.errors import Rejected
 from service.registry import Registry
-from solver.baselines import METHODS
 from solver.fallback import stop_before_next_zone
 from solver.geometry import default_map
+from solver.planning import METHODS
 from tests.helpers import LatePlanner, SlowPlanner
 
 MAP = default_map()

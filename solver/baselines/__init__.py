@@ -13,46 +13,21 @@ sharing a conflict zone not yet passed by either, the zone's stretch on each pat
 
 from __future__ import annotations
 
-import importlib
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any
 
 import numpy as np
 
-from solver.apg import APGPlanner, Plan, Planner, VehicleSnapshot
 from solver.geometry import IntersectionMap
 from solver.model import Horizon, rollout
 from solver.optimize import OptimizeResult
+from solver.planning import Plan, VehicleSnapshot
 from solver.preferences import PreferenceConfig
 from solver.problem import Params, build_problem
 from solver.utility import evaluate
 
-__all__ = ["METHODS", "ZonePair", "conflict_view", "make_planner", "plan_from_accel"]
-
-# the APG and the baselines, in the order of the paper's Table 2 (plus FCFS)
-METHODS: tuple[str, ...] = ("apg", "fcfs", "pidm", "idfst", "cgame", "mcts", "tsc", "mapf")
-_CLASSES = {
-    "fcfs": ("solver.baselines.fcfs", "FcfsPlanner"),
-    "pidm": ("solver.baselines.pidm", "PidmPlanner"),
-    "idfst": ("solver.baselines.idfst", "IdfstPlanner"),
-    "cgame": ("solver.baselines.cgame", "CgamePlanner"),
-    "mcts": ("solver.baselines.mcts", "MctsPlanner"),
-    "tsc": ("solver.baselines.tsc", "TscPlanner"),
-    "mapf": ("solver.baselines.mapf", "MapfPlanner"),
-}
-
-
-def make_planner(name: str, imap: IntersectionMap, **options: Any) -> Planner:
-    """The planner called ``name`` (one of :data:`METHODS`) on ``imap``."""
-    if name == "apg":
-        return APGPlanner(imap, **options)
-    if name not in _CLASSES:
-        raise ValueError(f"unknown planner {name!r}; one of {', '.join(METHODS)}")
-    module, cls = _CLASSES[name]
-    planner: Planner = getattr(importlib.import_module(module), cls)(imap, **options)
-    return planner
+__all__ = ["ZonePair", "conflict_view", "plan_from_accel"]
 
 
 @dataclass(frozen=True)
@@ -164,4 +139,5 @@ def plan_from_accel(
         n_zone_pairs=n_zone,
         n_follow_pairs=n_follow,
         elapsed_s=elapsed,
+        dt_s=h.dt_s,
     )

@@ -15,8 +15,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from solver.apg import VehicleSnapshot
 from solver.geometry import IntersectionMap
+from solver.planning import VehicleSnapshot
 
 __all__ = ["LaneLinks", "lane_links"]
 

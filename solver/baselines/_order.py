@@ -15,9 +15,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from solver.apg import VehicleSnapshot
 from solver.baselines import conflict_view
 from solver.geometry import IntersectionMap
+from solver.planning import VehicleSnapshot
 
 __all__ = ["Relations", "relations"]
 

@@ -18,11 +18,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from solver.apg import VehicleSnapshot
 from solver.baselines import conflict_view
 from solver.fallback import stop_before_next_zone
 from solver.geometry import IntersectionMap
 from solver.model import Horizon
+from solver.planning import VehicleSnapshot
 
 __all__ = [
     "Follow",

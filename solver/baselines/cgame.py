@@ -50,10 +50,11 @@ from typing import Any
 
 import numpy as np
 
-from solver.apg import Plan, PlannerConfig, VehicleSnapshot, snapshot_ids
+from solver.apg import PlannerConfig
 from solver.geometry import IntersectionMap
 from solver.model import free_flow_plan, rollout, shift_plan
 from solver.optimize import solve_multistart
+from solver.planning import Plan, VehicleSnapshot, snapshot_ids
 from solver.problem import Problem, build_problem
 
 __all__ = ["CgamePlanner"]
@@ -157,6 +158,7 @@ class CgamePlanner:
             n_zone_pairs=problem.n_zone_rows,
             n_follow_pairs=problem.n_follow_rows,
             elapsed_s=time.perf_counter() - t0,
+            dt_s=h.dt_s,
         )
 
     def _options(self, deadline_s: float | None) -> dict[str, Any]:

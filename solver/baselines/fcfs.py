@@ -45,7 +45,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from solver.apg import Plan, VehicleSnapshot, snapshot_ids
 from solver.baselines import plan_from_accel
 from solver.baselines._reservations import (
     Follow,
@@ -60,6 +59,7 @@ from solver.baselines._reservations import (
 )
 from solver.geometry import IntersectionMap
 from solver.model import Horizon
+from solver.planning import Plan, VehicleSnapshot, snapshot_ids
 
 __all__ = ["FcfsConfig", "FcfsPlanner"]
 

@@ -60,11 +60,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from solver.apg import Plan, VehicleSnapshot, snapshot_ids
 from solver.baselines import plan_from_accel
 from solver.baselines._order import Relations, relations
 from solver.geometry import IntersectionMap
 from solver.model import Horizon
+from solver.planning import Plan, VehicleSnapshot, snapshot_ids
 from solver.problem import Params
 
 __all__ = ["IdfstPlanner", "IdmParams", "PassingOrder", "spanning_tree"]

@@ -62,11 +62,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from solver.apg import Plan, VehicleSnapshot, snapshot_ids
 from solver.baselines import plan_from_accel
 from solver.baselines._order import Relations, relations
 from solver.geometry import IntersectionMap
 from solver.model import Horizon, free_flow_plan
+from solver.planning import Plan, VehicleSnapshot, snapshot_ids
 from solver.problem import Params
 
 __all__ = ["MctsPlanner", "OrderScorer", "SearchResult"]

@@ -51,11 +51,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from solver.apg import Plan, VehicleSnapshot, snapshot_ids
 from solver.baselines import conflict_view, plan_from_accel
 from solver.baselines._occupancy import lane_links
 from solver.geometry import IntersectionMap
 from solver.model import Horizon
+from solver.planning import Plan, VehicleSnapshot, snapshot_ids
 from solver.problem import Params
 
 __all__ = ["IdmParams", "PidmPlanner"]
