@@ -305,7 +305,7 @@ def _experiment_ablation(args: argparse.Namespace) -> int:
     from rich.console import Console
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeRemainingColumn
 
-    from clients.experiments import (
+    from lab.experiments import (
         CONFIGS,
         RATES,
         ablation,
@@ -338,8 +338,8 @@ def _experiment_compare(args: argparse.Namespace) -> int:
     from rich.console import Console
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeRemainingColumn
 
-    from clients.compare import compare, compare_markdown, public, write_compare
-    from clients.experiments import RATES
+    from lab.compare import compare, compare_markdown, public, write_compare
+    from lab.experiments import RATES
     from solver.planning import METHODS
 
     methods = tuple(m.strip() for m in args.methods.split(",")) if args.methods else METHODS
@@ -367,7 +367,7 @@ def _experiment_compare(args: argparse.Namespace) -> int:
 
 def _experiment_replay(args: argparse.Namespace) -> int:
     from clients.drivers import DriverParams
-    from clients.replay import replay, summary, write_replay
+    from lab.replay import replay, summary, write_replay
 
     human = None
     if args.ticket_reach_m is not None:
@@ -402,7 +402,7 @@ def _experiment_failures(args: argparse.Namespace) -> int:
     from rich.console import Console
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeRemainingColumn
 
-    from clients.failures import (
+    from lab.failures import (
         failed_cases,
         failures,
         failures_markdown,

@@ -28,8 +28,8 @@ from typing import Any
 import httpx
 
 from clients.fleet import Fleet, FleetSummary
-from clients.replay import Replay, draw
 from clients.scenario import Scenario
+from lab.replay import Replay, draw
 from service.bus import VehicleLink
 from solver.geometry import IntersectionMap
 

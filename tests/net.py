@@ -12,7 +12,7 @@ import shutil
 import subprocess
 import time
 import uuid
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 
 import pytest
 import redis
@@ -120,3 +120,18 @@ def delete_redis_keys(url: str, rsu_id: str) -> None:
         found = list(r.scan_iter(match=f"apg:{rsu_id}:*"))
         if found:
             r.delete(*found)
+
+
+@pytest.fixture(scope="session")
+def redis_url() -> Iterator[str]:
+    """The shared Redis at 127.0.0.1:6379, or a private one started for this session."""
+    url = SHARED_REDIS_URL
+    if pings(url):
+        yield url
+        return
+    server = RedisServer(redis_server_executable(), free_port())
+    server.start()
+    try:
+        yield server.url
+    finally:
+        server.stop()

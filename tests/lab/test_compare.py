@@ -7,7 +7,7 @@ import pathlib
 
 import pytest
 
-from clients.compare import compare, compare_markdown, public, run_method_case, write_compare
+from lab.compare import compare, compare_markdown, public, run_method_case, write_compare
 from service.cli import main
 
 
@@ -39,7 +39,7 @@ def test_unknown_methods_are_refused(capsys: pytest.CaptureFixture[str]) -> None
 def test_a_baseline_case_replays_as_the_comparison_ran_it(tmp_path: pathlib.Path) -> None:
     """``apg experiment replay --planner pidm`` runs the comparison's case: the same
     outcome; a vehicle still in at the end says where it stood and since when."""
-    from clients.replay import replay, summary
+    from lab.replay import replay, summary
 
     case = run_method_case(("pidm", 0.5, 0))
     doc = summary(replay(0, 0.5, planner="pidm"))
@@ -65,7 +65,7 @@ def test_a_baseline_case_replays_as_the_comparison_ran_it(tmp_path: pathlib.Path
 def test_failures_replays_each_failed_case_and_names_its_shape(tmp_path: pathlib.Path) -> None:
     """``apg experiment failures`` reads cases.csv, replays only the failed cases and
     says how each failed: PIDM's case 0 at 50 % is a stall with vehicles left."""
-    from clients.failures import PATTERNS, explain, read_failures
+    from lab.failures import PATTERNS, explain, read_failures
 
     cases = tmp_path / "cases.csv"
     cases.write_text(

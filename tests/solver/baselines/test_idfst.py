@@ -12,7 +12,7 @@ from clients.scenario import sample_scenario
 from solver.baselines import conflict_view
 from solver.baselines.idfst import IdfstPlanner, spanning_tree
 from solver.geometry import default_map
-from tests.baseline_helpers import snap, snapshots
+from tests.solver.baselines.helpers import snap, snapshots
 
 MAP = default_map()
 

@@ -11,7 +11,7 @@ from clients.world import RunResult, drivers_for, run_closed_loop
 from solver.baselines.pidm import IdmParams, PidmPlanner
 from solver.geometry import default_map
 from solver.planning import VehicleSnapshot
-from tests.baseline_helpers import two_cavs_crossing
+from tests.solver.baselines.helpers import two_cavs_crossing
 
 MAP = default_map()
 SN = MAP.route_index("S", "N")

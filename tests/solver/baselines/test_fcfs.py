@@ -11,7 +11,7 @@ from solver.baselines._reservations import constant_speed
 from solver.baselines.fcfs import FcfsConfig, FcfsPlanner
 from solver.geometry import default_map
 from solver.planning import VehicleSnapshot
-from tests.baseline_helpers import snap, two_cavs_crossing
+from tests.solver.baselines.helpers import snap, two_cavs_crossing
 
 MAP = default_map()
 BUFFER_S = FcfsConfig().buffer_s

@@ -27,7 +27,7 @@ from service.config import Settings, add_arguments, settings_from_args
 from service.messages import Advisory, decode_state
 from solver.geometry import load_map
 
-ROOT = pathlib.Path(__file__).resolve().parent.parent
+ROOT = pathlib.Path(__file__).resolve().parents[2]
 DEPLOY = ROOT / "deploy"
 COMPOSE = DEPLOY / "docker-compose.yml"
 DOCKERFILE = DEPLOY / "Dockerfile"

@@ -12,7 +12,7 @@ import pytest
 from clients.scenario import sample_scenario
 from solver.baselines.mcts import MctsPlanner
 from solver.geometry import default_map
-from tests.baseline_helpers import snap, snapshots
+from tests.solver.baselines.helpers import snap, snapshots
 
 MAP = default_map()
 

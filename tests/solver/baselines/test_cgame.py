@@ -17,7 +17,7 @@ from solver.apg import APGPlanner
 from solver.baselines.cgame import CgamePlanner
 from solver.geometry import default_map
 from solver.planning import Plan, VehicleSnapshot
-from tests.baseline_helpers import snap, snapshots
+from tests.solver.baselines.helpers import snap, snapshots
 
 MAP = default_map()
 PRIOR_ALPHA = [2.0, 1.0, 0.05]

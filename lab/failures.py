@@ -2,7 +2,7 @@
 
 A case fails by a collision or by not clearing the box within the time limit (a stall).
 :func:`explain` replays one failed case of ``cases.csv`` exactly as the comparison ran
-it (:func:`clients.replay.replay`) and reads off its shape: for a collision, the kinds
+it (:func:`lab.replay.replay`) and reads off its shape: for a collision, the kinds
 of the two vehicles; for a stall, who was still in when the run ended — CAVs, humans
 (HDVs and connected HDVs, who drive themselves), where each stood (before its stop
 line, between the line and the box, in the box) and whether it stood still.  The
@@ -28,10 +28,10 @@ from collections import Counter
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, fields
 
-from clients.compare import NAMES
 from clients.drivers import DriverParams
-from clients.experiments import map_cases
-from clients.replay import replay, summary
+from lab.compare import NAMES
+from lab.experiments import map_cases
+from lab.replay import replay, summary
 
 __all__ = [
     "Failure",

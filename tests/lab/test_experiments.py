@@ -7,7 +7,7 @@ import pathlib
 
 import pytest
 
-from clients.experiments import ablation, public, results_markdown, run_cell_case, write_results
+from lab.experiments import ablation, public, results_markdown, run_cell_case, write_results
 from service.cli import main
 
 
@@ -44,7 +44,7 @@ def test_the_command_runs_a_one_rate_ablation(tmp_path: pathlib.Path, capsys) ->
 def test_a_replay_draws_the_case_the_ablation_ran(tmp_path: pathlib.Path, capsys) -> None:
     """The replay runs the same case as the ablation's cell (same success and delay)
     and writes a PNG and the run's measures."""
-    from clients.replay import replay, summary
+    from lab.replay import replay, summary
 
     case = run_cell_case((True, True, 1.0, 3))
     rep = replay(3, 1.0)

@@ -21,7 +21,7 @@ from typing import Any
 import numpy as np
 
 from clients.drivers import DriverParams
-from clients.experiments import RATES, _cell, _pct, map_cases, public, run_case
+from lab.experiments import RATES, _cell, _pct, map_cases, public, run_case
 from solver.planning import METHODS, make_planner
 
 __all__ = ["PAPER_COLLISION", "compare", "compare_markdown", "run_method_case", "write_compare"]

@@ -15,7 +15,7 @@ from clients.scenario import sample_scenario
 from clients.world import drivers_for, run_closed_loop
 from solver.geometry import default_map
 from solver.planning import METHODS, Planner, make_planner
-from tests.baseline_helpers import Recorder, snap, snapshots, two_cavs_crossing
+from tests.solver.baselines.helpers import Recorder, snap, snapshots, two_cavs_crossing
 
 MAP = default_map()
 BASELINES = tuple(m for m in METHODS if m != "apg")

@@ -10,7 +10,7 @@ from solver.baselines import conflict_view
 from solver.baselines._reservations import Profiles, constant_speed
 from solver.baselines.mapf import MapfConfig, MapfPlanner
 from solver.geometry import default_map
-from tests.baseline_helpers import snap, two_cavs_crossing
+from tests.solver.baselines.helpers import snap, two_cavs_crossing
 
 MAP = default_map()
 BUFFER_S = MapfConfig().buffer_s
