@@ -37,7 +37,7 @@ from clients.scenario import sample_scenario
 from clients.wire import state_message
 from service import messages as msg
 from service.bus.zenoh import ZenohLink
-from service.demo import RsuProcess, free_port
+from service.process import RsuProcess, free_port
 from solver.geometry import IntersectionMap, default_map
 
 __all__ = ["bench_tick", "format_table"]

@@ -1,7 +1,7 @@
 """The on-board-unit client (``apg obu``): one vehicle's advisories, as they come.
 
 Usable as a library by a real vehicle's software, which builds the transport and hands
-it over (``apg obu`` does the same in ``service/cli.py``; this module never imports one)::
+it over (``apg obu`` does the same in ``apg/vehicles.py``; this module never imports one)::
 
     link = ZenohLink("rsu1", connect=["tcp/10.0.0.5:7447"])  # the service's bus link
     obu = Obu("cav-7", link=link)

@@ -83,7 +83,13 @@ _METAVARS = {
     "log_interval_s": "S",
 }
 _LIST_FIELDS = ("zenoh_listen", "zenoh_connect")
+# the connection defaults of every command: a lone RSU on this machine
 DEFAULT_ZENOH_LISTEN = "tcp/127.0.0.1:7447"  # a lone RSU's endpoint (loopback only)
+DEFAULT_ZENOH_CONNECT = DEFAULT_ZENOH_LISTEN  # where a vehicle finds it
+DEFAULT_REDIS_URL = "redis://127.0.0.1:6379/0"
+DEFAULT_HTTP_HOST = "127.0.0.1"
+DEFAULT_HTTP_PORT = 8000
+DEFAULT_HTTP_URL = f"http://{DEFAULT_HTTP_HOST}:{DEFAULT_HTTP_PORT}"
 
 
 def _flag(name: str) -> str:
@@ -133,15 +139,18 @@ class Settings(BaseSettings):
         "tcp/10.0.0.2:7447 (repeat, or separate by commas).",
     )
     redis_url: str | None = Field(
-        default="redis://127.0.0.1:6379/0",
+        default=DEFAULT_REDIS_URL,
         description="Redis to use as a transport (redis://, rediss:// or unix://); "
         "'none' for no Redis.",
     )
     http_host: str = Field(
-        default="127.0.0.1", min_length=1, description="Address the HTTP API binds to."
+        default=DEFAULT_HTTP_HOST, min_length=1, description="Address the HTTP API binds to."
     )
     http_port: int = Field(
-        default=8000, ge=0, le=65535, description="Port of the HTTP API (0 = any free port)."
+        default=DEFAULT_HTTP_PORT,
+        ge=0,
+        le=65535,
+        description="Port of the HTTP API (0 = any free port).",
     )
     tick_hz: float = Field(
         default=_DEFAULT_TICK_HZ, gt=0.0, le=50.0, description="Planning rate [Hz], 0 < rate <= 50."

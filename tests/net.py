@@ -17,7 +17,7 @@ from collections.abc import Callable, Iterator
 import pytest
 import redis
 
-from service.demo import free_port as free_port  # one helper for tests, bench and demo
+from service.process import free_port as free_port  # one helper for tests, bench and demo
 
 DEADLINE_S = 5.0
 SHARED_REDIS_URL = "redis://127.0.0.1:6379/0"

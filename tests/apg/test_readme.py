@@ -20,15 +20,15 @@ def test_ci_runs_the_readme_test_command() -> None:
 
 def test_the_demo_recipe_is_apg_demo() -> None:
     """`make demo` runs `apg demo` with arguments the command takes (the demo itself runs
-    end to end in tests/test_fleet.py)."""
-    from service.cli import _parser
+    end to end in tests/apg/test_vehicles.py)."""
+    from apg.cli import parser
 
     makefile = (ROOT / "Makefile").read_text()
     recipe = re.search(r"^demo:.*\n\t(.+)$", makefile, re.MULTILINE)
     assert recipe is not None
     words = shlex.split(recipe.group(1))
     assert words[0].endswith("/apg")
-    args = _parser().parse_args(words[1:])
+    args = parser().parse_args(words[1:])
     assert args.command == "demo" and args.http_port == 8000
 
 

@@ -17,14 +17,15 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from apg.vehicles import drive_fleet
 from clients.fleet import Fleet, load_scenario, make_scenario
 from service.bus.zenoh import ZenohLink
-from service.demo import RsuProcess, drive_fleet
+from service.process import RsuProcess
 from solver.geometry import default_map
 from tests.net import delete_redis_keys, free_port, new_rsu_id
 
 MAP = default_map()
-APG = [sys.executable, "-m", "service.cli"]
+APG = [sys.executable, "-m", "apg"]
 
 
 def png_size(path: Path) -> tuple[int, int]:

@@ -7,7 +7,7 @@ import pathlib
 
 import pytest
 
-from service.cli import main
+from apg.cli import main
 
 
 def test_bench_solver_json_document(

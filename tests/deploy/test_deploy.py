@@ -99,7 +99,7 @@ def _published(name: str) -> list[tuple[str | None, int, int, str]]:
 @functools.cache
 def _help(subcommand: str) -> str:
     out = subprocess.run(
-        [sys.executable, "-m", "service.cli", subcommand, "--help"],
+        [sys.executable, "-m", "apg", subcommand, "--help"],
         cwd=ROOT,
         capture_output=True,
         text=True,
@@ -112,7 +112,7 @@ def _help(subcommand: str) -> str:
 @functools.cache
 def _subcommands() -> frozenset[str]:
     out = subprocess.run(
-        [sys.executable, "-m", "service.cli", "--help"],
+        [sys.executable, "-m", "apg", "--help"],
         cwd=ROOT,
         capture_output=True,
         text=True,

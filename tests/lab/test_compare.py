@@ -7,8 +7,8 @@ import pathlib
 
 import pytest
 
+from apg.cli import main
 from lab.compare import compare, compare_markdown, public, run_method_case, write_compare
-from service.cli import main
 
 
 def test_a_tiny_comparison_writes_table_2_and_its_plots(tmp_path: pathlib.Path) -> None:

@@ -7,8 +7,8 @@ import pathlib
 
 import pytest
 
+from apg.cli import main
 from lab.experiments import ablation, public, results_markdown, run_cell_case, write_results
-from service.cli import main
 
 
 def test_a_tiny_ablation_writes_its_table_and_plots(tmp_path: pathlib.Path) -> None:

@@ -32,7 +32,7 @@ from service.bus import VehicleLink
 from service.bus.redis import RedisLink
 from service.bus.zenoh import ZenohLink
 from service.config import Settings
-from service.rsu import make_bus
+from service.server import make_bus
 from service.solving import warm_up
 from solver.geometry import default_map
 from tests.helpers import SlowPlanner
@@ -286,7 +286,7 @@ def test_a_planner_over_budget_yields_fallback_advisories(redis_url: str) -> Non
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
 def test_apg_rsu_runs_as_a_process_and_stops_cleanly_on_a_signal(sig: signal.Signals) -> None:
     port = free_port()
-    cmd = [sys.executable, "-m", "service.cli", "rsu", "--rsu-id", new_rsu_id(),
+    cmd = [sys.executable, "-m", "apg", "rsu", "--rsu-id", new_rsu_id(),
            "--http-port", str(port), "--zenoh-listen", f"tcp/127.0.0.1:{free_port()}",
            "--redis-url", "none", "--log-interval-s", "0.5"]  # fmt: skip
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE)

@@ -1,0 +1,137 @@
+"""``apg bench solver|planners|tick``: benchmarks (bench/), not tests."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from typing import Any
+
+from apg.console import progress, stderr
+from apg.options import float_list, int_list
+from solver.planning import METHODS
+
+__all__ = ["add_parser"]
+
+
+def add_parser(sub: Any) -> None:
+    bench = sub.add_parser("bench", help="benchmarks (not tests)")
+    bench_sub = bench.add_subparsers(dest="bench", required=True)
+    solver = bench_sub.add_parser(
+        "solver",
+        help="the paper's solver against scipy SLSQP on the same problems",
+        description=(
+            "Consecutive ticks of receding-horizon runs of seeded scenarios; both solvers get "
+            "the same problem and warm start. Prints a table, or one JSON document with --json."
+        ),
+    )
+    solver.add_argument("--vehicles", type=int_list, default=[4, 8, 16, 32], help="e.g. 4,8,16,32")
+    solver.add_argument("--trials", type=int, default=20, help="ticks per vehicle count")
+    solver.add_argument("--seed", type=int, default=0)
+    solver.add_argument(
+        "--closed-loop-cases", type=int, default=30, help="all-CAV closed-loop cases (0: skip)"
+    )
+    solver.add_argument("--json", action="store_true", help="print one JSON document on stdout")
+    solver.add_argument("--plot", metavar="PNG", help="also write the results as a PNG plot")
+    pls = bench_sub.add_parser(
+        "planners",
+        help="every method's tick time in the comparison's closed loop (the APG as baseline)",
+        description=(
+            "Runs --cases seeded cases per rate and vehicle count with each method and times "
+            "every plan() call (no deadline). Prints a table, or one JSON document with --json."
+        ),
+    )
+    pls.add_argument("--vehicles", type=int_list, default=[8], help="e.g. 8,16")
+    pls.add_argument("--rates", type=float_list, default=[0.5, 1.0], help="e.g. 0.5,1.0")
+    pls.add_argument("--cases", type=int, default=10, help="cases per rate")
+    pls.add_argument("--seed", type=int, default=0)
+    pls.add_argument("--methods", default=None, help="comma-separated (default all eight)")
+    pls.add_argument("--json", action="store_true", help="print one JSON document on stdout")
+    pls.add_argument("--plot", metavar="PNG", help="also write box plots as a PNG")
+    tick = bench_sub.add_parser(
+        "tick",
+        help="the RSU daemon under load: virtual CAVs at 10 Hz over Zenoh to apg rsu",
+        description=(
+            "Starts apg rsu on loopback per vehicle count and drives that many virtual CAVs "
+            "over Zenoh; reports state-to-advisory latency, tick and solve times, overruns, "
+            "and the maximum ingestion rate (at the largest count)."
+        ),
+    )
+    tick.add_argument("--vehicles", type=int_list, default=[8, 16, 32], help="e.g. 8,16,32")
+    tick.add_argument("--seconds", type=float, default=30.0, help="per vehicle count")
+    tick.add_argument("--tick-hz", type=float, default=10.0, help="the RSU's planning rate")
+    tick.add_argument("--seed", type=int, default=0)
+    tick.add_argument("--no-ingestion", action="store_true", help="skip the ingestion ramp")
+    tick.add_argument("--json", action="store_true", help="print one JSON document on stdout")
+    solver.set_defaults(run=_solver)
+    pls.set_defaults(run=_planners)
+    tick.set_defaults(run=_tick)
+
+
+def _solver(args: argparse.Namespace) -> int:
+
+    from bench.solver import bench_solver, main_table, plot_doc
+
+    if args.trials < 1:
+        print("apg: --trials must be at least 1", file=sys.stderr)
+        return 2
+    steps = len(args.vehicles) + (1 if args.closed_loop_cases else 0)
+    with progress("solver benchmark", steps) as advance:
+        doc = bench_solver(
+            args.vehicles,
+            args.trials,
+            args.seed,
+            closed_loop_cases=args.closed_loop_cases,
+            progress=advance,
+        )
+    if args.plot:
+        plot_doc(doc, args.plot)
+    if args.json:
+        print(json.dumps(doc, indent=2))
+    else:
+        print(main_table(doc))
+    return 0
+
+
+def _planners(args: argparse.Namespace) -> int:
+
+    from bench.planners import bench_planners, format_table, plot_doc
+
+    methods = [m.strip() for m in args.methods.split(",")] if args.methods else list(METHODS)
+    unknown = [m for m in methods if m not in METHODS]
+    if unknown or args.cases < 1:
+        why = f"unknown methods {unknown}" if unknown else "--cases must be at least 1"
+        print(f"apg: {why}", file=sys.stderr)
+        return 2
+    total = len(methods) * len(args.vehicles) * len(args.rates) * args.cases
+    with progress("closed-loop cases", total) as advance:
+        doc = bench_planners(methods, args.vehicles, args.rates, args.cases, args.seed,
+                             progress=advance)  # fmt: skip
+    if args.plot:
+        plot_doc(doc, args.plot)
+    if args.json:
+        print(json.dumps({**doc, "rows": [{k: v for k, v in r.items() if k != "ms"}
+                                          for r in doc["rows"]]}, indent=2))  # fmt: skip
+    else:
+        print(format_table(doc), end="")
+    return 0
+
+
+def _tick(args: argparse.Namespace) -> int:
+
+    from bench.tick import bench_tick, format_table
+
+    if args.seconds <= 0:
+        print("apg: --seconds must be positive", file=sys.stderr)
+        return 2
+    with stderr().status("apg bench tick") as status:
+        doc = bench_tick(
+            args.vehicles,
+            args.seconds,
+            tick_hz=args.tick_hz,
+            seed=args.seed,
+            ingestion=not args.no_ingestion,
+            progress=lambda what: status.update(f"apg bench tick: {what}"),
+        )
+    print(json.dumps(doc, indent=2) if args.json else format_table(doc))
+    return 0

@@ -1,0 +1,50 @@
+"""What the commands show on the console, written once: the progress bar of a long run,
+the one-line summary of a fleet's run, and JSON-or-text output."""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from typing import Any
+
+from rich.console import Console
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeRemainingColumn
+
+__all__ = ["emit", "fleet_line", "progress", "stderr"]
+
+
+def stderr() -> Console:
+    """The console of live status: stderr, so that stdout stays the result."""
+    return Console(stderr=True)
+
+
+@contextmanager
+def progress(what: str, total: int) -> Iterator[Callable[[], None]]:
+    """A transient progress bar on stderr (description, bar, done/total, time left);
+    yields the callable that counts one unit done."""
+    columns = (*Progress.get_default_columns()[:1], BarColumn(), MofNCompleteColumn(),
+               TimeRemainingColumn())  # fmt: skip
+    with Progress(*columns, console=stderr(), transient=True) as bar:
+        task = bar.add_task(what, total=total)
+        yield lambda: bar.advance(task)
+
+
+def emit(doc: Any, as_json: bool, text: str | Callable[[], str]) -> None:
+    """Print ``doc`` as one JSON document with ``--json``, else ``text``."""
+    if as_json:
+        print(json.dumps(doc, indent=2))
+    else:
+        print(text() if callable(text) else text)
+
+
+def fleet_line(doc: dict[str, Any]) -> str:
+    """The one-line summary of a fleet's run (``apg fleet``, ``apg demo``)."""
+    delay, pet = doc["mean_delay_s"], doc["min_pet_s"]
+    return (
+        f"{doc['cleared']}/{doc['vehicles']} vehicles cleared, {doc['collisions']} collisions, "
+        f"mean delay {'n/a' if delay is None else f'{delay:.2f} s'}, min PET "
+        f"{'n/a' if pet is None else f'{pet:.2f} s'}, {doc['advisories_received']} advisories "
+        f"received, {doc['fallbacks']} CAV steps on their own fallback, "
+        f"in {doc['duration_s']:.1f} s"
+    )
