@@ -18,6 +18,12 @@ the true footprints, and keeps the trajectories, from which a run's measures fol
   distance at the vehicle's desired speed.
 * **Success**: no collision, and every vehicle out of the junction box within the time
   limit (40 s); a run that stalls is a failure and says so.
+
+The RSU of a closed-loop run (:meth:`World.advise`) is the daemon's tick without the
+network: the snapshot of the vehicles in the cooperation zone, the planner's plan of
+it, and the advice the RSU's own decision step makes of that plan
+(:func:`solver.advice.decide`: the feasibility check and the braking fallback), so
+the experiments measure what a vehicle is actually told.
 """
 
 from __future__ import annotations
