@@ -10,20 +10,18 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
-if TYPE_CHECKING:
-    from solver.geometry import LanePath
+from solver.paths import SPACING_M, LanePath
 
-__all__ = ["KIND_CROSSING", "KIND_MERGE", "SPACING_M", "ConflictTable"]
+__all__ = ["KIND_CROSSING", "KIND_MERGE", "ConflictTable"]
 
 FArr = NDArray[np.float64]
 IArr = NDArray[np.intp]
 
-SPACING_M = 0.2  # dense polyline spacing [m] (contract: <= 0.25 m)
 KIND_CROSSING = 0
 KIND_MERGE = 1
 _EMPTY = np.empty(0, dtype=np.intp)

@@ -1,4 +1,4 @@
-"""Intersection map, lane paths and the conflict table (DESIGN.md sections 2-3).
+"""The intersection map: legs, lane paths and their conflict table (DESIGN.md sections 2-3).
 
 Local frame: origin at the intersection centre, x east, y north [m]; headings [rad],
 0 = east, counter-clockwise positive. Traffic keeps right.
@@ -21,16 +21,12 @@ Map JSON format (``deploy/maps/*.json``, format tag ``"apg-map/1"``)::
                   "lane_in": 0, "lane_out": 0}, ...]
     }
 
-A lane's centreline is ``r * u + offset * n`` for the leg's outward unit vector ``u``,
-``r`` the distance along the leg and ``n`` the normal on the right of the direction of
-travel. A path is the straight approach from ``r = approach_length_m`` to where the lane
-enters the box, an in-box connector, and the straight exit to ``r = exit_length_m``. The
-connector is a circular arc when the two lane lines are perpendicular and the arc fits
-(equal tangent lengths), a straight segment when they are collinear, otherwise a cubic
-Hermite curve. Route index = order in the JSON; the turn label comes from the geometry.
+Each route becomes a dense :class:`solver.paths.LanePath` (how a path is drawn from its
+legs' lane lines: ``solver.paths``). Route index = order in the JSON; the turn label
+comes from the geometry.
 
-The conflict table is computed from the geometry, never hard-coded; see
-:meth:`ConflictTable.from_paths` for the rules and parameters.
+The conflict table is computed from the paths, never hard-coded; see
+:meth:`solver.conflicts.ConflictTable.from_paths` for the rules and parameters.
 """
 
 from __future__ import annotations
@@ -39,23 +35,17 @@ import functools
 import json
 import math
 import pathlib
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from numba import njit
-from numpy.typing import ArrayLike, NDArray
 
-from solver.conflicts import KIND_CROSSING, KIND_MERGE, SPACING_M, ConflictTable
+from solver.conflicts import KIND_CROSSING, ConflictTable
+from solver.paths import LanePath, Leg, build_path
 
 __all__ = [
     "DEFAULT_MAP_PATH",
-    "KIND_CROSSING",
-    "KIND_MERGE",
-    "ConflictTable",
     "IntersectionMap",
-    "LanePath",
-    "Leg",
     "MatchResult",
     "default_map",
     "load_map",
@@ -64,109 +54,6 @@ __all__ = [
 
 # package data (an installed wheel carries it); deploy/maps/default.json links to it
 DEFAULT_MAP_PATH: pathlib.Path = pathlib.Path(__file__).resolve().parent / "maps" / "default.json"
-
-FArr = NDArray[np.float64]
-IArr = NDArray[np.intp]
-
-
-def _wrap(angle: ArrayLike) -> FArr:
-    """Wrap angles [rad] to [-pi, pi)."""
-    a = np.asarray(angle, dtype=float)
-    return np.asarray((a + np.pi) % (2.0 * np.pi) - np.pi)
-
-
-def _unit(angle_rad: float) -> FArr:
-    return np.array([math.cos(angle_rad), math.sin(angle_rad)])
-
-
-@dataclass(frozen=True)
-class Leg:
-    """One approach leg: outward direction [rad] and lane offsets [m] (lane 0 innermost)."""
-
-    name: str
-    angle_rad: float
-    inbound_offsets_m: tuple[float, ...]
-    outbound_offsets_m: tuple[float, ...]
-
-    @property
-    def u(self) -> FArr:
-        """Outward unit vector."""
-        return _unit(self.angle_rad)
-
-    def inbound_line(self, lane: int) -> tuple[FArr, FArr]:
-        """(point at r = 0, direction of travel) of an inbound lane; right normal +90 deg of u."""
-        u = self.u
-        n = np.array([-u[1], u[0]])
-        return self.inbound_offsets_m[lane] * n, -u
-
-    def outbound_line(self, lane: int) -> tuple[FArr, FArr]:
-        """(point at r = 0, direction of travel) of an outbound lane; right normal -90 deg of u."""
-        u = self.u
-        n = np.array([u[1], -u[0]])
-        return self.outbound_offsets_m[lane] * n, u
-
-
-@dataclass(frozen=True, eq=False)
-class LanePath:
-    """A route as a dense polyline: ``s`` exact polyline arc length [m], spacing <= 0.25 m.
-
-    ``heading`` [rad] is wrapped to [-pi, pi); ``heading_cont`` is the same, unwrapped
-    (continuous along s), which is what interpolation uses.
-    """
-
-    index: int
-    route_id: str
-    entry: str
-    exit: str
-    lane_in: int
-    lane_out: int
-    turn: str  # "through" | "left" | "right"
-    length_m: float
-    stop_line_s: float
-    box_entry_s: float
-    box_exit_s: float
-    s: FArr
-    xy: FArr
-    heading: FArr
-    heading_cont: FArr = field(repr=False)
-
-    def pose(self, s: ArrayLike) -> tuple[FArr, FArr, FArr]:
-        """Vectorised arc length [m] -> (x [m], y [m], heading [rad]); s clipped to [0, length]."""
-        q = np.clip(np.asarray(s, dtype=float), 0.0, self.length_m)
-        x = np.interp(q, self.s, self.xy[:, 0])
-        y = np.interp(q, self.s, self.xy[:, 1])
-        h = _wrap(np.interp(q, self.s, self.heading_cont))
-        return np.asarray(x), np.asarray(y), h
-
-    def project(self, x: float, y: float) -> tuple[float, float]:
-        """Nearest point of the polyline to (x, y): (s [m], signed lateral [m], left > 0)."""
-        s, lat, _, _ = _project(self.xy, self.s, float(x), float(y))
-        return s, lat
-
-    def project_heading(self, x: float, y: float) -> tuple[float, float, float]:
-        """:meth:`project` and the path's heading there [rad, wrapped to [-pi, pi)]."""
-        s, lat, k, t = _project(self.xy, self.s, float(x), float(y))
-        h = self.heading_cont[k] + t * (self.heading_cont[k + 1] - self.heading_cont[k])
-        return s, lat, (h + math.pi) % (2.0 * math.pi) - math.pi
-
-
-@njit(cache=True, nogil=True)
-def _project(xy: FArr, s: FArr, x: float, y: float) -> tuple[float, float, int, float]:
-    """The exact nearest point over every segment, compiled: the RSU map-matches each
-    state it receives, thousands a second, and a numpy scan costs 80 us in call overhead
-    alone where this costs about 2."""
-    best, k_best, t_best, cross_best = math.inf, 0, 0.0, 0.0
-    for k in range(xy.shape[0] - 1):
-        dx, dy = xy[k + 1, 0] - xy[k, 0], xy[k + 1, 1] - xy[k, 1]
-        rx, ry = x - xy[k, 0], y - xy[k, 1]
-        seg2 = dx * dx + dy * dy
-        t = min(max((rx * dx + ry * dy) / seg2, 0.0), 1.0) if seg2 > 0.0 else 0.0
-        ox, oy = rx - t * dx, ry - t * dy
-        d2 = ox * ox + oy * oy
-        if d2 < best:
-            best, k_best, t_best, cross_best = d2, k, t, dx * oy - dy * ox
-    lat = math.sqrt(best) * (1.0 if cross_best >= 0.0 else -1.0)
-    return s[k_best] + t_best * (s[k_best + 1] - s[k_best]), lat, k_best, t_best
 
 
 @dataclass(frozen=True)
@@ -308,131 +195,6 @@ class IntersectionMap:
         }
 
 
-# --- path construction ------------------------------------------------------------------
-
-
-def _straight(p0: FArr, p1: FArr) -> tuple[FArr, FArr]:
-    """Dense samples (xy, heading) of the segment p0 -> p1."""
-    v = p1 - p0
-    n = max(1, math.ceil(float(np.hypot(*v)) / SPACING_M))
-    t = np.linspace(0.0, 1.0, n + 1)
-    return p0 + t[:, None] * v, np.full(n + 1, math.atan2(v[1], v[0]))
-
-
-def _arc(a: FArr, d_in: FArr, radius: float, sweep: float) -> tuple[FArr, FArr]:
-    """Circular arc from a, tangent d_in, of the given radius [m] and signed sweep [rad]."""
-    sign = 1.0 if sweep > 0 else -1.0
-    normal = sign * np.array([-d_in[1], d_in[0]])  # towards the centre
-    centre = a + radius * normal
-    phi0 = math.atan2(a[1] - centre[1], a[0] - centre[0])
-    n = max(2, math.ceil(radius * abs(sweep) / SPACING_M))
-    phi = phi0 + np.linspace(0.0, sweep, n + 1)
-    xy = centre + radius * np.column_stack([np.cos(phi), np.sin(phi)])
-    return xy, phi + sign * 0.5 * np.pi
-
-
-def _hermite(a: FArr, d_in: FArr, b: FArr, d_out: FArr) -> tuple[FArr, FArr]:
-    """Cubic Hermite a -> b with unit tangents d_in, d_out scaled by the chord, resampled by s."""
-    k = float(np.hypot(*(b - a)))
-    t = np.linspace(0.0, 1.0, 4001)[:, None]
-    h00, h10 = 2 * t**3 - 3 * t**2 + 1, t**3 - 2 * t**2 + t
-    h01, h11 = -2 * t**3 + 3 * t**2, t**3 - t**2
-    xy = h00 * a + h10 * k * d_in + h01 * b + h11 * k * d_out
-    dxy = (
-        (6 * t**2 - 6 * t) * a
-        + (3 * t**2 - 4 * t + 1) * k * d_in
-        + (-6 * t**2 + 6 * t) * b
-        + (3 * t**2 - 2 * t) * k * d_out
-    )
-    s = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(xy, axis=0).T))])
-    n = max(2, math.ceil(s[-1] / SPACING_M))
-    q = np.linspace(0.0, s[-1], n + 1)
-    out = np.column_stack([np.interp(q, s, xy[:, 0]), np.interp(q, s, xy[:, 1])])
-    h = np.unwrap(np.arctan2(dxy[:, 1], dxy[:, 0]))
-    return out, np.interp(q, s, h)
-
-
-def _connector(a: FArr, d_in: FArr, b: FArr, d_out: FArr) -> tuple[FArr, FArr]:
-    """In-box curve: straight if collinear, quarter arc if perpendicular and fits, else Hermite."""
-    cos = float(d_in @ d_out)
-    cross_io = float(d_in[0] * d_out[1] - d_in[1] * d_out[0])
-    ab = b - a
-    if cos > 1 - 1e-9 and abs(float(d_in[0] * ab[1] - d_in[1] * ab[0])) < 1e-6:
-        return _straight(a, b)
-    if abs(cos) < 1e-9:
-        # tangent lines meet at c = a + la * d_in = b - lb * d_out
-        m = np.column_stack([d_in, d_out])
-        la, lb = np.linalg.solve(m, ab)
-        if la > 0 and lb > 0 and abs(la - lb) < 1e-6:
-            return _arc(a, d_in, float(la), math.copysign(0.5 * math.pi, cross_io))
-    return _hermite(a, d_in, b, d_out)
-
-
-def _box_r(p0: FArr, d: FArr, half: float) -> float:
-    """Largest r with |p0 - r d| inside the box |x|, |y| <= half (r along the leg, outward)."""
-    lo, hi = -math.inf, math.inf
-    u = -d
-    for k in range(2):
-        if abs(u[k]) < 1e-12:
-            if abs(p0[k]) > half:
-                return math.nan
-            continue
-        r1, r2 = sorted(((-half - p0[k]) / u[k], (half - p0[k]) / u[k]))
-        lo, hi = max(lo, r1), min(hi, r2)
-    return hi if hi >= lo else math.nan
-
-
-def _turn(h_in: float, h_out: float) -> str:
-    delta = float(_wrap(h_out - h_in))
-    if abs(delta) < math.radians(30):
-        return "through"
-    if abs(delta) > math.radians(150):
-        raise ValueError("U-turn routes are not supported")
-    return "left" if delta > 0 else "right"
-
-
-def _build_path(
-    index: int, rid: str, g_in: Leg, g_out: Leg, lane_in: int, lane_out: int, cfg: dict[str, float]
-) -> LanePath:
-    half, stop, app, ext = cfg["box"], cfg["stop"], cfg["approach"], cfg["exit"]
-    p_in, d_in = g_in.inbound_line(lane_in)
-    p_out, d_out = g_out.outbound_line(lane_out)
-    r_in, r_out = _box_r(p_in, d_in, half), _box_r(p_out, -d_out, half)
-    if not (math.isfinite(r_in) and math.isfinite(r_out)):
-        raise ValueError(f"route {rid}: a lane of leg {g_in.name}/{g_out.name} misses the box")
-    if not (r_in <= stop < app and r_out < ext):
-        raise ValueError(
-            f"route {rid}: need box edge ({r_in:.2f} m) <= stop line ({stop} m) < approach "
-            f"({app} m) and exit box edge ({r_out:.2f} m) < exit length ({ext} m)"
-        )
-    a, b = p_in - r_in * d_in, p_out + r_out * d_out
-    pieces = [_straight(p_in - app * d_in, a), _connector(a, d_in, b, d_out)]
-    pieces.append(_straight(b, p_out + ext * d_out))
-    xy = np.concatenate([pieces[0][0]] + [pc[0][1:] for pc in pieces[1:]])
-    h = np.concatenate([pieces[0][1]] + [pc[1][1:] for pc in pieces[1:]])
-    h = np.unwrap(h)
-    s = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(xy, axis=0).T))])
-    n_app = len(pieces[0][0]) - 1
-    n_box = n_app + len(pieces[1][0]) - 1
-    return LanePath(
-        index=index,
-        route_id=rid,
-        entry=g_in.name,
-        exit=g_out.name,
-        lane_in=lane_in,
-        lane_out=lane_out,
-        turn=_turn(float(h[0]), float(h[-1])),
-        length_m=float(s[-1]),
-        stop_line_s=float(app - stop),
-        box_entry_s=float(s[n_app]),
-        box_exit_s=float(s[n_box]),
-        s=s,
-        xy=xy,
-        heading=_wrap(h),
-        heading_cont=h,
-    )
-
-
 # --- loading ----------------------------------------------------------------------------
 
 
@@ -525,7 +287,20 @@ def parse_map(data: Any, **conflict_kwargs: Any) -> IntersectionMap:
             )
         if not isinstance(rid, str) or not rid:
             raise ValueError(f"map: routes[{k}].id must be a non-empty string")
-        paths.append(_build_path(k, rid, legs[entry], legs[exit_], li, lo, cfg))
+        paths.append(
+            build_path(
+                k,
+                rid,
+                legs[entry],
+                legs[exit_],
+                li,
+                lo,
+                box_half_m=cfg["box"],
+                stop_line_m=cfg["stop"],
+                approach_length_m=cfg["approach"],
+                exit_length_m=cfg["exit"],
+            )
+        )
     ids = [p.route_id for p in paths]
     if len(set(ids)) != len(ids):
         raise ValueError(f"map: duplicate route ids in {ids}")

@@ -30,7 +30,8 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 from scipy.special import expit
 
-from solver.geometry import ConflictTable, IntersectionMap
+from solver.conflicts import ConflictTable
+from solver.geometry import IntersectionMap
 from solver.model import Horizon, reach_m
 
 __all__ = ["Params", "Problem", "build_problem", "pair_table", "zone_clearance", "zone_depth"]
@@ -366,11 +367,9 @@ def zone_depth(m_i: np.ndarray, m_j: np.ndarray) -> tuple[np.ndarray, np.ndarray
 
     The literal ``min`` pushes only the vehicle with the smaller clearance, and when
     that one cannot move (its accelerations at a bound) the solver gets no signal to
-    move the other and crawls (a 0.66 m violation survived 150 Newton iterations).
-    Smooth minima of the log-sum-exp kind fix that but move the boundary: unshifted
-    they read a real 0.33 m co-occupancy as 0.02 m (and the closed loop let it
-    happen); shifted up to stay above the min they count a vehicle waiting 0.15 m
-    before its zone as inside, and the two vehicles waited for each other.
+    move the other and crawls; smooth minima of the log-sum-exp kind fix that but move
+    the boundary, one way or the other.  What each did on real ticks: docs/solver.md,
+    "Zone residual".
     """
     a = np.maximum(m_i, 0.0)
     b = np.maximum(m_j, 0.0)

@@ -13,14 +13,8 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from solver.geometry import (
-    DEFAULT_MAP_PATH,
-    KIND_CROSSING,
-    KIND_MERGE,
-    IntersectionMap,
-    default_map,
-    load_map,
-)
+from solver.conflicts import KIND_CROSSING, KIND_MERGE
+from solver.geometry import DEFAULT_MAP_PATH, IntersectionMap, default_map, load_map
 
 
 @pytest.fixture(scope="module")
