@@ -94,7 +94,9 @@ def bench_case(
     sl_ms, sl_obj, sl_viol, gaps = [], [], [], []
     for tk in ticks:
         t0 = time.perf_counter()
-        best, _ = solve_multistart(tk.problem, tk.starts, "apg", config.options, tk.start_options)
+        best, _ = solve_multistart(
+            tk.problem, tk.starts, "projected-newton", config.options, tk.start_options
+        )
         ours_ms.append((time.perf_counter() - t0) * 1e3)
         warm = tk.starts.get("shifted", tk.starts["free_flow"])
         t0 = time.perf_counter()

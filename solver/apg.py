@@ -55,7 +55,7 @@ class PlannerConfig:
     horizon: Horizon = field(default_factory=Horizon)
     params: Params = field(default_factory=Params)
     preferences: PreferenceConfig = field(default_factory=PreferenceConfig)
-    method: str = "apg"
+    method: str = "projected-newton"
     options: dict[str, Any] = field(default_factory=dict)
     time_budget_s: float | None = None
     phi_floor: float = 0.1

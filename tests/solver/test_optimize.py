@@ -9,7 +9,14 @@ from bench.solver import Tick, collect_ticks
 from solver.apg import PlannerConfig
 from solver.geometry import default_map
 from solver.model import free_flow_plan, rollout
-from solver.optimize import minimize, solve_multistart
+from solver.optimize import (
+    DEFAULT_METHOD,
+    METHODS,
+    ProjectedNewtonOptions,
+    SlsqpOptions,
+    minimize,
+    solve_multistart,
+)
 from solver.problem import Params, build_problem, zone_clearance
 
 MAP = default_map()
@@ -41,7 +48,7 @@ def hard_overlap(tk: Tick, a: np.ndarray) -> float:
 def test_plans_respect_bounds_constraints_and_zones(ticks: list[Tick]) -> None:
     assert any(t.problem.n_zone_rows for t in ticks)
     for tk in ticks:
-        best, _ = solve_multistart(tk.problem, tk.starts, "apg", {}, tk.start_options)
+        best, _ = solve_multistart(tk.problem, tk.starts, "projected-newton", {}, tk.start_options)
         p = tk.problem.params
         assert np.all(best.x >= p.a_min_mps2) and np.all(best.x <= p.a_max_mps2)
         assert best.max_violation <= TOL, best.message
@@ -51,7 +58,7 @@ def test_plans_respect_bounds_constraints_and_zones(ticks: list[Tick]) -> None:
 def test_slsqp_solves_the_same_problem_and_agrees(ticks: list[Tick]) -> None:
     gaps = []
     for tk in ticks[::3]:
-        ours, _ = solve_multistart(tk.problem, tk.starts, "apg", {}, tk.start_options)
+        ours, _ = solve_multistart(tk.problem, tk.starts, "projected-newton", {}, tk.start_options)
         sl = minimize(tk.problem, tk.starts["shifted"], "slsqp")
         assert sl.method == "slsqp" and sl.max_violation <= TOL
         gaps.append((sl.objective - ours.objective) / max(1.0, abs(sl.objective)))
@@ -116,3 +123,69 @@ def test_a_stopped_vehicle_is_not_planned_to_reverse(gap_m: float) -> None:
 
     assert min_speed(1.0) < -0.04  # the case is one where reversing pays
     assert min_speed(Params().reverse_weight) > -0.025
+
+
+# --- the dispatcher and the typed options (scipy's optimize tests: every method) ----------
+
+
+def test_methods_are_named_for_what_they_are() -> None:
+    assert DEFAULT_METHOD == "projected-newton"
+    assert set(METHODS) == {"projected-newton", "slsqp"}
+    assert PlannerConfig().method == DEFAULT_METHOD
+    with pytest.raises(ValueError, match="'projected-newton' or 'slsqp'"):
+        pr = build_problem(MAP, np.array([0]), np.array([10.0]), np.array([8.0]))
+        minimize(pr, np.zeros((1, 8)), method="apg")
+
+
+@pytest.mark.parametrize("method", sorted(METHODS))
+def test_every_method_solves_a_small_problem_and_reports_itself(method: str) -> None:
+    """Two vehicles crossing: every method returns a plan within the bounds, at least
+    as good as its start, and calls back once per iteration with an (N, T) plan."""
+    pr = build_problem(MAP, np.array([10, 4]), np.array([60.0, 60.0]), np.array([8.0, 8.0]))
+    x0 = free_flow_plan(pr.v0, pr.horizon, pr.params.a_max_mps2, pr.params.v_max_mps)
+    seen: list[tuple[int, ...]] = []
+    res = minimize(pr, x0, method, {"maxiter": 10}, callback=lambda x: seen.append(x.shape))
+    start = minimize(pr, x0, "projected-newton", {"maxiter": 0})
+    assert res.method == method and res.x.shape == (2, 8) and not res.x.flags.writeable
+    assert np.all(res.x >= pr.params.a_min_mps2) and np.all(res.x <= pr.params.a_max_mps2)
+    assert res.penalised <= start.penalised + 1e-9
+    assert seen and set(seen) == {(2, 8)}
+    empty = build_problem(MAP, np.zeros(0, np.intp), np.zeros(0), np.zeros(0))
+    none = minimize(empty, np.zeros((0, 8)), method)
+    assert none.converged and none.x.shape == (0, 8) and none.method == method
+
+
+@pytest.mark.parametrize(
+    ("method", "key"), [("projected-newton", "max_iter"), ("slsqp", "gtol"), ("slsqp", "hessian")]
+)
+def test_an_unknown_option_is_refused_by_name(method: str, key: str) -> None:
+    """scipy's _check_unknown_options, raising: a misspelt key is not a silent default."""
+    pr = build_problem(MAP, np.array([10, 4]), np.array([60.0, 60.0]), np.array([8.0, 8.0]))
+    x0 = np.zeros((2, 8))
+    cls = METHODS[method][0]
+    with pytest.raises(ValueError, match=rf"unknown option '{key}' for method '{method}'") as err:
+        minimize(pr, x0, method, {key: 1})
+    assert "known: " in str(err.value) and "maxiter" in str(err.value)
+    with pytest.raises(ValueError, match=key):
+        solve_multistart(pr, {"a": x0, "b": x0}, method, {key: 1})
+    with pytest.raises(ValueError, match=key):  # per-start options too
+        solve_multistart(pr, {"a": x0, "b": x0}, method, {}, {"b": {key: 1}})
+    assert cls().maxiter > 0  # the defaults build
+
+
+def test_options_are_typed_and_validated() -> None:
+    opts = ProjectedNewtonOptions(maxiter=3.0, gtol=0, convex=0, time_budget_s=1)  # type: ignore[arg-type]
+    assert (opts.maxiter, opts.gtol, opts.convex, opts.time_budget_s) == (3, 0.0, False, 1.0)
+    assert type(opts.maxiter) is int and type(opts.gtol) is float
+    assert ProjectedNewtonOptions().deadline is None
+    with pytest.raises(ValueError, match="hessian"):
+        ProjectedNewtonOptions(hessian="newton")  # type: ignore[arg-type]
+    assert SlsqpOptions(maxiter=7.0).maxiter == 7  # type: ignore[arg-type]
+    # a mapping and the instance it stands for give the same solve
+    pr = build_problem(MAP, np.array([10, 4]), np.array([60.0, 60.0]), np.array([8.0, 8.0]))
+    x0 = np.zeros((2, 8))
+    a = minimize(pr, x0, options={"maxiter": 5, "hessian": "bfgs"})
+    b = minimize(pr, x0, options=ProjectedNewtonOptions(maxiter=5, hessian="bfgs"))
+    assert np.array_equal(a.x, b.x) and (a.nit, a.nfev) == (b.nit, b.nfev)
+    with pytest.raises(TypeError):
+        minimize(pr, x0, "slsqp", options=ProjectedNewtonOptions())
