@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from typing import Protocol
+from typing import Protocol, runtime_checkable
 
 from service.messages import VehicleState
 from solver.geometry import IntersectionMap
@@ -18,20 +18,36 @@ from solver.geometry import IntersectionMap
 __all__ = ["Link", "state_message"]
 
 
+@runtime_checkable
 class Link(Protocol):
-    """What a vehicle needs of a transport: the vehicle side of the daemon's bus.
-    ``service.bus.zenoh.ZenohLink`` and ``service.bus.redis.RedisLink`` are such links;
-    clients take one built by their caller rather than reaching into the daemon."""
+    """A vehicle's side of a transport (an OBU, the virtual fleet): states out, advisories
+    and plans in, payloads as bytes.  The one protocol for it: the daemon's adapters
+    (``service.bus.zenoh.ZenohLink``, ``service.bus.redis.RedisLink``,
+    ``service.bus.memory.MemoryLink``) satisfy it without importing it, and clients take
+    one built by their caller rather than reaching into the daemon.  Handlers run on the
+    event loop; a failure is the adapter's ``TransportError``."""
 
-    async def start(self) -> None: ...
+    async def start(self) -> None:
+        """Open the transport."""
+        ...
 
-    async def publish_state(self, vehicle_id: str, payload: bytes) -> None: ...
+    async def publish_state(self, vehicle_id: str, payload: bytes) -> None:
+        """Send one state of vehicle ``vehicle_id``."""
+        ...
 
     async def subscribe_advisories(
         self, vehicle_id: str, on_advisory: Callable[[bytes], None]
-    ) -> None: ...
+    ) -> None:
+        """Call ``on_advisory`` for each advisory to ``vehicle_id``."""
+        ...
 
-    async def close(self) -> None: ...
+    async def subscribe_plans(self, on_plan: Callable[[bytes], None]) -> None:
+        """Call ``on_plan`` for each plan published from now on."""
+        ...
+
+    async def close(self) -> None:
+        """Release the transport (idempotent)."""
+        ...
 
 
 def state_message(

@@ -1,4 +1,9 @@
-"""Transports behind one small protocol: the RSU's `Bus` and a vehicle's `VehicleLink`.
+"""Transports behind one small protocol: the RSU's `Bus`, and each adapter's vehicle end.
+
+`Bus` is the RSU's side; its publishing half, `Sink`, is what the ticker hands each
+tick's bytes to (the WebSocket hub is a sink too).  The vehicle's side is one protocol,
+``clients.wire.Link``, which the daemon may not import: ``ZenohLink``, ``RedisLink`` and
+``MemoryLink`` satisfy it structurally (``tests/service/test_link.py`` checks them).
 
 Adapters move bytes; they never parse JSON (``service.messages`` alone does).  The
 adapters live in their own modules, imported by name so that using one transport does
@@ -37,11 +42,12 @@ __all__ = [
     "LinkStats",
     "LogThrottle",
     "PlanHandler",
+    "Sink",
     "StateHandler",
     "StateInbox",
     "TransportError",
-    "VehicleLink",
     "call_handler",
+    "transports",
 ]
 
 log = logging.getLogger("apg.bus")
@@ -91,21 +97,13 @@ class LinkStats:
 
 
 @runtime_checkable
-class Bus(Protocol):
-    """The RSU's side of a transport: receives states, publishes advisories and plans."""
+class Sink(Protocol):
+    """Where a tick's messages go, already encoded: a bus, or the WebSocket hub.  The
+    ticker encodes each advisory and the plan once and hands every sink the same bytes."""
 
     @property
     def name(self) -> str:
-        """``"zenoh"``, ``"redis"``, ``"memory"`` or a fan-out's ``"zenoh+redis"``."""
-        ...
-
-    @property
-    def stats(self) -> BusStats:
-        """Live counters of this bus."""
-        ...
-
-    async def start(self, on_state: StateHandler) -> None:
-        """Open the transport, subscribe to states and begin delivering to ``on_state``."""
+        """``"zenoh"``, ``"redis"``, ``"memory"``, a fan-out's ``"zenoh+redis"``, ``"ws"``."""
         ...
 
     async def publish_advisory(self, vehicle_id: str, payload: bytes) -> None:
@@ -116,34 +114,29 @@ class Bus(Protocol):
         """Send one plan to every plan subscriber; ``TransportError`` on failure."""
         ...
 
+
+@runtime_checkable
+class Bus(Sink, Protocol):
+    """The RSU's side of a transport: receives states, publishes advisories and plans."""
+
+    @property
+    def stats(self) -> BusStats:
+        """Live counters of this bus."""
+        ...
+
+    async def start(self, on_state: StateHandler) -> None:
+        """Open the transport, subscribe to states and begin delivering to ``on_state``."""
+        ...
+
     async def close(self) -> None:
         """Stop delivering and release the transport (idempotent)."""
         ...
 
 
-@runtime_checkable
-class VehicleLink(Protocol):
-    """A vehicle's side (OBU or virtual fleet): publishes states, receives advisories."""
-
-    async def start(self) -> None:
-        """Open the transport."""
-        ...
-
-    async def publish_state(self, vehicle_id: str, payload: bytes) -> None:
-        """Send one state of vehicle ``vehicle_id``; ``TransportError`` on failure."""
-        ...
-
-    async def subscribe_advisories(self, vehicle_id: str, on_advisory: AdvisoryHandler) -> None:
-        """Call ``on_advisory`` (on the event loop) for each advisory to ``vehicle_id``."""
-        ...
-
-    async def subscribe_plans(self, on_plan: PlanHandler) -> None:
-        """Call ``on_plan`` (on the event loop) for each plan published from now on."""
-        ...
-
-    async def close(self) -> None:
-        """Release the transport (idempotent)."""
-        ...
+def transports(bus: Bus) -> tuple[Bus, ...]:
+    """The single transports behind ``bus``: a fan-out's children, else ``bus`` itself."""
+    children = getattr(bus, "buses", None)
+    return tuple(children) if children else (bus,)
 
 
 class LogThrottle:

@@ -18,14 +18,9 @@ from collections.abc import AsyncIterator, Awaitable, Callable, Iterator
 import pytest
 import redis
 
+from clients.wire import Link
 from service import keys
-from service.bus import (
-    Bus,
-    BusStats,
-    StateInbox,
-    TransportError,
-    VehicleLink,
-)
+from service.bus import Bus, BusStats, StateInbox, TransportError
 from service.bus.fanout import FanoutBus
 from service.bus.memory import MemoryBus, MemoryHub, MemoryLink
 from service.bus.redis import RedisBus, RedisLink
@@ -77,9 +72,7 @@ async def wait_until(
 
 
 @contextlib.asynccontextmanager
-async def running(
-    bus: Bus, on_state: Callable[[bytes], None], *links: VehicleLink
-) -> AsyncIterator[None]:
+async def running(bus: Bus, on_state: Callable[[bytes], None], *links: Link) -> AsyncIterator[None]:
     """Start the bus, then the links; close all of them at the end."""
     try:
         await bus.start(on_state)
@@ -120,7 +113,7 @@ def redis_rsu(redis_url: str, rsu_id: str) -> Iterator[str]:
 
 # --- every transport: the same round trips -------------------------------------------
 
-Pair = tuple[Bus, VehicleLink]
+Pair = tuple[Bus, Link]
 
 
 @pytest.fixture(params=["memory", "zenoh", "redis"])
@@ -188,7 +181,7 @@ def test_plan_reaches_every_plan_subscriber(make_pair: Callable[[], Pair]) -> No
     asyncio.run(body())
 
 
-def test_adapters_satisfy_the_protocols() -> None:
+def test_buses_satisfy_the_protocol() -> None:
     hub = MemoryHub()
     for bus in (
         MemoryBus(hub, "r1"),
@@ -197,8 +190,6 @@ def test_adapters_satisfy_the_protocols() -> None:
         FanoutBus([MemoryBus(hub, "r1")]),
     ):
         assert isinstance(bus, Bus)
-    for link in (MemoryLink(hub, "r1"), ZenohLink("r1"), RedisLink("r1", "redis://127.0.0.1:1")):
-        assert isinstance(link, VehicleLink)
 
 
 def test_publishing_before_start_or_after_close_raises() -> None:

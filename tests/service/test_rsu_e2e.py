@@ -25,10 +25,9 @@ import pytest
 import uvicorn
 from websockets.asyncio.client import connect as ws_connect
 
-from clients.wire import state_message
+from clients.wire import Link, state_message
 from service import messages as msg
 from service.api import create_app
-from service.bus import VehicleLink
 from service.bus.redis import RedisLink
 from service.bus.zenoh import ZenohLink
 from service.config import Settings
@@ -119,7 +118,7 @@ def state(vid: str, path: int, s: float, seq: int, kind: str = "cav") -> bytes:
 
 
 async def drive(
-    link: VehicleLink, until: Any, *, hdv_too: bool = True, timeout_s: float = DEADLINE_S
+    link: Link, until: Any, *, hdv_too: bool = True, timeout_s: float = DEADLINE_S
 ) -> int:
     """Publish states of CAV "a" (south to north) and HDV "b" (west to east) at 10 Hz,
     moving at 8 m/s, until ``until()`` holds; returns the last seq."""
@@ -137,7 +136,7 @@ async def drive(
 
 
 async def advisories_everywhere(
-    settings: Settings, server: Server, zl: ZenohLink, rl: RedisLink, sender: VehicleLink
+    settings: Settings, server: Server, zl: ZenohLink, rl: RedisLink, sender: Link
 ) -> None:
     on_zenoh, on_redis = Collector(), Collector()
     await zl.subscribe_advisories("a", on_zenoh)
