@@ -31,8 +31,8 @@ from service.config import Settings
 from service.errors import Rejected
 from service.metrics import CONTENT_TYPE_LATEST, Metrics
 from service.registry import Registry, Tracked
-from service.solving import PlannerFactory, ProcessSolver, Solver, ThreadSolver
 from service.ticker import Ticker
+from service.worker import PlannerFactory, ProcessSolver, Solver, ThreadSolver
 from solver.geometry import IntersectionMap, default_map, load_map
 from solver.planning import Planner
 

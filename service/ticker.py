@@ -5,7 +5,7 @@
   at once and counted (``late_ticks``); the schedule then skips ahead to the next due
   time, and the skipped slots are logged — a tick is never skipped silently.
 * **Off the loop**: the planner runs in a worker process of its own (or a thread,
-  :mod:`service.solving`), one solve at a time, so the event loop keeps taking states
+  :mod:`service.worker`), one solve at a time, so the event loop keeps taking states
   and serving the API while it solves.
 * **Budget**: the planner is given the tick's deadline (``budget_s`` after the tick's
   start, less a margin for the plan's way back) and stops iterating in time for it
@@ -41,7 +41,7 @@ from service import messages as msg
 from service.bus import Bus
 from service.metrics import Metrics
 from service.registry import Registry
-from service.solving import Solver
+from service.worker import Solver
 from solver.advice import AdviceConfig, Decision, decide
 from solver.geometry import IntersectionMap
 from solver.planning import Plan

@@ -32,7 +32,7 @@ from service.bus.redis import RedisLink
 from service.bus.zenoh import ZenohLink
 from service.config import Settings
 from service.server import make_bus
-from service.solving import warm_up
+from service.worker import warm_up
 from solver.geometry import default_map
 from tests.helpers import SlowPlanner
 from tests.net import Collector, delete_redis_keys, free_port, new_rsu_id
