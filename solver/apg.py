@@ -111,89 +111,22 @@ class APGPlanner:
         t0 = time.perf_counter()
         cfg, h = self.config, self.config.horizon
         ids = snapshot_ids(vehicles)
-        n = len(vehicles)
         path = np.array([v.path_index for v in vehicles], dtype=np.intp)
         s0 = np.array([v.s_m for v in vehicles], dtype=float)
         v0 = np.array([v.v_mps for v in vehicles], dtype=float)
-        mem = self._mem
-        pref = cfg.preferences
-        alpha = np.tile(np.asarray(pref.alpha0, dtype=float), (n, 1))
-        beta = np.full(n, pref.beta0)
-        phi = np.ones(n)
-        a_prev = np.array(
-            [v.a_mps2 if np.isfinite(v.a_mps2) else 0.0 for v in vehicles], dtype=float
-        )
-        if mem is not None:
-            for k, vid in enumerate(ids):
-                if vid in mem.alpha:
-                    alpha[k], beta[k] = mem.alpha[vid], mem.beta[vid]
-                if self.use_shapley and vid in mem.phi:
-                    phi[k] = mem.phi[vid]
-                if vehicles[k].kind == "cav" and vid in mem.accel:
-                    a_prev[k] = mem.accel[vid][0]  # the command it was given
-            if self.use_bp:
-                alpha, beta = self._update_preferences(vehicles, mem, t_s, alpha, beta)
-
-        problem = build_problem(
-            self.map,
-            path,
-            s0,
-            v0,
-            a_prev,
-            phi=phi,
-            alpha=alpha,
-            beta=beta,
-            horizon=h,
-            params=cfg.params,
-            prune=cfg.prune,
-        )
-        free = free_flow_plan(v0, h, cfg.params.a_max_mps2, cfg.params.v_max_mps)
-        starts = {"free_flow": free}
-        if mem is not None and any(vid in mem.accel for vid in ids):
-            shifted = free.copy()
-            for k, vid in enumerate(ids):
-                if vid in mem.accel:
-                    shifted[k] = mem.accel[vid]
-            starts = {"shifted": shift_plan(shifted, t_s - mem.t_s, h), **starts}
-        options = dict(cfg.options)
-        budget = cfg.time_budget_s
-        if deadline_s is not None:
-            # what is left before the deadline, less what the work after the solve took
-            # lately (rollout, Shapley weights: a decaying maximum); the solver stops
-            # short of it (its own hard deadline) and shares it out as its budget
-            left = deadline_s - time.monotonic() - self._after_solve_s
-            options["deadline"] = time.perf_counter() + left
-            budget = left if budget is None else min(budget, left)
-        if budget is not None:
-            options["time_budget_s"] = max(budget, 0.0)
-        start_options: dict[str, dict[str, Any]] = {}
-        carried = (
-            _carry_hessian(mem, ids, h.steps)
-            if "shifted" in starts and mem is not None and mem.hess_inv is not None
-            else None
-        )
-        if carried is not None:
-            start_options["shifted"] = {"hess_inv0": carried}
+        alpha, beta, phi, a_prev = self._carried(vehicles, ids, t_s)  # step 1
+        problem = build_problem(self.map, path, s0, v0, a_prev, phi=phi, alpha=alpha,
+                                beta=beta, horizon=h, params=cfg.params,
+                                prune=cfg.prune)  # fmt: skip
+        starts, start_options = self._starts(ids, v0, t_s)
         self.last_problem, self.last_starts = problem, starts
         self.last_start_options = start_options
-        result, _ = solve_multistart(problem, starts, cfg.method, options, start_options)
+        options = self._solver_options(deadline_s)
+        result, _ = solve_multistart(problem, starts, cfg.method, options, start_options)  # step 2
         t_solved = time.perf_counter()
         a = np.asarray(result.x)
         ro = rollout(s0, v0, a, h)
-
-        # Shapley weights of the risk game on this plan (for the next tick)
-        w_pairs = np.zeros((n, n))
-        if problem.n_zone_rows:
-            risk = pair_group_rewards(problem, a) - cfg.params.ttcp_cap_s * float(h.discount.sum())
-            np.add.at(w_pairs, (problem.zi, problem.zj), risk)
-            w_pairs = w_pairs + w_pairs.T
-        shap = pairwise_shapley(w_pairs) if n else np.zeros(0)
-        weight, phi_new = weights_from_shapley(shap, cfg.phi_floor) if n else (shap, shap)
-        if self.use_shapley:
-            phi_next = (1 - cfg.phi_smoothing) * phi + cfg.phi_smoothing * phi_new
-        else:
-            phi_next = np.ones(n)
-
+        shap, weight, phi_next = self._weights(problem, a, phi)  # step 3
         self._mem = _Memory(
             t_s=t_s,
             problem=problem,
@@ -205,27 +138,92 @@ class APGPlanner:
             hess_inv=result.hess_inv,
         )
         self._tick += 1
-        after = time.perf_counter() - t_solved
-        self._after_solve_s = max(after, 0.95 * self._after_solve_s)
-        return Plan(
-            tick=self._tick,
-            t_s=t_s,
-            vehicle_ids=ids,
-            kinds=tuple(v.kind for v in vehicles),
-            accel=a,
-            s_m=ro.s_end,
-            v_mps=ro.v_end,
-            phi=phi,
-            shapley=shap,
-            weight=weight,
-            alpha=alpha,
-            beta=beta,
-            result=result,
-            n_zone_pairs=problem.n_zone_rows,
-            n_follow_pairs=problem.n_follow_rows,
-            elapsed_s=time.perf_counter() - t0,
-            dt_s=h.dt_s,
+        self._after_solve_s = max(time.perf_counter() - t_solved, 0.95 * self._after_solve_s)
+        return Plan(tick=self._tick, t_s=t_s, vehicle_ids=ids,
+                    kinds=tuple(v.kind for v in vehicles), accel=a, s_m=ro.s_end,
+                    v_mps=ro.v_end, phi=phi, shapley=shap, weight=weight, alpha=alpha,
+                    beta=beta, result=result, n_zone_pairs=problem.n_zone_rows,
+                    n_follow_pairs=problem.n_follow_rows,
+                    elapsed_s=time.perf_counter() - t0, dt_s=h.dt_s)  # fmt: skip
+
+    def _carried(
+        self, vehicles: Sequence[VehicleSnapshot], ids: tuple[str, ...], t_s: float
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """What this tick starts from, per vehicle: alpha, beta (the prior, or last tick's
+        updated by Eq. 14), phi (1, or last tick's weights) and the previous command
+        (a CAV's last advisory, else its reported acceleration)."""
+        n, pref, mem = len(vehicles), self.config.preferences, self._mem
+        alpha = np.tile(np.asarray(pref.alpha0, dtype=float), (n, 1))
+        beta = np.full(n, pref.beta0)
+        phi = np.ones(n)
+        a_prev = np.array(
+            [v.a_mps2 if np.isfinite(v.a_mps2) else 0.0 for v in vehicles], dtype=float
         )
+        if mem is None:
+            return alpha, beta, phi, a_prev
+        for k, vid in enumerate(ids):
+            if vid in mem.alpha:
+                alpha[k], beta[k] = mem.alpha[vid], mem.beta[vid]
+            if self.use_shapley and vid in mem.phi:
+                phi[k] = mem.phi[vid]
+            if vehicles[k].kind == "cav" and vid in mem.accel:
+                a_prev[k] = mem.accel[vid][0]  # the command it was given
+        if self.use_bp:
+            alpha, beta = self._update_preferences(vehicles, mem, t_s, alpha, beta)
+        return alpha, beta, phi, a_prev
+
+    def _starts(
+        self, ids: tuple[str, ...], v0: np.ndarray, t_s: float
+    ) -> tuple[dict[str, np.ndarray], dict[str, dict[str, Any]]]:
+        """The solver's starts: the free-flow plan, and last tick's plan shifted by the
+        elapsed time (with its BFGS matrix carried over when every vehicle is known)."""
+        cfg, h, mem = self.config, self.config.horizon, self._mem
+        free = free_flow_plan(v0, h, cfg.params.a_max_mps2, cfg.params.v_max_mps)
+        starts = {"free_flow": free}
+        start_options: dict[str, dict[str, Any]] = {}
+        if mem is None or not any(vid in mem.accel for vid in ids):
+            return starts, start_options
+        shifted = free.copy()
+        for k, vid in enumerate(ids):
+            if vid in mem.accel:
+                shifted[k] = mem.accel[vid]
+        starts = {"shifted": shift_plan(shifted, t_s - mem.t_s, h), **starts}
+        carried = _carry_hessian(mem, ids, h.steps) if mem.hess_inv is not None else None
+        if carried is not None:
+            start_options["shifted"] = {"hess_inv0": carried}
+        return starts, start_options
+
+    def _solver_options(self, deadline_s: float | None) -> dict[str, Any]:
+        """The configured options with the time the solve may take: what is left before
+        the tick's deadline less what the work after the solve took lately (rollout,
+        Shapley weights: a decaying maximum); the solver stops short of it (its own hard
+        deadline) and shares it out as its budget."""
+        options = dict(self.config.options)
+        budget = self.config.time_budget_s
+        if deadline_s is not None:
+            left = deadline_s - time.monotonic() - self._after_solve_s
+            options["deadline"] = time.perf_counter() + left
+            budget = left if budget is None else min(budget, left)
+        if budget is not None:
+            options["time_budget_s"] = max(budget, 0.0)
+        return options
+
+    def _weights(
+        self, problem: Problem, a: np.ndarray, phi: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Shapley values of the risk game on plan ``a``, their raw weights, and the
+        smoothed phi of the next tick (all 1 without ``use_shapley``)."""
+        cfg, h, n = self.config, self.config.horizon, phi.shape[0]
+        w_pairs = np.zeros((n, n))
+        if problem.n_zone_rows:
+            risk = pair_group_rewards(problem, a) - cfg.params.ttcp_cap_s * float(h.discount.sum())
+            np.add.at(w_pairs, (problem.zi, problem.zj), risk)
+            w_pairs = w_pairs + w_pairs.T
+        shap = pairwise_shapley(w_pairs) if n else np.zeros(0)
+        weight, phi_new = weights_from_shapley(shap, cfg.phi_floor) if n else (shap, shap)
+        if not self.use_shapley:
+            return shap, weight, np.ones(n)
+        return shap, weight, (1 - cfg.phi_smoothing) * phi + cfg.phi_smoothing * phi_new
 
     def _update_preferences(
         self,
