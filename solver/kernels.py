@@ -2,13 +2,13 @@
 
 :func:`utility._core` is the reference: vectorised numpy, each line one or two numpy
 calls.  On this problem's small arrays (an 8-vehicle evaluation touches a few hundred
-numbers) its cost is the ~60 calls' overhead, not arithmetic: 137 us per evaluation at
-8 vehicles, 200 us at 32.  The same formulas written as loops and compiled take 11 us
-and 47 us, and the solver evaluates about three times per iteration.  The kernel
-reproduces the reference to rounding (``tests/test_kernels.py``), term by term: self
-reward, speed residuals (``reverse_weight`` below zero), zone co-occupancy (parabola
-clearances, harmonic-mean depth), the TTCP group reward at step ends, and the follow
-residuals with their soft windows.
+numbers) its cost is the calls' overhead, not arithmetic; the same formulas written as
+loops and compiled cost a tenth of it (figures: docs/performance.md, "The compiled
+kernels").  The kernel reproduces the reference to rounding
+(``tests/solver/test_kernels.py``), term by term: self reward, speed residuals
+(``reverse_weight`` below zero), zone co-occupancy (parabola clearances, harmonic-mean
+depth), the TTCP group reward at step ends, and the follow residuals with their soft
+windows.
 
 Compiled on first use and cached next to this file (``NUMBA_CACHE_DIR`` moves it).
 """
@@ -258,7 +258,7 @@ def _clip_psd4(m: np.ndarray, work: np.ndarray, vec: np.ndarray) -> None:
     """``m`` (4 x 4, symmetric) replaced by its positive eigen-part, in place.
 
     Cyclic Jacobi rotations: for a 4 x 4 matrix a handful of sweeps reach rounding, and
-    without a LAPACK call per matrix (3 us each, about 40 per 8-vehicle Hessian).
+    without a LAPACK call per matrix (about 40 per 8-vehicle Hessian).
     """
     scale = 0.0
     for x in range(4):

@@ -32,9 +32,9 @@ What it simplifies, and why:
 * Rollouts are evaluated in batches of ``batch`` leaves (default 100) selected one
   after the other with a virtual visit on the way down (the usual parallel-MCTS
   device), so one numpy call scores them all; the tree sees a batch's results only
-  after the batch.  Measured on the project's 2-core machine with 8 vehicles in the
-  order, 1000 iterations cost about 37 ms of CPU (median); under contention the wall
-  time can pass the 100 ms tick, where the service's deadline cuts the search.
+  after the batch.  Under contention the wall time of 1000 iterations can pass the
+  100 ms tick, where the service's deadline cuts the search (figures:
+  docs/performance.md, "The baselines' search").
 * The order returned is the best complete order any rollout scored (the simulation is
   deterministic, so a scored order's value is exact); a node whose subtree has been
   enumerated is not visited again, and the search stops early once every order has
