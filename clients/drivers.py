@@ -25,6 +25,7 @@ Every number of the human model is in :data:`HDV_TYPES`, :data:`TYPE_PRIOR` and
 
 from __future__ import annotations
 
+import functools
 import math
 from collections import deque
 from dataclasses import dataclass, field
@@ -34,6 +35,7 @@ import numpy as np
 
 from solver.fallback import stop_before_next_zone
 from solver.geometry import IntersectionMap
+from solver.idm import IdmParams
 
 __all__ = [
     "ACTIONS",
@@ -121,6 +123,21 @@ class DriverParams:
     # moves off when it would arrive this long after the other has left
     through_mps: float = 1.0
     follow_pet_s: float = 1.0
+
+    @functools.cached_property
+    def idm(self) -> IdmParams:
+        """The car-following law with these numbers: exponent 4, the whole desired gap
+        floored at zero, no gap floor (``idm_accel`` brakes at ``a_min`` for a gap at or
+        below zero), the desired speed per call."""
+        return IdmParams(
+            a_max_mps2=self.a_max_mps2,
+            b_mps2=self.comfort_decel_mps2,
+            s0_m=self.standstill_m,
+            headway_s=self.headway_s,
+            delta=4.0,
+            min_gap_m=0.0,
+            gap_floor="desired",
+        )
 
 
 class Traffic(Protocol):
@@ -304,16 +321,17 @@ def _leader_gap(k: int, traffic: Traffic) -> tuple[float, float] | None:
 
 
 def idm_accel(v: float, v0: float, leader: tuple[float, float] | None, prm: DriverParams) -> float:
-    """Intelligent-driver-model acceleration behind ``leader`` (gap, speed), or free."""
-    a_max, b = prm.a_max_mps2, prm.comfort_decel_mps2
-    free = a_max * (1.0 - (v / max(v0, 0.1)) ** 4)
+    """Car following [m/s^2] at speed ``v`` and desired speed ``v0`` [m/s] (floored at
+    0.1 m/s) behind ``leader`` (bumper gap [m], speed [m/s]), or free: the one IDM
+    (``solver.idm``) with the driver's numbers (:attr:`DriverParams.idm`), floored at
+    ``a_min_mps2``, which is also the answer to a gap at or below zero."""
+    idm, v0 = prm.idm, max(v0, 0.1)
     if leader is None:
-        return free
+        return float(idm.free_accel(v, v0))
     gap, v_lead = leader
     if gap <= 0.0:
         return prm.a_min_mps2
-    want = prm.standstill_m + v * prm.headway_s + v * (v - v_lead) / (2.0 * math.sqrt(a_max * b))
-    return max(free - a_max * (max(want, 0.0) / gap) ** 2, prm.a_min_mps2)
+    return max(float(idm.follow(v, v_lead, gap, v0)), prm.a_min_mps2)
 
 
 def arrival_time_s(distance_m: float, v: float, prm: DriverParams) -> float:

@@ -36,7 +36,8 @@ What it simplifies, and why:
   every conflicting vehicle ranked before it and keeps the most restrictive (the parent
   when all zones coincide).  Same-lane pairs use the plain bumper gap.
 * The papers' linear consensus controller and communication topology are replaced by
-  the IDM (a = 2, b = 2 m/s^2, v0 = 10 m/s, s0 = 2 m, T = 1 s, exponent 4): the
+  the IDM (:data:`IDFST_IDM`, the one IDM of ``solver.idm``: a = 2, b = 2 m/s^2,
+  v0 = 10 m/s, s0 = 2 m, T = 1 s, exponent 4): the
   papers' controller is tuned for a long cooperation zone where the virtual platoon
   forms far upstream, ours is 45-65 m, and a bounded, collision-free car-following law
   suits that better.  Chen et al.'s minimum-clique-cover (global) variant is not used.
@@ -53,7 +54,6 @@ speed), and the first step is the law at the current state.
 
 from __future__ import annotations
 
-import math
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -63,24 +63,27 @@ import numpy as np
 from solver.baselines import plan_from_accel
 from solver.baselines._order import Relations, relations
 from solver.geometry import IntersectionMap
+from solver.idm import IdmParams
 from solver.model import Horizon
 from solver.planning import Plan, VehicleSnapshot, snapshot_ids
 from solver.problem import Params
 
-__all__ = ["IdfstPlanner", "IdmParams", "PassingOrder", "spanning_tree"]
+__all__ = ["IDFST_IDM", "IdfstPlanner", "PassingOrder", "spanning_tree"]
 
 
-@dataclass(frozen=True)
-class IdmParams:
-    """The virtual-lane car-following law (intelligent driver model)."""
-
-    a_max_mps2: float = 2.0
-    b_mps2: float = 2.0  # comfortable deceleration
-    v0_mps: float = 10.0
-    s0_m: float = 2.0  # standstill gap, on top of a clear conflict zone
-    headway_s: float = 1.0
-    delta: float = 4.0
-    min_gap_m: float = 0.1  # a gap below this (a virtual overlap) brakes at full force
+# the virtual-lane car-following law (module docstring): s0 on top of a clear conflict
+# zone; a gap below 0.1 m (a virtual overlap) brakes at full force
+IDFST_IDM = IdmParams(
+    a_max_mps2=2.0,
+    b_mps2=2.0,
+    v0_mps=10.0,
+    s0_m=2.0,
+    headway_s=1.0,
+    delta=4.0,
+    min_gap_m=0.1,
+    gap_floor="dynamic",
+    bracket=True,
+)
 
 
 @dataclass(frozen=True)
@@ -121,7 +124,7 @@ class IdfstPlanner:
         params: Params | None = None,
     ) -> None:
         self.map = imap
-        self.idm = idm or IdmParams()
+        self.idm = idm or IDFST_IDM
         self.horizon = horizon or Horizon()
         self.params = params or Params()
         self._seq: dict[str, int] = {}  # CAV id -> admission number (the fixed order)
@@ -205,7 +208,6 @@ class IdfstPlanner:
         z_in, z_out_lead = rel.zone_in_m, rel.zone_out_m.T  # [i, j]: i's entry, j's exit
         off_f, off_l = rel.lane_off_m, rel.lane_off_m.T
         length = self.map.vehicle_length_m
-        sqrt_ab = 2.0 * math.sqrt(idm.a_max_mps2 * idm.b_mps2)
         dt = h.dt_s
         for k in range(h.steps):
             with np.errstate(invalid="ignore"):  # NaN entries off the zone pairs
@@ -216,13 +218,10 @@ class IdfstPlanner:
             gap = np.where(z_on, zone_gap, np.where(l_on, lane_gap, np.inf))
             gap = np.where(z_on & l_on, np.minimum(zone_gap, lane_gap), gap)
             on = z_on | l_on
-            dv = v[:, None] - v[None, :]
-            s_star = idm.s0_m + np.maximum(
-                0.0, v[:, None] * idm.headway_s + v[:, None] * dv / sqrt_ab
-            )
+            s_star = idm.desired_gap_m(v[:, None], v[None, :])
             ratio = np.where(on, s_star / np.maximum(gap, idm.min_gap_m), 0.0)
-            interact = np.max(ratio, axis=1) ** 2
-            a = idm.a_max_mps2 * (1.0 - (v / idm.v0_mps) ** idm.delta - interact)
+            interact = np.max(ratio, axis=1) ** 2  # the most restrictive leader
+            a = idm.accel(v, interact)
             a = np.minimum(a, (prm.v_max_mps - v) / dt)  # never past the speed limit
             a = np.clip(a, prm.a_min_mps2, prm.a_max_mps2)
             a = np.maximum(a, -v / dt)  # no reversing

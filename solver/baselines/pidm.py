@@ -12,9 +12,10 @@ follows its projected leader with the gap
 
 with s0 = 2 m, T = 2 s, a = b = 2 m/s^2, v0 = 10 m/s and acceleration exponent 5.
 
-What this version keeps: the IDM law and its parameters, the projection and the 14 m
-offset, and, from Albeaik et al., the well-posedness fix that a vehicle never reverses
-(the command is floored at -v / dt, so the speed stops at zero).
+What this version keeps: the IDM law and its parameters (:data:`PIDM_IDM`, the one IDM of
+``solver.idm``), the projection and the 14 m offset, and, from Albeaik et al., the
+well-posedness fix that a vehicle never reverses (the command is floored at -v / dt, so
+the speed stops at zero).
 
 What it decides where the sources are silent:
 
@@ -44,55 +45,34 @@ What it decides where the sources are silent:
 
 from __future__ import annotations
 
-import math
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass
 
 import numpy as np
 
 from solver.baselines import conflict_view, plan_from_accel
 from solver.baselines._occupancy import lane_links
 from solver.geometry import IntersectionMap
+from solver.idm import IdmParams
 from solver.model import Horizon
 from solver.planning import Plan, VehicleSnapshot, snapshot_ids
 from solver.problem import Params
 
-__all__ = ["IdmParams", "PidmPlanner"]
+__all__ = ["PIDM_IDM", "VIRTUAL_OFFSET_M", "PidmPlanner"]
 
 
-@dataclass(frozen=True)
-class IdmParams:
-    """The authors' IDM: standstill gap [m], time headway [s], maximum acceleration and
-    comfortable deceleration [m/s^2], desired speed [m/s], acceleration exponent, and
-    the projection's offset [m] (the virtual gap's 14 m)."""
-
-    s0_m: float = 2.0
-    headway_s: float = 2.0
-    a_mps2: float = 2.0
-    b_mps2: float = 2.0
-    v0_mps: float = 10.0
-    delta: float = 5.0
-    virtual_offset_m: float = 14.0
-    min_gap_m: float = 0.01  # a gap at or below zero reads as this
-
-    def __post_init__(self) -> None:
-        for name in ("s0_m", "headway_s", "a_mps2", "b_mps2", "v0_mps", "delta", "min_gap_m"):
-            if not getattr(self, name) > 0:
-                raise ValueError(f"{name} must be positive")
-
-    def free(self, v: np.ndarray) -> np.ndarray:
-        """Free-road acceleration [m/s^2] at speeds ``v``."""
-        return np.asarray(self.a_mps2 * (1.0 - (np.maximum(v, 0.0) / self.v0_mps) ** self.delta))
-
-    def follow(self, v: np.ndarray, v_lead: np.ndarray, gap_m: np.ndarray) -> np.ndarray:
-        """IDM acceleration [m/s^2] behind a leader at ``gap_m`` driving ``v_lead``."""
-        v = np.maximum(v, 0.0)
-        dyn = v * self.headway_s + v * (v - v_lead) / (2.0 * math.sqrt(self.a_mps2 * self.b_mps2))
-        want = self.s0_m + np.maximum(dyn, 0.0)
-        return np.asarray(
-            self.free(v) - self.a_mps2 * (want / np.maximum(gap_m, self.min_gap_m)) ** 2
-        )
+# the authors' IDM (module docstring); a gap at or below zero reads as 1 cm
+PIDM_IDM = IdmParams(
+    a_max_mps2=2.0,
+    b_mps2=2.0,
+    v0_mps=10.0,
+    s0_m=2.0,
+    headway_s=2.0,
+    delta=5.0,
+    min_gap_m=0.01,
+    gap_floor="dynamic",
+)
+VIRTUAL_OFFSET_M = 14.0  # the projection's offset: the virtual gap's 14 m
 
 
 class PidmPlanner:
@@ -103,11 +83,13 @@ class PidmPlanner:
         imap: IntersectionMap,
         idm: IdmParams | None = None,
         *,
+        virtual_offset_m: float = VIRTUAL_OFFSET_M,
         horizon: Horizon | None = None,
         params: Params | None = None,
     ) -> None:
         self.map = imap
-        self.idm = idm or IdmParams()
+        self.idm = idm or PIDM_IDM
+        self.virtual_offset_m = virtual_offset_m
         self.horizon = horizon or Horizon()
         self.params = params or Params()
         self._tick = 0
@@ -165,14 +147,14 @@ class PidmPlanner:
             j_leads = d_j < d_i  # ties: the earlier row (i < j) leads
             fol = np.where(j_leads, zi, zj)[open_]
             lead = np.where(j_leads, zj, zi)[open_]
-            gap = (np.abs(d_i - d_j) - idm.virtual_offset_m)[open_]
+            gap = (np.abs(d_i - d_j) - self.virtual_offset_m)[open_]
             # the real lanes
             on = lanes.active(s[lanes.leader])
             fol = np.concatenate([fol, lanes.follower[on]])
             lead = np.concatenate([lead, lanes.leader[on]])
             real = lanes.gap_m(s[lanes.follower], s[lanes.leader], length)[on]
             gap = np.concatenate([gap, real])
-            a = idm.free(v)
+            a = idm.free_accel(v)
             np.minimum.at(a, fol, idm.follow(v[fol], v[lead], gap))
             a = np.clip(a, prm.a_min_mps2, prm.a_max_mps2)
             a = np.maximum(a, -v / dt)  # never reverse (Albeaik et al.)

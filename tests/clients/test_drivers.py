@@ -3,6 +3,8 @@ the mixed-traffic sampler."""
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 
@@ -11,8 +13,10 @@ from clients.drivers import (
     HDV_TYPES,
     TYPE_PRIOR,
     CavDriver,
+    DriverParams,
     HdvDriver,
     bayesian_action,
+    idm_accel,
     pure_nash,
 )
 from clients.scenario import Scenario, ScenarioVehicle, sample_scenario
@@ -214,3 +218,33 @@ def test_the_all_way_stop_ticket_reach() -> None:
     assert np.all(np.isfinite(anywhere))
     at_line = HdvDriver(HDV_TYPES["normal"], rng, DriverParams(ticket_reach_m=5.0))._watch(traffic)
     assert np.isnan(at_line[0]) and np.isfinite(at_line[1])
+
+
+def _old_idm_accel(
+    v: float, v0: float, leader: tuple[float, float] | None, prm: DriverParams
+) -> float:
+    """``clients.drivers.idm_accel`` before the one IDM (solver.idm), verbatim."""
+    a_max, b = prm.a_max_mps2, prm.comfort_decel_mps2
+    free = a_max * (1.0 - (v / max(v0, 0.1)) ** 4)
+    if leader is None:
+        return free
+    gap, v_lead = leader
+    if gap <= 0.0:
+        return prm.a_min_mps2
+    want = prm.standstill_m + v * prm.headway_s + v * (v - v_lead) / (2.0 * math.sqrt(a_max * b))
+    return max(free - a_max * (max(want, 0.0) / gap) ** 2, prm.a_min_mps2)
+
+
+def test_car_following_computes_the_floats_it_computed_before() -> None:
+    """The humans' and the CAVs' car following through the one IDM, scalar by scalar:
+    free road, gaps at and below zero, tiny gaps, leaders receding fast enough that
+    the whole desired gap is floored at zero, desired speeds below the 0.1 m/s floor."""
+    rng = np.random.default_rng(0)
+    for prm in (DriverParams(), CavDriver().params):
+        for _ in range(6000):
+            v = 0.0 if rng.random() < 0.05 else float(rng.uniform(0.0, 12.0))
+            v0 = float(rng.choice([10.0, 8.0, 0.05, rng.uniform(0.0, 12.0)]))
+            gap = float(rng.choice([0.0, -1.0, 1e-6, rng.uniform(0.0, 60.0)]))
+            leader = None if rng.random() < 0.1 else (gap, float(rng.uniform(0.0, 40.0)))
+            new, old = idm_accel(v, v0, leader, prm), _old_idm_accel(v, v0, leader, prm)
+            assert new == old and type(new) is float, (v, v0, leader)

@@ -8,7 +8,7 @@ import pytest
 
 from clients.scenario import Scenario, ScenarioVehicle
 from clients.world import RunResult, drivers_for, run_closed_loop
-from solver.baselines.pidm import IdmParams, PidmPlanner
+from solver.baselines.pidm import PIDM_IDM, VIRTUAL_OFFSET_M, PidmPlanner
 from solver.geometry import default_map
 from solver.planning import VehicleSnapshot
 from tests.solver.baselines.helpers import two_cavs_crossing
@@ -29,7 +29,7 @@ def crossing(d_sn_m: float, v_sn: float, d_we_m: float, v_we: float) -> RunResul
 def test_the_one_nearer_the_conflict_point_leads_and_the_other_keeps_the_gap() -> None:
     """The follower starts 2 m inside the virtual gap's reach and closes at 2 m/s: it
     brakes, and its projected gap never drops below zero while the pair is open."""
-    offset = IdmParams().virtual_offset_m
+    offset = VIRTUAL_OFFSET_M
     res = crossing(45.0 + offset + 2.0, 9.0, 45.0, 7.0)
     assert res.success
     d_sn, d_we = CP_SN - res.s_m[:, 0], CP_WE - res.s_m[:, 1]
@@ -59,12 +59,16 @@ def test_an_hdv_nearer_its_conflict_point_is_a_projected_leader() -> None:
 
 
 def test_a_free_vehicle_accelerates_toward_the_desired_speed() -> None:
-    idm = IdmParams()
+    idm = PIDM_IDM
     plan = PidmPlanner(MAP).plan([VehicleSnapshot("a", "cav", SN, 10.0, 6.0)], 0.0)
     v = plan.v_mps[0]
     assert np.all(np.diff(v) > 0.0) and v[-1] < idm.v0_mps
     # the first step's mean lies between the IDM's command now and at its end
-    assert float(idm.free(np.array(v[0]))) < plan.accel[0, 0] < float(idm.free(np.array(6.0)))
+    assert (
+        float(idm.free_accel(np.array(v[0])))
+        < plan.accel[0, 0]
+        < float(idm.free_accel(np.array(6.0)))
+    )
     sc = Scenario(0, (ScenarioVehicle("a", "cav", SN, 10.0, 6.0),))
     res = run_closed_loop(MAP, sc, PidmPlanner(MAP), drivers_for(sc, 0))
     assert res.v_mps.max() <= idm.v0_mps + 1e-9
