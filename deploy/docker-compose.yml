@@ -67,7 +67,8 @@ services:
       - --http-port
       - "8000"
     environment:
-      # Settings without a flag above (service/config.py: APG_ + the field's name).
+      # Settings without a flag above (service/config.py: APG_ + the setting's section and
+      # name, e.g. APG_TICK_HZ; docs/service.md lists them all).
       APG_MAP: /app/deploy/maps/default.json
       APG_LOG_INTERVAL_S: "5"
     ports:

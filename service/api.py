@@ -14,6 +14,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
+import math
 import time
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
@@ -79,13 +80,23 @@ class Rsu:
         self.bus = bus
         self.imap = imap or (load_map(settings.map) if settings.map else default_map())
         self.metrics = Metrics()
-        self.registry = Registry(self.imap, stale_after_s=settings.stale_after_s)
-        period = 1.0 / settings.tick_hz
-        budget = settings.solve_budget_ms / 1e3
+        reg = settings.registry
+        self.registry = Registry(
+            self.imap,
+            stale_after_s=reg.stale_after_s,
+            max_lateral_m=reg.max_lateral_m,
+            max_heading_error_rad=math.radians(reg.max_heading_error_deg),
+        )
+        tick = settings.tick
+        period = tick.period_s
+        budget = tick.solve_budget_ms / 1e3
+        margin = tick.deadline_margin_ms
         if planner is None:
             # the ticker gives each solve its deadline (the budget less a return margin)
             path = str(settings.map) if settings.map else None
-            self.solver: Solver = ProcessSolver(PlannerFactory(settings.planner, path))
+            self.solver: Solver = ProcessSolver(
+                PlannerFactory(settings.planner, path), warmup_timeout_s=tick.warmup_timeout_s
+            )
         else:
             self.solver = ThreadSolver(planner)
         self.ticker = Ticker(
@@ -98,6 +109,9 @@ class Rsu:
             period_s=period,
             budget_s=budget,
             plan_history=settings.plan_history,
+            advisory_valid_s=tick.advisory_valid_s,
+            max_violation=tick.max_violation,
+            return_margin_s=None if margin is None else margin / 1e3,
         )
         self.started_s = time.monotonic()
         self.rejects: dict[str, int] = {}
@@ -109,7 +123,7 @@ class Rsu:
         """A raw state payload from a transport: decode, map-match, keep; a bad one is
         counted and logged (once per sender and reason per log interval), never raised."""
         try:
-            self.accept(msg.decode_state(raw))
+            self.accept(msg.decode_state(raw, max_bytes=self.settings.max_message_bytes))
         except Rejected as exc:
             self.reject(exc)
 
@@ -340,7 +354,7 @@ async def ws(websocket: WebSocket, vehicle_id: str | None = None) -> None:
     A client that falls 32 messages behind is dropped (close code 1013)."""
     rsu: Rsu = websocket.app.state.rsu
     await websocket.accept()
-    queue: asyncio.Queue[bytes] = asyncio.Queue(maxsize=32)
+    queue: asyncio.Queue[bytes] = asyncio.Queue(maxsize=rsu.settings.http.ws_queue)
     dropped = asyncio.Event()
 
     def on_plan(p: msg.Plan) -> None:
@@ -416,9 +430,10 @@ def _install_handlers(app: FastAPI) -> None:
     @app.middleware("http")
     async def limit_size(request: Request, call_next: Any) -> Response:
         length = request.headers.get("content-length")
-        if length is not None and length.isdigit() and int(length) > msg.MAX_BATCH_BYTES:
+        limit = request.app.state.rsu.settings.http.max_body_bytes
+        if length is not None and length.isdigit() and int(length) > limit:
             rsu: Rsu = request.app.state.rsu
-            exc = Rejected("oversized", f"{length} bytes, limit {msg.MAX_BATCH_BYTES}")
+            exc = Rejected("oversized", f"{length} bytes, limit {limit}")
             rsu.reject(exc)
             return JSONResponse({"detail": [{"reason": exc.reason, "msg": exc.detail}]}, 413)
         response: Response = await call_next(request)
@@ -443,7 +458,7 @@ def create_app(
         await bus.start(rsu.on_state)
         task = asyncio.create_task(rsu.run(stop), name="apg-rsu")
         log.info("RSU %s up: bus %s, %.0f Hz, budget %.0f ms", settings.rsu_id, bus.name,
-                 settings.tick_hz, settings.solve_budget_ms)  # fmt: skip
+                 settings.tick.hz, settings.tick.solve_budget_ms)  # fmt: skip
         try:
             yield
         finally:

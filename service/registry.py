@@ -6,7 +6,8 @@
   on-board unit restarted (``seq`` from 0 again) is taken back.
 * **Map matching**: (x, y, heading, entry, exit, lane) onto the map's routes through
   :meth:`solver.geometry.IntersectionMap.match`; a pose farther than ``max_lateral_m``
-  from every route of its intent is rejected as ``off_map``.
+  from every route of its intent, or heading more than ``max_heading_error_rad`` off
+  the route it matched (by default no heading is refused), is rejected as ``off_map``.
 * **Staleness**: the snapshot leaves out a vehicle not heard from for ``stale_after_s``;
   :meth:`Registry.prune` forgets it.
 * **Cooperation zone**: the snapshot holds the vehicles within the map's cooperation
@@ -22,6 +23,7 @@ time and is only reported back, never compared with the RSU's clock.
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -65,11 +67,13 @@ class Registry:
         *,
         stale_after_s: float = 1.0,
         max_lateral_m: float = 5.0,
+        max_heading_error_rad: float = math.pi,
         clock: Callable[[], float] = time.monotonic,
     ) -> None:
         self.imap = imap
         self.stale_after_s = stale_after_s
         self.max_lateral_m = max_lateral_m
+        self.max_heading_error_rad = max_heading_error_rad
         self.clock = clock
         self._vehicles: dict[str, Tracked] = {}
         self._zone = [imap.cooperation_zone_m(p.index) for p in imap.paths]
@@ -101,6 +105,15 @@ class Registry:
         except (KeyError, ValueError) as exc:
             detail = exc.args[0] if exc.args else str(exc)
             raise Rejected("off_map", str(detail), state.vehicle_id) from None
+        if abs(m.heading_err_rad) > self.max_heading_error_rad:
+            raise Rejected(
+                "off_map",
+                f"heading {math.degrees(state.heading):.0f} deg is "
+                f"{math.degrees(abs(m.heading_err_rad)):.0f} deg off route "
+                f"{self.imap.paths[m.path_index].route_id} "
+                f"(limit {math.degrees(self.max_heading_error_rad):.0f} deg)",
+                state.vehicle_id,
+            )
         lo, hi = self._zone[m.path_index]
         tracked = Tracked(
             state=state,

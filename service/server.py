@@ -1,4 +1,5 @@
-"""``apg rsu``: the daemon in one process — transports, ticker and API under uvicorn.
+"""``apg rsu``: the daemon in one process — the bus the settings ask for, and the app
+(:func:`service.api.create_app`) under uvicorn.
 
 SIGINT or SIGTERM asks the server to stop: it stops accepting connections, the app's
 lifespan stops the ticker and closes the transports, and the process exits 0 (uvicorn
@@ -28,23 +29,39 @@ log = logging.getLogger("apg.rsu")
 def make_bus(settings: Settings) -> Bus:
     """The transports the settings ask for: Zenoh, Redis, or both behind one bus."""
     buses: list[Bus] = []
-    if settings.zenoh:
+    inbox_max = settings.registry.inbox_max
+    z = settings.zenoh
+    if z.enabled:
         from service.bus.zenoh import ZenohBus
         from service.config import DEFAULT_ZENOH_LISTEN
 
-        listen = settings.zenoh_listen
-        if not listen and not settings.zenoh_connect:
+        listen = z.listen
+        if not listen and not z.connect:
             listen = [DEFAULT_ZENOH_LISTEN]
-        buses.append(ZenohBus(settings.rsu_id, listen=listen, connect=settings.zenoh_connect))
-    if settings.redis_url is not None:
+        buses.append(
+            ZenohBus(
+                settings.rsu_id,
+                listen=listen,
+                connect=z.connect,
+                mode=z.mode,
+                inbox_max=inbox_max,
+                max_publishers=z.max_publishers,
+            )
+        )
+    r = settings.redis
+    if r.url is not None:
         from service.bus.redis import RedisBus
 
         buses.append(
             RedisBus(
                 settings.rsu_id,
-                settings.redis_url,
-                stream_maxlen=settings.state_stream_maxlen,
+                r.url,
+                stream_maxlen=r.state_stream_maxlen,
                 plan_history=settings.plan_history,
+                block_ms=r.block_ms,
+                inbox_max=inbox_max,
+                retry_for_s=r.retry_for_s,
+                approximate_trim=r.approximate_trim,
             )
         )
     if not buses:
@@ -62,11 +79,11 @@ def serve(settings: Settings) -> int:
     app = create_app(settings, bus)
     config = uvicorn.Config(
         app,
-        host=settings.http_host,
-        port=settings.http_port,
+        host=settings.http.host,
+        port=settings.http.port,
         log_level="warning",
         lifespan="on",
-        ws_max_size=1 << 20,
+        ws_max_size=settings.http.ws_max_bytes,
     )
     server = _Server(config)
     try:

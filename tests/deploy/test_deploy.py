@@ -23,7 +23,7 @@ import pytest
 import yaml
 import zenoh
 
-from service.config import Settings, add_arguments, settings_from_args
+from service.config import add_arguments, knobs, settings_from_args
 from service.messages import Advisory, decode_state
 from solver.geometry import load_map
 
@@ -217,9 +217,9 @@ def test_rsu_command_and_environment_make_valid_settings(monkeypatch: pytest.Mon
     add_arguments(parser)
     settings = settings_from_args(parser.parse_args(words[1:]))
     assert settings.rsu_id == "rsu1"
-    assert settings.zenoh and settings.zenoh_connect == ["tcp/zenoh:7447"]
-    assert settings.redis_url == "redis://redis:6379/0"
-    assert settings.http_host == "0.0.0.0"  # reachable through the published port
+    assert settings.zenoh.enabled and settings.zenoh.connect == ["tcp/zenoh:7447"]
+    assert settings.redis.url == "redis://redis:6379/0"
+    assert settings.http.host == "0.0.0.0"  # reachable through the published port
 
 
 def test_every_apg_environment_variable_is_a_setting() -> None:
@@ -230,9 +230,9 @@ def test_every_apg_environment_variable_is_a_setting() -> None:
         if key.startswith("APG_")
     }
     assert used, "the compose file sets no APG_* variable"
+    variables = {knob.env for knob in knobs()}
     for key, name in used.items():
-        field = key.removeprefix("APG_").lower()
-        assert field in Settings.model_fields, f"{name}: {key} is no field of Settings"
+        assert key in variables, f"{name}: {key} is no setting of service/config.py"
 
 
 def test_rsu_publishes_its_http_port() -> None:

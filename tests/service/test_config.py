@@ -6,8 +6,9 @@ import argparse
 import pathlib
 
 import pytest
+from pydantic import BaseModel
 
-from service.config import PLANNERS, Settings, add_arguments, settings_from_args
+from service.config import Settings, add_arguments, knobs, settings_from_args
 from service.errors import Fatal
 from solver.planning import METHODS
 
@@ -31,15 +32,41 @@ def _fatal(*argv: str) -> str:
 def test_defaults() -> None:
     s = _settings()
     assert s == Settings()
-    assert s.rsu_id == "rsu1" and s.map is None
-    assert s.zenoh is True and s.zenoh_listen == [] and s.zenoh_connect == []
-    assert s.redis_url == "redis://127.0.0.1:6379/0"
-    assert (s.http_host, s.http_port) == ("127.0.0.1", 8000)
-    assert s.tick_hz == 10.0 and s.tick_period_s == pytest.approx(0.1)
-    assert s.solve_budget_ms == pytest.approx(90.0)
-    assert s.stale_after_s == 1.0 and s.planner == "apg" and PLANNERS == METHODS
-    assert (s.state_stream_maxlen, s.plan_history, s.max_message_bytes) == (10000, 600, 8192)
-    assert s.log_interval_s == 1.0
+    assert s.rsu_id == "rsu1" and s.map is None and s.planner == "apg"
+    assert s.zenoh.enabled is True and s.zenoh.listen == [] and s.zenoh.connect == []
+    assert s.zenoh.mode == "peer" and s.zenoh.max_publishers == 1024
+    assert s.redis.url == "redis://127.0.0.1:6379/0" and s.redis.state_stream_maxlen == 10000
+    assert (s.http.host, s.http.port, s.http.ws_queue) == ("127.0.0.1", 8000, 32)
+    assert s.tick.hz == 10.0 and s.tick.period_s == pytest.approx(0.1)
+    assert s.tick.solve_budget_ms == pytest.approx(90.0) and s.tick.deadline_margin_ms is None
+    assert (s.tick.advisory_valid_s, s.tick.max_violation) == (0.5, 0.25)
+    assert s.registry.stale_after_s == 1.0 and s.registry.max_lateral_m == 5.0
+    assert s.registry.max_heading_error_deg == 180.0 and s.registry.inbox_max == 10_000
+    assert (s.plan_history, s.max_message_bytes, s.log_interval_s) == (600, 8192, 1.0)
+
+
+def test_every_knob_is_named_after_its_place() -> None:
+    names = {k.path: (k.flag, k.env) for k in knobs()}
+    assert names[("rsu_id",)] == ("--rsu-id", "APG_RSU_ID")
+    assert names[("tick", "hz")] == ("--tick-hz", "APG_TICK_HZ")
+    assert names[("zenoh", "listen")] == ("--zenoh-listen", "APG_ZENOH_LISTEN")
+    assert names[("zenoh", "enabled")] == ("--zenoh", "APG_ZENOH")  # the section's switch
+    assert names[("registry", "stale_after_s")][0] == "--registry-stale-after-s"
+    # every field of every section is a knob, and no two share a flag
+    fields: set[tuple[str, ...]] = set()
+    for name, field in Settings.model_fields.items():
+        section = field.annotation
+        if isinstance(section, type) and issubclass(section, BaseModel):
+            fields |= {(name, leaf) for leaf in section.model_fields}
+        else:
+            fields.add((name,))
+    assert set(names) == fields and len({f for f, _ in names.values()}) == len(names)
+
+
+def test_the_planner_choice_is_the_solvers_registry() -> None:
+    for name in METHODS:
+        assert _settings("--planner", name).planner == name
+    assert "{" + ",".join(METHODS) + "}" in _parser().format_help()
 
 
 def test_environment(monkeypatch: pytest.MonkeyPatch) -> None:
@@ -48,12 +75,24 @@ def test_environment(monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setenv("APG_ZENOH_CONNECT", '["tcp/10.0.0.2:7447", "udp/[::1]:7447"]')
     monkeypatch.setenv("APG_REDIS_URL", "none")
     monkeypatch.setenv("APG_ZENOH", "true")
+    monkeypatch.setenv("APG_TICK_ADVISORY_VALID_S", "0.8")
+    monkeypatch.setenv("APG_TICK_DEADLINE_MARGIN_MS", "none")
+    monkeypatch.setenv("APG_REGISTRY_MAX_HEADING_ERROR_DEG", "60")
+    monkeypatch.setenv("APG_REDIS_APPROXIMATE_TRIM", "false")
     s = _settings()
-    assert s.tick_hz == 20.0
-    assert s.solve_budget_ms == pytest.approx(45.0)  # no budget given: 90 % of the period
-    assert s.zenoh_listen == ["tcp/127.0.0.1:7447", "tcp/127.0.0.1:7448"]
-    assert s.zenoh_connect == ["tcp/10.0.0.2:7447", "udp/[::1]:7447"]
-    assert s.redis_url is None
+    assert s.tick.hz == 20.0
+    assert s.tick.solve_budget_ms == pytest.approx(45.0)  # no budget given: 90 % of the period
+    assert s.zenoh.listen == ["tcp/127.0.0.1:7447", "tcp/127.0.0.1:7448"]
+    assert s.zenoh.connect == ["tcp/10.0.0.2:7447", "udp/[::1]:7447"]
+    assert s.redis.url is None and s.redis.approximate_trim is False
+    assert s.tick.advisory_valid_s == 0.8 and s.tick.deadline_margin_ms is None
+    assert s.registry.max_heading_error_deg == 60.0
+
+
+def test_an_unknown_variable_is_fatal_with_a_hint(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setenv("APG_SOLVE_BUDGET_MS", "50")
+    message = _fatal()
+    assert "APG_SOLVE_BUDGET_MS" in message and "APG_TICK_SOLVE_BUDGET_MS?" in message
 
 
 def test_flags_override_environment(
@@ -74,25 +113,33 @@ def test_flags_override_environment(
         "--no-zenoh",
         "--map", str(map_json),
         "--http-port", "0",
-        "--solve-budget-ms", "150",
+        "--tick-solve-budget-ms", "150",
+        "--tick-max-violation", "0.1",
+        "--registry-max-lateral-m", "3.5",
+        "--registry-inbox-max", "500",
+        "--zenoh-mode", "client",
+        "--http-ws-queue", "8",
     )  # fmt: skip
-    assert s.tick_hz == 5.0 and s.rsu_id == "rsu-7" and s.http_port == 0
-    assert s.zenoh_listen == [
+    assert s.tick.hz == 5.0 and s.rsu_id == "rsu-7" and s.http.port == 0
+    assert s.zenoh.listen == [
         "tcp/0.0.0.0:7450",
         "udp/127.0.0.1:7451",
         "unixsock-stream/tmp/apg.sock",
     ]
-    assert s.redis_url == "rediss://cache.example:6380/1" and s.zenoh is False
-    assert s.map == map_json and s.solve_budget_ms == 150.0
+    assert s.redis.url == "rediss://cache.example:6380/1" and s.zenoh.enabled is False
+    assert s.map == map_json and s.tick.solve_budget_ms == 150.0 and s.tick.max_violation == 0.1
+    assert (s.registry.max_lateral_m, s.registry.inbox_max) == (3.5, 500)
+    assert (s.zenoh.mode, s.http.ws_queue) == ("client", 8)
     # an empty flag clears a list the environment set
-    assert _settings("--zenoh-listen", "").zenoh_listen == []
+    assert _settings("--zenoh-listen", "").zenoh.listen == []
 
 
 @pytest.mark.parametrize(
     ("argv", "flag", "words"),
     [
-        (["--solve-budget-ms", "100"], "--solve-budget-ms", "below the tick period 100 ms"),
-        (["--tick-hz", "20", "--solve-budget-ms", "60"], "--solve-budget-ms", "tick period 50"),
+        (["--tick-solve-budget-ms", "100"], "--tick-solve-budget-ms", "below the tick period 100"),
+        (["--tick-hz", "20", "--tick-solve-budget-ms", "60"], "--tick-hz", "tick period 50"),
+        (["--tick-deadline-margin-ms", "50"], "--tick-deadline-margin-ms", "at most half"),
         (["--zenoh-listen", "tcp/127.0.0.1"], "--zenoh-listen", "not a Zenoh endpoint"),
         (["--zenoh-connect", "http/127.0.0.1:7447"], "--zenoh-connect", "not a Zenoh endpoint"),
         (["--zenoh-connect", "tcp/127.0.0.1:70000"], "--zenoh-connect", "port 0-65535"),
@@ -104,7 +151,9 @@ def test_flags_override_environment(
         (["--tick-hz", "60"], "--tick-hz", "less than or equal to 50"),
         (["--rsu-id", "rsu 1"], "--rsu-id", "pattern"),
         (["--planner", "greedy"], "--planner", "'apg'"),
-        (["--state-stream-maxlen", "10"], "--state-stream-maxlen", "greater than or equal"),
+        (["--redis-state-stream-maxlen", "10"], "--redis-state-stream-maxlen", "greater than"),
+        (["--registry-max-heading-error-deg", "200"], "--registry-max-heading-error-deg", "180"),
+        (["--zenoh-mode", "mesh"], "--zenoh-mode", "'peer'"),
         (["--map", "/no/such/map.json"], "--map", "no such file"),
     ],
 )
@@ -127,14 +176,19 @@ def test_help_lists_every_flag(capsys: pytest.CaptureFixture[str]) -> None:
         _parser().parse_args(["--help"])
     assert info.value.code == 0
     text = capsys.readouterr().out
-    for name in Settings.model_fields:
-        flag = "--" + name.replace("_", "-")
-        assert flag in text, flag
-        assert f"APG_{name.upper()}" in " ".join(text.split())  # help lines wrap
-    assert "--no-zenoh" in text
+    for knob in knobs():
+        assert knob.flag in text, knob.flag
+        assert knob.env in " ".join(text.split()), knob.env  # help lines wrap
+    assert "--no-zenoh" in text and "RSU settings: tick" in text
 
 
 def test_unrelated_namespace_attributes_are_ignored() -> None:
     ns = argparse.Namespace(json=True, tick_hz="25")
     s = settings_from_args(ns)
-    assert s.tick_hz == 25.0 and s.solve_budget_ms == pytest.approx(36.0)
+    assert s.tick.hz == 25.0 and s.tick.solve_budget_ms == pytest.approx(36.0)
+
+
+def test_the_service_doc_lists_every_setting() -> None:
+    doc = (pathlib.Path(__file__).resolve().parents[2] / "docs" / "service.md").read_text()
+    for knob in knobs():
+        assert f"| `{knob.flag}` | `{knob.env}` |" in doc, knob.flag

@@ -41,6 +41,7 @@ MAP = default_map()
 S_N = MAP.route_index("S", "N")
 W_E = MAP.route_index("W", "E")
 DEADLINE_S = 8.0
+START_DEADLINE_S = 120.0
 
 
 class Server:
@@ -55,7 +56,8 @@ class Server:
 
     def __enter__(self) -> Server:
         self.thread.start()
-        deadline = time.monotonic() + DEADLINE_S
+        # the lifespan first starts the planner's worker process and compiles it
+        deadline = time.monotonic() + START_DEADLINE_S
         while not self.server.started:
             if not self.thread.is_alive() or time.monotonic() > deadline:
                 raise RuntimeError("uvicorn did not start")
@@ -85,9 +87,9 @@ def rsu(
     endpoint = f"tcp/127.0.0.1:{zport}"
     settings = Settings(
         rsu_id=new_rsu_id(),
-        zenoh_listen=[endpoint],
-        redis_url=redis_url,
-        http_port=hport,
+        zenoh={"listen": [endpoint]},
+        redis={"url": redis_url},
+        http={"port": hport},
         **kw,
     )
     app = create_app(settings, make_bus(settings), imap=MAP, planner=planner)
@@ -236,7 +238,7 @@ def test_bad_messages_are_rejected_and_counted_while_the_tick_goes_on(redis_url:
 
 
 def test_a_stale_vehicle_leaves_the_plan(redis_url: str) -> None:
-    with rsu(redis_url, stale_after_s=0.3) as (settings, _server, endpoint):
+    with rsu(redis_url, registry={"stale_after_s": 0.3}) as (settings, _server, endpoint):
 
         async def main() -> None:
             async with links(settings, endpoint, redis_url) as (zl, _rl):
@@ -263,7 +265,7 @@ def test_a_stale_vehicle_leaves_the_plan(redis_url: str) -> None:
 
 
 def test_a_planner_over_budget_yields_fallback_advisories(redis_url: str) -> None:
-    with rsu(redis_url, planner=SlowPlanner(MAP, 0.15), solve_budget_ms=40.0) as (
+    with rsu(redis_url, planner=SlowPlanner(MAP, 0.15), tick={"solve_budget_ms": 40.0}) as (
         settings, server, endpoint,
     ):  # fmt: skip
 
@@ -312,7 +314,12 @@ def test_apg_rsu_runs_as_a_process_and_stops_cleanly_on_a_signal(sig: signal.Sig
 
 def test_the_rsu_runs_on_redis_alone(redis_url: str) -> None:
     hport = free_port()
-    settings = Settings(rsu_id=new_rsu_id(), zenoh=False, redis_url=redis_url, http_port=hport)
+    settings = Settings(
+        rsu_id=new_rsu_id(),
+        zenoh={"enabled": False},
+        redis={"url": redis_url},
+        http={"port": hport},
+    )
     bus = make_bus(settings)
     assert bus.name == "redis"
     app = create_app(settings, bus, imap=MAP)

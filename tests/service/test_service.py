@@ -120,7 +120,9 @@ def run_rsu(rsu: Rsu, hub: MemoryHub, body) -> None:  # type: ignore[no-untyped-
 
 
 def settings(**kw: object) -> Settings:
-    return Settings(rsu_id="t1", zenoh=False, redis_url="redis://unused", **kw)  # type: ignore[arg-type]
+    kw.setdefault("zenoh", {"enabled": False})
+    kw.setdefault("redis", {"url": "redis://unused"})
+    return Settings(rsu_id="t1", **kw)  # type: ignore[arg-type]
 
 
 async def wait_for(cond, timeout_s: float = 5.0) -> None:  # type: ignore[no-untyped-def]
@@ -170,7 +172,11 @@ def test_states_in_advisories_out_and_bad_messages_counted_on_the_tick() -> None
 
 def test_a_planner_over_its_budget_yields_fallback_advisories() -> None:
     hub = MemoryHub()
-    rsu = Rsu(settings(solve_budget_ms=30.0), MemoryBus(hub, "t1"), planner=SlowPlanner(MAP, 0.06))
+    rsu = Rsu(
+        settings(tick={"solve_budget_ms": 30.0}),
+        MemoryBus(hub, "t1"),
+        planner=SlowPlanner(MAP, 0.06),
+    )
     got = crossing_pair_advisories(rsu, hub, wanted=6)
     assert got and all(a.mode == "fallback" for a in got)
     assert all(a.acceleration < 0 for a in got)  # braking before the zone
@@ -185,7 +191,9 @@ def test_the_planner_gets_a_deadline_and_the_margin_learns_its_lateness() -> Non
     the margin grows past the lateness seen and the plans come in time again."""
     hub = MemoryHub()
     planner = LatePlanner(MAP, late_s=0.06)
-    rsu = Rsu(settings(tick_hz=4.0, solve_budget_ms=200.0), MemoryBus(hub, "t1"), planner=planner)
+    rsu = Rsu(
+        settings(tick={"hz": 4.0, "solve_budget_ms": 200.0}), MemoryBus(hub, "t1"), planner=planner
+    )
     got = crossing_pair_advisories(rsu, hub, wanted=6)
     assert all(d is not None for d in planner.deadlines)
     assert rsu.ticker.return_margin_s == pytest.approx(0.04)
