@@ -1,4 +1,5 @@
-"""``apg experiment ablation|compare|replay|failures``: the paper's experiments (lab/)."""
+"""``apg experiment ablation|compare|replay|failures``: the paper's experiments (lab/),
+every case run by the one trial runner (:func:`lab.trial.run_trial`)."""
 
 from __future__ import annotations
 
@@ -15,10 +16,31 @@ from solver.planning import METHODS
 
 __all__ = ["add_parser"]
 
+REACH_HELP = (
+    "humans count a standing vehicle as first at the all-way stop only this close before "
+    "its stop line (default: anywhere, "
+)
+
 
 def add_parser(sub: Any) -> None:
     exp = sub.add_parser("experiment", help="the paper's experiments")
     exp_sub = exp.add_subparsers(dest="experiment", required=True)
+    for add in (_add_ablation, _add_compare, _add_replay, _add_failures):
+        add(exp_sub)
+
+
+def _sweep_arguments(p: argparse.ArgumentParser, out: str) -> None:
+    """What the ablation and the comparison share: cases, seed, workers, output."""
+    p.add_argument("--trials", type=int, default=100, help="cases per cell")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--workers", type=int, default=2, help="worker processes")
+    p.add_argument("--out", default=out, help="output directory")
+    p.add_argument(
+        "--rates", type=float_list, default=None, help="penetration rates (default the six)"
+    )
+
+
+def _add_ablation(exp_sub: Any) -> None:
     abl = exp_sub.add_parser(
         "ablation",
         help="Table 1: the APG with and without its Shapley and preference updates",
@@ -27,14 +49,12 @@ def add_parser(sub: Any) -> None:
             "rate; writes results.md, results.csv, results.json and PNG plots to --out."
         ),
     )
-    abl.add_argument("--trials", type=int, default=100, help="cases per cell")
-    abl.add_argument("--seed", type=int, default=0)
-    abl.add_argument("--workers", type=int, default=2, help="worker processes")
-    abl.add_argument("--out", default="results/ablation", help="output directory")
-    abl.add_argument(
-        "--rates", type=float_list, default=None, help="penetration rates (default the six)"
-    )
+    _sweep_arguments(abl, "results/ablation")
     abl.add_argument("--json", action="store_true", help="print the JSON document on stdout")
+    abl.set_defaults(run=_ablation)
+
+
+def _add_compare(exp_sub: Any) -> None:
     cmp_ = exp_sub.add_parser(
         "compare",
         help="the paper's comparison: the APG against the baselines (Table 2 and figures)",
@@ -44,22 +64,15 @@ def add_parser(sub: Any) -> None:
             "results.csv, results.json, cases.csv and PNG plots to --out."
         ),
     )
-    cmp_.add_argument("--trials", type=int, default=100, help="cases per cell")
-    cmp_.add_argument("--seed", type=int, default=0)
-    cmp_.add_argument("--workers", type=int, default=2, help="worker processes")
-    cmp_.add_argument("--out", default="results/compare", help="output directory")
-    cmp_.add_argument(
-        "--rates", type=float_list, default=None, help="penetration rates (default the six)"
-    )
+    _sweep_arguments(cmp_, "results/compare")
     cmp_.add_argument("--methods", default=None, help="comma-separated (default all eight)")
-    cmp_.add_argument(
-        "--ticket-reach-m",
-        type=float,
-        default=None,
-        help="humans count a standing vehicle as first at the all-way stop only this "
-        "close before its stop line (default: anywhere, the committed tables' model)",
-    )
+    cmp_.add_argument("--ticket-reach-m", type=float, default=None,
+                      help=REACH_HELP + "the committed tables' model)")  # fmt: skip
     cmp_.add_argument("--json", action="store_true", help="print the JSON document on stdout")
+    cmp_.set_defaults(run=_compare)
+
+
+def _add_replay(exp_sub: Any) -> None:
     rep = exp_sub.add_parser(
         "replay",
         help="one case drawn: trajectories, speed and distance to exit per vehicle",
@@ -80,14 +93,13 @@ def add_parser(sub: Any) -> None:
     )
     rep.add_argument("--no-shapley", action="store_true", help="every phi stays 1")
     rep.add_argument("--no-bp", action="store_true", help="HDV preferences stay at the prior")
-    rep.add_argument(
-        "--ticket-reach-m",
-        type=float,
-        default=None,
-        help="humans count a standing vehicle as first at the all-way stop only this "
-        "close before its stop line (default: anywhere, as the experiments ran)",
-    )
+    rep.add_argument("--ticket-reach-m", type=float, default=None,
+                     help=REACH_HELP + "as the experiments ran)")  # fmt: skip
     rep.add_argument("--json", action="store_true", help="print replay.json on stdout")
+    rep.set_defaults(run=_replay)
+
+
+def _add_failures(exp_sub: Any) -> None:
     fail = exp_sub.add_parser(
         "failures",
         help="how the comparison's failed cases failed: collision pairs, stall patterns",
@@ -110,99 +122,90 @@ def add_parser(sub: Any) -> None:
         help="the --ticket-reach-m the comparison ran with (default: anywhere)",
     )
     fail.add_argument("--out", default="results/compare", help="output directory")
-    abl.set_defaults(run=_ablation)
-    cmp_.set_defaults(run=_compare)
-    rep.set_defaults(run=_replay)
     fail.set_defaults(run=_failures)
 
 
-def _ablation(args: argparse.Namespace) -> int:
+def _refuse(why: str) -> int:
+    print(f"apg: {why}", file=sys.stderr)
+    return 2
 
-    from lab.experiments import (
-        CONFIGS,
-        RATES,
-        ablation,
-        public,
-        results_markdown,
-        write_results,
-    )
+
+def _timed(doc: dict[str, Any], started: float, workers: int) -> dict[str, Any]:
+    doc["elapsed_s"] = round(time.monotonic() - started, 1)
+    doc["workers"] = workers
+    return doc
+
+
+def _ablation(args: argparse.Namespace) -> int:
+    from lab.ablation import ABLATION, CONFIGS, ablation
+    from lab.report import public, write_report
+    from lab.trial import RATES
 
     if args.trials < 1 or args.workers < 1:
-        print("apg: --trials and --workers must be at least 1", file=sys.stderr)
-        return 2
+        return _refuse("--trials and --workers must be at least 1")
     rates = tuple(args.rates) if args.rates else RATES
-    total = len(CONFIGS) * len(rates) * args.trials
     started = time.monotonic()
-    with progress("ablation cases", total) as advance:
+    with progress("ablation cases", len(CONFIGS) * len(rates) * args.trials) as advance:
         doc = ablation(args.trials, args.seed, args.workers, rates, progress=advance)
-    doc["elapsed_s"] = round(time.monotonic() - started, 1)
-    doc["workers"] = args.workers
-    write_results(doc, args.out)
-    print(json.dumps(public(doc), indent=2) if args.json else results_markdown(doc))
+    _timed(doc, started, args.workers)
+    write_report(ABLATION, doc, args.out)
+    print(json.dumps(public(doc), indent=2) if args.json else ABLATION.markdown(doc))
     return 0
 
 
 def _compare(args: argparse.Namespace) -> int:
-
-    from lab.compare import compare, compare_markdown, public, write_compare
-    from lab.experiments import RATES
-    from solver.planning import METHODS
+    from lab.compare import COMPARISON, compare
+    from lab.report import public, write_report
+    from lab.trial import RATES
 
     methods = tuple(m.strip() for m in args.methods.split(",")) if args.methods else METHODS
     unknown = [m for m in methods if m not in METHODS]
     reach = math.inf if args.ticket_reach_m is None else args.ticket_reach_m
-    if args.trials < 1 or args.workers < 1 or unknown or reach < 0:
-        why = f"unknown methods {unknown}" if unknown else "--trials and --workers must be >= 1"
-        print(f"apg: {why if reach >= 0 else '--ticket-reach-m must be >= 0'}", file=sys.stderr)
-        return 2
+    if unknown:
+        return _refuse(f"unknown methods {unknown}")
+    if args.trials < 1 or args.workers < 1:
+        return _refuse("--trials and --workers must be >= 1")
+    if reach < 0:
+        return _refuse("--ticket-reach-m must be >= 0")
     rates = tuple(args.rates) if args.rates else RATES
-    total = len(methods) * len(rates) * args.trials
     started = time.monotonic()
-    with progress("comparison cases", total) as advance:
+    with progress("comparison cases", len(methods) * len(rates) * args.trials) as advance:
         doc = compare(args.trials, args.seed, args.workers, rates, methods,
                       progress=advance, ticket_reach_m=reach)  # fmt: skip
-    doc["elapsed_s"] = round(time.monotonic() - started, 1)
-    doc["workers"] = args.workers
-    write_compare(doc, args.out)
-    print(json.dumps(public(doc), indent=2) if args.json else compare_markdown(doc))
+    _timed(doc, started, args.workers)
+    write_report(COMPARISON, doc, args.out)
+    print(json.dumps(public(doc), indent=2) if args.json else COMPARISON.markdown(doc))
     return 0
 
 
 def _replay(args: argparse.Namespace) -> int:
     from clients.drivers import DriverParams
-    from lab.replay import replay, summary, write_replay
+    from lab.replay import summary, write_replay
+    from lab.trial import Trial, replay
 
-    human = None
-    if args.ticket_reach_m is not None:
-        if args.ticket_reach_m < 0:
-            print("apg: --ticket-reach-m must be >= 0", file=sys.stderr)
-            return 2
-        human = DriverParams(ticket_reach_m=args.ticket_reach_m)
-    rep = replay(
-        args.seed,
-        args.penetration,
-        planner=args.planner,
-        shapley=not args.no_shapley,
-        bp=not args.no_bp,
-        human=human,
-    )
+    reach = math.inf if args.ticket_reach_m is None else args.ticket_reach_m
+    if reach < 0:
+        return _refuse("--ticket-reach-m must be >= 0")
+    options = (("use_shapley", not args.no_shapley), ("use_bp", not args.no_bp))
+    rep = replay(Trial(args.planner, args.penetration, args.seed,
+                       options if args.planner == "apg" else (),
+                       DriverParams(ticket_reach_m=reach)))  # fmt: skip
     png, _ = write_replay(rep, args.out)
     doc = summary(rep)
     if args.json:
         print(json.dumps(doc, indent=2))
-    else:
-        verdict = "success" if doc["success"] else "collision" if doc["collided"] else "not cleared"
-        delay = doc["mean_delay_s"]
-        print(
-            f"case {args.seed} at {100 * args.penetration:g}% ({args.planner}): {verdict}, "
-            f"last out of the box at {doc['time_s']:.1f} s, mean delay "
-            f"{'n/a' if delay is None else f'{delay:.2f} s'}; wrote {png}"
-        )
+        return 0
+    verdict = "success" if doc["success"] else "collision" if doc["collided"] else "not cleared"
+    delay = "n/a" if doc["mean_delay_s"] is None else f"{doc['mean_delay_s']:.2f} s"
+    print(
+        f"case {args.seed} at {100 * args.penetration:g}% ({args.planner}): {verdict}, "
+        f"last out of the box at {doc['time_s']:.1f} s, mean delay {delay}; wrote {png}"
+    )
     return 0
 
 
 def _failures(args: argparse.Namespace) -> int:
-
+    from clients.drivers import DriverParams
     from lab.failures import (
         failed_cases,
         failures,
@@ -212,18 +215,15 @@ def _failures(args: argparse.Namespace) -> int:
     )
 
     methods = [m.strip() for m in args.methods.split(",")] if args.methods else None
+    reach = math.inf if args.ticket_reach_m is None else args.ticket_reach_m
+    if reach < 0:
+        return _refuse("--ticket-reach-m must be >= 0")
     try:
-        found_cases = failed_cases(args.cases, methods)
+        trials = failed_cases(args.cases, methods, DriverParams(ticket_reach_m=reach))
     except (OSError, KeyError, ValueError) as exc:
-        print(f"apg: cannot read {args.cases}: {exc}", file=sys.stderr)
-        return 2
-    reach = args.ticket_reach_m
-    if reach is not None and reach < 0:
-        print("apg: --ticket-reach-m must be >= 0", file=sys.stderr)
-        return 2
-    tasks = [t if reach is None else (*t, reach) for t in found_cases]
-    with progress("failed cases", len(tasks)) as advance:
-        found = failures(tasks, max(args.workers, 1), progress=advance)
+        return _refuse(f"cannot read {args.cases}: {exc}")
+    with progress("failed cases", len(trials)) as advance:
+        found = failures(trials, max(args.workers, 1), progress=advance)
     paired = paired_delays(args.cases)
     write_failures(found, args.out, paired)
     print(failures_markdown(found, paired), end="")

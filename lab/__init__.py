@@ -1,4 +1,10 @@
-"""The paper's experiments in the closed-loop simulator: the ablation (Table 1), the
-comparison with the baselines (Table 2), one case replayed and drawn, and how each
-failed case failed.  Above the vehicles (``clients``) and the solver; below the command.
+"""The paper's experiments in the closed-loop simulator.  Above the vehicles
+(``clients``) and the solver; below the command.
+
+``trial`` (one case run with one method: the one trial runner, and the one loop over
+cases), ``report`` (the one report writer: cells, tables, files, plots), ``ablation``
+(Table 1), ``compare`` (Table 2, against the baselines), ``replay`` (one case drawn)
+and ``failures`` (how failed cases failed).
 """
+
+__all__ = ["ablation", "compare", "failures", "replay", "report", "trial"]

@@ -2,7 +2,7 @@
 
 A case fails by a collision or by not clearing the box within the time limit (a stall).
 :func:`explain` replays one failed case of ``cases.csv`` exactly as the comparison ran
-it (:func:`lab.replay.replay`) and reads off its shape: for a collision, the kinds
+it (:func:`lab.trial.replay`) and reads off its shape: for a collision, the kinds
 of the two vehicles; for a stall, who was still in when the run ended — CAVs, humans
 (HDVs and connected HDVs, who drive themselves), where each stood (before its stop
 line, between the line and the box, in the box) and whether it stood still.  The
@@ -29,9 +29,10 @@ from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, fields
 
 from clients.drivers import DriverParams
-from lab.compare import NAMES
-from lab.experiments import map_cases
-from lab.replay import replay, summary
+from lab.compare import COMPARISON, NAMES
+from lab.replay import summary
+from lab.report import read_cases
+from lab.trial import Trial, map_cases, replay
 
 __all__ = [
     "Failure",
@@ -66,12 +67,10 @@ def _who(v: dict[str, object]) -> str:
     return kind if kind == "cav" else f"{kind} ({v['driver_type']})"
 
 
-def explain(task: tuple[str, float, int] | tuple[str, float, int, float]) -> Failure:
-    """Replay failed case ``(method, penetration, case_seed)`` and say how it failed; a
-    fourth element is the human model's ``ticket_reach_m`` the comparison ran with."""
-    method, rate, seed = task[:3]
-    human = DriverParams(ticket_reach_m=task[3]) if len(task) > 3 else None
-    doc = summary(replay(seed, rate, planner=method, human=human))
+def explain(trial: Trial) -> Failure:
+    """Replay a failed case of the comparison and say how it failed."""
+    method, rate, seed = trial.method, trial.penetration, trial.case_seed
+    doc = summary(replay(trial))
     by_id = {v["vehicle_id"]: v for v in doc["vehicles"]}
     stuck = [v for v in doc["vehicles"] if "end" in v]
     n_cav = sum(v["kind"] == "cav" for v in stuck)
@@ -98,30 +97,28 @@ def explain(task: tuple[str, float, int] | tuple[str, float, int, float]) -> Fai
                    standing, left)  # fmt: skip
 
 
-def _read_cases(cases_csv: str | pathlib.Path) -> list[dict[str, str]]:
-    with pathlib.Path(cases_csv).open(newline="") as fh:
-        return list(csv.DictReader(fh))
-
-
 def failed_cases(
-    cases_csv: str | pathlib.Path, methods: Sequence[str] | None = None
-) -> list[tuple[str, float, int]]:
-    """The failed ``(method, penetration, case_seed)`` of a comparison's ``cases.csv``."""
-    rows = _read_cases(cases_csv)
+    cases_csv: str | pathlib.Path,
+    methods: Sequence[str] | None = None,
+    human: DriverParams | None = None,
+) -> list[Trial]:
+    """The failed trials of a comparison's ``cases.csv``, with the human model ``human``
+    the comparison ran (default ``DriverParams()``)."""
+    _, rows = read_cases(cases_csv)
     return [
-        (r["method"], float(r["penetration"]), int(r["case_seed"]))
+        COMPARISON.trial_of(r, human or DriverParams())
         for r in rows
         if r["success"] == "False" and (methods is None or r["method"] in methods)
     ]
 
 
 def failures(
-    tasks: Sequence[tuple[str, float, int] | tuple[str, float, int, float]],
+    trials: Sequence[Trial],
     workers: int = 1,
     progress: Callable[[], None] | None = None,
 ) -> list[Failure]:
-    """:func:`explain` every task, in worker processes when ``workers > 1``."""
-    return map_cases(explain, tasks, workers, progress)
+    """:func:`explain` every trial, in worker processes when ``workers > 1``."""
+    return map_cases(explain, trials, workers, progress)
 
 
 def paired_delays(
@@ -129,7 +126,7 @@ def paired_delays(
 ) -> list[dict[str, float | str | int]]:
     """Per method and rate: the mean delay [s] of the method and of ``against`` on the
     cases both cleared, and how many those are."""
-    rows = _read_cases(cases_csv)
+    _, rows = read_cases(cases_csv)
     delay = {(r["method"], r["penetration"], r["case_seed"]): float(r["mean_delay_s"])
              for r in rows if r["cleared"] == "True"}  # fmt: skip
     out: list[dict[str, float | str | int]] = []

@@ -1,11 +1,10 @@
 """One closed-loop case drawn as the paper's figures are (``apg experiment replay``).
 
-:func:`replay` runs a case exactly as the ablation does (``sample_scenario(seed,
-penetration)``, drivers seeded by ``seed``, the solver on its iteration cap) and
-:func:`draw` makes one PNG of it: the top-down trajectories over the intersection,
-speed against time, and distance to the end of the junction box against time, one line
-per vehicle, CAVs and each human type in their own colour and style.  Collisions are
-marked where they happened.  ``replay.json`` beside it holds the run's measures.
+:func:`lab.trial.replay` runs a case exactly as the experiments do and :func:`draw`
+makes one PNG of it: the top-down trajectories over the intersection, speed against
+time, and distance to the end of the junction box against time, one line per vehicle,
+CAVs and each human type in their own colour and style.  Collisions are marked where
+they happened.  ``replay.json`` beside it holds the run's measures (:func:`summary`).
 """
 
 from __future__ import annotations
@@ -13,19 +12,16 @@ from __future__ import annotations
 import json
 import math
 import pathlib
-from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
-from clients.drivers import DriverParams
-from clients.scenario import Scenario, sample_scenario
-from clients.world import RunResult, drivers_for, run_closed_loop
-from solver.apg import APGPlanner
-from solver.geometry import IntersectionMap, default_map
-from solver.planning import METHODS, Planner, make_planner
+from clients.world import RunResult
+from lab.report import pyplot
+from lab.trial import Replay, replay
+from solver.geometry import IntersectionMap
 
-__all__ = ["Replay", "draw", "replay", "summary"]
+__all__ = ["Replay", "draw", "replay", "summary", "write_replay"]
 
 # colour and line style per kind of driver: CAVs solid, humans by type
 STYLE: dict[str, tuple[str, str]] = {
@@ -35,43 +31,6 @@ STYLE: dict[str, tuple[str, str]] = {
     "normal": ("tab:orange", "--"),
     "conservative": ("tab:green", "--"),
 }
-
-
-@dataclass(frozen=True)
-class Replay:
-    imap: IntersectionMap
-    scenario: Scenario
-    result: RunResult
-    planner: str  # one of solver.baselines.METHODS, or "none"
-    human: DriverParams = field(default_factory=DriverParams)  # the human model's numbers
-
-
-def replay(
-    seed: int,
-    penetration: float,
-    *,
-    planner: str = "apg",
-    shapley: bool = True,
-    bp: bool = True,
-    imap: IntersectionMap | None = None,
-    human: DriverParams | None = None,
-) -> Replay:
-    """Run case ``seed`` at ``penetration`` with the APG (``planner="apg"``, its updates
-    switched by ``shapley`` and ``bp``), a baseline of the comparison (any other name of
-    ``solver.baselines.METHODS``, as ``apg experiment compare`` runs it) or with no RSU
-    at all (``"none"``); ``human``: the human model's numbers (default
-    ``DriverParams()``, as the experiments run)."""
-    if planner not in (*METHODS, "none"):
-        raise ValueError(f"planner must be one of {', '.join(METHODS)} or 'none', not {planner!r}")
-    imap = imap or default_map()
-    scenario = sample_scenario(imap, seed, penetration=penetration)
-    pl: Planner | None = None
-    if planner == "apg":
-        pl = APGPlanner(imap, use_shapley=shapley, use_bp=bp)
-    elif planner != "none":
-        pl = make_planner(planner, imap)
-    result = run_closed_loop(imap, scenario, pl, drivers_for(scenario, seed, human=human))
-    return Replay(imap, scenario, result, planner, human or DriverParams())
 
 
 def _label(kind: str, driver_type: str | None) -> str:
@@ -134,22 +93,8 @@ def summary(rep: Replay) -> dict[str, Any]:
     }
 
 
-def draw(rep: Replay, out_png: str | pathlib.Path, title: str | None = None) -> pathlib.Path:
-    """The three-panel figure of one run."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    imap, res = rep.imap, rep.result
-    fig = plt.figure(figsize=(13, 6.5))
-    grid = fig.add_gridspec(2, 2, width_ratios=(1.1, 1.0))
-    top = fig.add_subplot(grid[:, 0])
-    speed = fig.add_subplot(grid[0, 1])
-    dist = fig.add_subplot(grid[1, 1], sharex=speed)
-
-    # the roads: every path's centre line in grey, the junction box, the stop lines
-    reach = imap.cooperation_radius_m
+def _draw_roads(top: Any, imap: IntersectionMap) -> None:
+    """Every path's centre line in grey, the junction box, the stop lines."""
     for path in imap.paths:
         top.plot(path.xy[:, 0], path.xy[:, 1], color="0.88", lw=0.8, zorder=0)
     b = imap.box_half_m
@@ -159,30 +104,48 @@ def draw(rep: Replay, out_png: str | pathlib.Path, title: str | None = None) -> 
         dx, dy = -np.sin(h[0]) * 1.75, np.cos(h[0]) * 1.75
         top.plot([x[0] - dx, x[0] + dx], [y[0] - dy, y[0] + dy], color="0.5", lw=1.5, zorder=1)
 
-    seen: set[str] = set()
+
+def _draw_vehicles(rep: Replay, top: Any, speed: Any, dist: Any) -> None:
+    """Each vehicle's trajectory, speed and distance to the box exit, in its style."""
+    res, seen = rep.result, set[str]()
     for k, veh in enumerate(rep.scenario.vehicles):
         tag = _label(veh.kind, veh.driver_type)
         colour, ls = STYLE[tag]
-        path = imap.paths[veh.path_index]
+        path = rep.imap.paths[veh.path_index]
         s = res.s_m[:, k]
-        on = s <= path.length_m
-        x, y, _ = path.pose(np.minimum(s[on], path.length_m))
-        label = None if tag in seen else tag
+        x, y, _ = path.pose(np.minimum(s[s <= path.length_m], path.length_m))
+        top.plot(x, y, ls, color=colour, lw=1.6, label=None if tag in seen else tag, zorder=2)
         seen.add(tag)
-        top.plot(x, y, ls, color=colour, lw=1.6, label=label, zorder=2)
         top.plot(x[:1], y[:1], "o", color=colour, ms=4, zorder=3)
         top.annotate(veh.vehicle_id, (x[0], y[0]), fontsize=7, xytext=(3, 3),
                      textcoords="offset points")  # fmt: skip
         speed.plot(res.times, res.v_mps[:, k], ls, color=colour, lw=1.2)
-        to_go = np.maximum(path.box_exit_s - s, 0.0)
-        dist.plot(res.times, to_go, ls, color=colour, lw=1.2)
+        dist.plot(res.times, np.maximum(path.box_exit_s - s, 0.0), ls, color=colour, lw=1.2)
+
+
+def _draw_collisions(rep: Replay, top: Any, speed: Any) -> None:
+    res = rep.result
     for i, j, t in res.collisions:
         step = int(np.argmin(np.abs(res.times - t)))
         for k in (i, j):
-            path = imap.paths[rep.scenario.vehicles[k].path_index]
+            path = rep.imap.paths[rep.scenario.vehicles[k].path_index]
             x, y, _ = path.pose(np.array([res.s_m[step, k]]))
             top.plot(x, y, "kx", ms=10, mew=2, zorder=4)
         speed.axvline(t, color="k", lw=0.8, ls=":")
+
+
+def draw(rep: Replay, out_png: str | pathlib.Path, title: str | None = None) -> pathlib.Path:
+    """The three-panel figure of one run."""
+    plt = pyplot()
+    fig = plt.figure(figsize=(13, 6.5))
+    grid = fig.add_gridspec(2, 2, width_ratios=(1.1, 1.0))
+    top = fig.add_subplot(grid[:, 0])
+    speed = fig.add_subplot(grid[0, 1])
+    dist = fig.add_subplot(grid[1, 1], sharex=speed)
+    _draw_roads(top, rep.imap)
+    _draw_vehicles(rep, top, speed, dist)
+    _draw_collisions(rep, top, speed)
+    reach = rep.imap.cooperation_radius_m
     top.set(xlim=(-reach, reach), ylim=(-reach, reach), aspect="equal",
             xlabel="x [m] (east)", ylabel="y [m] (north)")  # fmt: skip
     top.legend(fontsize=8, loc="lower left")
@@ -190,6 +153,7 @@ def draw(rep: Replay, out_png: str | pathlib.Path, title: str | None = None) -> 
     dist.set(xlabel="time [s]", ylabel="distance to the box exit [m]")
     speed.grid(alpha=0.3)
     dist.grid(alpha=0.3)
+    res = rep.result
     verdict = "success" if res.success else ("collision" if res.collided else "did not clear")
     fig.suptitle(title or f"case {rep.scenario.seed}, planner {rep.planner}: {verdict}")
     fig.tight_layout()

@@ -8,7 +8,10 @@ import pathlib
 import pytest
 
 from apg.cli import main
-from lab.compare import compare, compare_markdown, public, run_method_case, write_compare
+from clients.drivers import DriverParams
+from lab.compare import COMPARISON, compare, compare_markdown
+from lab.report import public, write_report
+from lab.trial import Trial, run_trial
 
 
 def test_a_tiny_comparison_writes_table_2_and_its_plots(tmp_path: pathlib.Path) -> None:
@@ -19,13 +22,13 @@ def test_a_tiny_comparison_writes_table_2_and_its_plots(tmp_path: pathlib.Path) 
         assert all(c["trials"] == 1 and 0.0 <= c["collision"] <= 1.0 for c in m["rates"])
     text = compare_markdown(doc)
     assert "| APG | " in text and "(11%)" in text  # the paper's CGame figure at 50 % beside ours
-    written = write_compare(doc, tmp_path)
+    written = write_report(COMPARISON, doc, tmp_path)
     assert {p.name for p in written} >= {"results.md", "cases.csv", "pet.png", "success.png"}
     assert json.loads((tmp_path / "results.json").read_text()) == json.loads(
         json.dumps(public(doc))
     )
     # a cell is its cases: the same case run alone gives the same outcome
-    case = run_method_case(("cgame", 1.0, 0))
+    case = run_trial(Trial("cgame", 1.0, 0))
     assert case.success == bool(doc["methods"][1]["rates"][1]["success"])
 
 
@@ -39,10 +42,11 @@ def test_unknown_methods_are_refused(capsys: pytest.CaptureFixture[str]) -> None
 def test_a_baseline_case_replays_as_the_comparison_ran_it(tmp_path: pathlib.Path) -> None:
     """``apg experiment replay --planner pidm`` runs the comparison's case: the same
     outcome; a vehicle still in at the end says where it stood and since when."""
-    from lab.replay import replay, summary
+    from lab.replay import summary
+    from lab.trial import replay
 
-    case = run_method_case(("pidm", 0.5, 0))
-    doc = summary(replay(0, 0.5, planner="pidm"))
+    case = run_trial(Trial("pidm", 0.5, 0))
+    doc = summary(replay(Trial("pidm", 0.5, 0)))
     assert doc["planner"] == "pidm"
     assert (doc["success"], doc["collided"], doc["cleared"]) == (
         case.success,
@@ -81,7 +85,7 @@ def test_failures_replays_each_failed_case_and_names_its_shape(tmp_path: pathlib
                  "--out", str(out)]) == 0  # fmt: skip
     rows = (out / "failures.csv").read_text().splitlines()
     assert len(rows) == 2 and rows[1].startswith("pidm,0.5,0,stall,")  # the success is skipped
-    f = explain(("pidm", 0.5, 0))
+    f = explain(Trial("pidm", 0.5, 0))
     assert f.mode == "stall" and f.pattern in PATTERNS
     assert f.stuck_cavs + f.stuck_humans > 0 and f.detail
     assert (f.stuck_humans == 0) == (f.pattern == "cavs only")
@@ -91,6 +95,6 @@ def test_failures_replays_each_failed_case_and_names_its_shape(tmp_path: pathlib
     assert read_failures(out / "failures.csv") == [f]
     assert main(["experiment", "failures", "--cases", str(tmp_path / "none.csv")]) == 2
     assert main(["experiment", "failures", "--cases", str(cases), "--ticket-reach-m", "-1"]) == 2
-    # replayed with the human model the comparison ran with (a 4th element)
-    g = explain(("pidm", 0.5, 0, 5.0))
+    # replayed with the human model the comparison ran with
+    g = explain(Trial("pidm", 0.5, 0, human=DriverParams(ticket_reach_m=5.0)))
     assert (g.method, g.penetration, g.case_seed) == ("pidm", 0.5, 0) and g.detail != f.detail

@@ -1,4 +1,4 @@
-"""The ablation harness on a tiny run: the cells, the document, the files."""
+"""The ablation on a tiny run: the cells, the document, the files, and the command."""
 
 from __future__ import annotations
 
@@ -8,7 +8,9 @@ import pathlib
 import pytest
 
 from apg.cli import main
-from lab.experiments import ablation, public, results_markdown, run_cell_case, write_results
+from lab.ablation import ABLATION, ablation, apg_trial, results_markdown
+from lab.report import public, write_report
+from lab.trial import run_trial
 
 
 def test_a_tiny_ablation_writes_its_table_and_plots(tmp_path: pathlib.Path) -> None:
@@ -20,7 +22,7 @@ def test_a_tiny_ablation_writes_its_table_and_plots(tmp_path: pathlib.Path) -> N
         assert 0.0 <= cell["collision"] <= 1.0 - cell["success"] + 1e-12
     table = results_markdown(doc)
     assert "| yes | yes |" in table and "(93%)" in table and "(99%)" in table  # the paper's
-    files = write_results(doc, tmp_path)
+    files = write_report(ABLATION, doc, tmp_path)
     names = {"results.md", "results.csv", "cases.csv", "success.png", "delay.png", "pet.png"}
     assert {f.name for f in files} >= names
     assert json.loads((tmp_path / "results.json").read_text()) == json.loads(
@@ -42,13 +44,14 @@ def test_the_command_runs_a_one_rate_ablation(tmp_path: pathlib.Path, capsys) ->
 
 
 def test_a_replay_draws_the_case_the_ablation_ran(tmp_path: pathlib.Path, capsys) -> None:
-    """The replay runs the same case as the ablation's cell (same success and delay)
-    and writes a PNG and the run's measures."""
-    from lab.replay import replay, summary
+    """The replay runs the ablation's trial (same success and delay) and writes a PNG
+    and the run's measures."""
+    from lab.replay import summary
+    from lab.trial import replay
 
-    case = run_cell_case((True, True, 1.0, 3))
-    rep = replay(3, 1.0)
-    doc = summary(rep)
+    trial = apg_trial(True, True, 1.0, 3)
+    case = run_trial(trial)
+    doc = summary(replay(trial))
     assert doc["success"] == case.success
     assert doc["mean_delay_s"] == pytest.approx(case.mean_delay_s)
     assert len(doc["vehicles"]) == 8 and {v["kind"] for v in doc["vehicles"]} == {"cav"}

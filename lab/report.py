@@ -1,0 +1,239 @@
+"""The one report writer of the experiments: the cells of a table, its document, and the
+files ``results.md``, ``results.csv``, ``results.json``, ``cases.csv`` and the plots.
+
+An experiment's table has one row per configuration (the ablation) or per method (the
+comparison) and one cell per penetration rate; a cell is its trials' success rate,
+collision rate, mean delay over the cleared cases, share of high-risk conflict events
+(PET < 1 s, pooled) and the CAVs' RMS jerk.  What differs between experiments — how a
+trial falls into a row, how a row is named, its Markdown and its figures — is its
+:class:`Layout`; everything else is written here once.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import pathlib
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from clients.drivers import DriverParams
+from lab.trial import RATES, Trial, TrialResult
+
+__all__ = [
+    "CASE_COLUMNS",
+    "CELL_KEYS",
+    "Layout",
+    "as_written",
+    "case_row",
+    "cell",
+    "cells_table",
+    "document",
+    "paper_at",
+    "pct",
+    "public",
+    "pyplot",
+    "rate_plots",
+    "read_cases",
+    "table",
+    "took",
+    "write_report",
+]
+
+Key = tuple[Any, ...]  # a row of a table: (use_shapley, use_bp) or (method,)
+Doc = dict[str, Any]
+
+CELL_KEYS = ("penetration", "trials", "success", "collision", "delay_s", "high_risk_pet",
+             "cav_rms_jerk")  # fmt: skip
+# cases.csv: a row's own columns (Layout.columns), then these
+CASE_COLUMNS = ("penetration", "case_seed", "success", "collided", "cleared", "mean_delay_s",
+                "min_pet_s", "pet_events", "cav_rms_jerk")  # fmt: skip
+
+
+@dataclass(frozen=True)
+class Layout:
+    """What one experiment's report has of its own."""
+
+    name: str  # "ablation" | "compare"
+    rows_key: str  # the document's list of rows: "configs" | "methods"
+    fields: tuple[str, ...]  # a row's key in the document, e.g. ("shapley", "bp")
+    columns: tuple[str, ...]  # and in results.csv and cases.csv, e.g. ("method",)
+    key: Callable[[Trial], Key]  # the row a trial belongs to
+    trial_of: Callable[[dict[str, str], DriverParams], Trial]  # a cases.csv row's trial
+    label: Callable[[Key], str]  # a row in a plot's legend
+    style: Callable[[Key], str]  # and its line
+    markdown: Callable[[Doc], str]  # results.md
+    figures: Callable[[Doc, pathlib.Path], list[pathlib.Path]]  # the PNG plots
+
+
+def cell(results: Sequence[TrialResult]) -> dict[str, Any]:
+    """One cell of a table: the summary of its trials (all at one penetration rate)."""
+    pets = np.array([p for r in results for p in r.pet_s])
+    delays = [r.mean_delay_s for r in results if r.cleared]
+    return {
+        "penetration": results[0].penetration,
+        "trials": len(results),
+        "success": float(np.mean([r.success for r in results])),
+        "collision": float(np.mean([r.collided for r in results])),
+        "delay_s": float(np.mean(delays)) if delays else float("nan"),
+        "high_risk_pet": float(np.mean(pets < 1.0)) if pets.size else float("nan"),
+        "cav_rms_jerk": float(np.nanmean([r.cav_rms_jerk for r in results])),
+    }
+
+
+def document(
+    layout: Layout,
+    results: Sequence[TrialResult],
+    keys: Sequence[Key],
+    rates: Sequence[float],
+    **header: Any,
+) -> Doc:
+    """The experiment's document: ``header``, one row per key with one cell per rate,
+    and the per-case records under ``"cases"``."""
+    rows = []
+    for key in keys:
+        mine = [r for r in results if layout.key(r.trial) == key]
+        cells = [cell([r for r in mine if r.penetration == rate]) for rate in rates]
+        rows.append({**dict(zip(layout.fields, key, strict=True)), "rates": cells})
+    return {**header, layout.rows_key: rows, "cases": list(results)}
+
+
+def public(doc: Doc) -> Doc:
+    """The document without its per-case records (what ``--json`` prints)."""
+    return {k: v for k, v in doc.items() if k != "cases"}
+
+
+def pct(x: float) -> str:
+    return "n/a" if np.isnan(x) else f"{100 * x:.0f}%"
+
+
+def paper_at(values: Sequence[float] | None, rate: float) -> float | None:
+    """The paper's figure at ``rate`` of a row given at :data:`RATES` (None: none)."""
+    at = [k for k, r in enumerate(RATES) if abs(r - rate) < 1e-9]
+    return values[at[0]] if values is not None and at else None
+
+
+def took(doc: Doc) -> str:
+    """The sentence saying how long the run took, when the command timed it."""
+    if "elapsed_s" not in doc:
+        return ""
+    return f" Took {doc['elapsed_s'] / 60:.1f} min on {doc['workers']} worker processes."
+
+
+def table(head: Sequence[str], left: int, rows: Iterable[Sequence[str]]) -> list[str]:
+    """A Markdown table: ``left`` left-aligned label columns, the rest right-aligned."""
+    return [
+        "| " + " | ".join(head) + " |",
+        "|" + "---|" * left + "---:|" * (len(head) - left),
+        *("| " + " | ".join(r) + " |" for r in rows),
+    ]
+
+
+_CELL_TEXT: dict[str, Callable[[dict[str, Any]], str]] = {
+    "penetration": lambda c: f"{100 * c['penetration']:g}%",
+    "success": lambda c: pct(c["success"]),
+    "collision": lambda c: pct(c["collision"]),
+    "delay": lambda c: f"{c['delay_s']:.2f}",
+    "PET < 1 s": lambda c: pct(c["high_risk_pet"]),
+    "jerk": lambda c: f"{c['cav_rms_jerk']:.2f}",
+}
+
+
+Labelled = tuple[Sequence[str], dict[str, Any]]  # a row's labels and one of its cells
+
+
+def cells_table(head: Sequence[str], rows: Iterable[Labelled], columns: Sequence[str]) -> list[str]:
+    """The per-cell table: each row's labels (under ``head``), then ``columns`` of its
+    cell (``penetration``, ``success``, ``collision``, ``delay``, ``PET < 1 s``, ``jerk``)."""
+    body = ([*labels, *(_CELL_TEXT[k](c) for k in columns)] for labels, c in rows)
+    return table([*head, *columns], len(head), body)
+
+
+def as_written(values: Sequence[Any]) -> list[str]:
+    """``values`` as a CSV row reads back: what ``verify`` compares, column by column."""
+    buf = io.StringIO()
+    csv.writer(buf).writerow(values)
+    return next(csv.reader(io.StringIO(buf.getvalue())))
+
+
+def case_row(layout: Layout, r: TrialResult) -> list[Any]:
+    """One trial's row of ``cases.csv`` (``layout.columns``, then :data:`CASE_COLUMNS`)."""
+    return [*layout.key(r.trial), r.penetration, r.trial.case_seed, r.success, r.collided,
+            r.cleared, r.mean_delay_s, r.min_pet_s, len(r.pet_s), r.cav_rms_jerk]  # fmt: skip
+
+
+def read_cases(path: str | pathlib.Path) -> tuple[list[str], list[dict[str, str]]]:
+    """A ``cases.csv``: its header and its rows, as written."""
+    with pathlib.Path(path).open(newline="") as fh:
+        reader = csv.DictReader(fh)
+        rows = list(reader)
+        return list(reader.fieldnames or ()), rows
+
+
+def _write_csv(path: pathlib.Path, head: Sequence[str], rows: Iterable[Sequence[Any]]) -> None:
+    with path.open("w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(head)
+        w.writerows(rows)
+
+
+def write_report(layout: Layout, doc: Doc, out_dir: str | pathlib.Path) -> list[pathlib.Path]:
+    """``results.md``, ``results.csv``, ``results.json``, ``cases.csv`` (given the
+    document's cases) and the experiment's plots into ``out_dir``."""
+    out = pathlib.Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    written = [out / "results.md", out / "results.csv", out / "results.json"]
+    written[0].write_text(layout.markdown(doc))
+    cells = ([*(row[f] for f in layout.fields), *(c[k] for k in CELL_KEYS)]
+             for row in doc[layout.rows_key] for c in row["rates"])  # fmt: skip
+    _write_csv(written[1], [*layout.columns, *CELL_KEYS], cells)
+    written[2].write_text(json.dumps(public(doc), indent=2))
+    if doc.get("cases"):
+        written.append(out / "cases.csv")
+        rows = (case_row(layout, r) for r in doc["cases"])
+        _write_csv(written[-1], [*layout.columns, *CASE_COLUMNS], rows)
+    return written + layout.figures(doc, out)
+
+
+def pyplot() -> Any:
+    """``matplotlib.pyplot`` on the file-only backend (imported when first drawn)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def rate_plots(
+    layout: Layout,
+    doc: Doc,
+    out: pathlib.Path,
+    metrics: Sequence[tuple[str, str, str]],
+    *,
+    legend_cols: int = 1,
+    extra: Callable[[Any, str], None] | None = None,
+) -> list[pathlib.Path]:
+    """One plot per ``(cell key, axis label, file name)`` of ``metrics``: the cell's
+    value against the penetration rate, a line per row; ``extra(ax, key)`` adds to it."""
+    plt = pyplot()
+    written = []
+    for key, label, name in metrics:
+        fig, ax = plt.subplots(figsize=(6, 4))
+        for row in doc[layout.rows_key]:
+            k = tuple(row[f] for f in layout.fields)
+            rates = [100 * c["penetration"] for c in row["rates"]]
+            ax.plot(rates, [c[key] for c in row["rates"]], layout.style(k), label=layout.label(k))
+        if extra is not None:
+            extra(ax, key)
+        ax.set(xlabel="CAV penetration [%]", ylabel=label)
+        ax.legend(fontsize=8, ncol=legend_cols)
+        fig.tight_layout()
+        fig.savefig(out / name, dpi=120)
+        plt.close(fig)
+        written.append(out / name)
+    return written

@@ -1,0 +1,148 @@
+"""One trial, the unit of work of every experiment: a case (penetration rate, seed) run
+in the closed loop with one method and one human model, and what it measured.
+
+:func:`run_trial` is a pure function of its :class:`Trial`: case ``s`` at rate ``p`` is
+``sample_scenario(s, penetration=p)`` on the default map with drivers seeded by ``s``,
+and the solver stops on its iteration cap alone (no wall clock), so a trial gives the
+same result in any process and on any executor (DESIGN.md, section 6).  The ablation,
+the comparison, the replay, the failure analysis and ``apg experiment verify`` all run
+their cases through it; :func:`map_cases` is the one loop over many.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass, field
+from typing import Any, TypeVar
+
+import numpy as np
+
+from clients.drivers import DriverParams
+from clients.scenario import Scenario, sample_scenario
+from clients.world import RunResult, drivers_for, run_closed_loop
+from solver.geometry import IntersectionMap, default_map
+from solver.planning import METHODS, Planner, make_planner
+
+__all__ = [
+    "NO_RSU",
+    "RATES",
+    "Replay",
+    "Trial",
+    "TrialResult",
+    "map_cases",
+    "replay",
+    "run_trial",
+]
+
+T = TypeVar("T")
+R = TypeVar("R")
+
+RATES = (0.375, 0.5, 0.625, 0.75, 0.875, 1.0)  # the paper's penetration rates
+NO_RSU = "none"  # the method of a trial run with no RSU at all
+
+
+@dataclass(frozen=True)
+class Trial:
+    """What a trial runs: the method (one of ``solver.planning.METHODS``, or
+    :data:`NO_RSU`) with its keyword ``options`` (the APG's ``use_shapley``, ``use_bp``),
+    the case (CAV share ``penetration``, ``case_seed``) and the human model."""
+
+    method: str
+    penetration: float
+    case_seed: int
+    options: tuple[tuple[str, Any], ...] = ()  # (name, value) pairs, kept sorted
+    human: DriverParams = field(default_factory=DriverParams)
+
+    def __post_init__(self) -> None:
+        if self.method not in (*METHODS, NO_RSU):
+            raise ValueError(f"method must be one of {', '.join(METHODS)} or {NO_RSU!r}")
+        object.__setattr__(self, "options", tuple(sorted(self.options)))
+
+    def option(self, name: str) -> Any:
+        """The planner option ``name`` this trial sets (a ``KeyError`` if it sets none)."""
+        return dict(self.options)[name]
+
+    def planner(self, imap: IntersectionMap) -> Planner | None:
+        """The trial's planner on ``imap`` (None: no RSU)."""
+        if self.method == NO_RSU:
+            return None
+        return make_planner(self.method, imap, **dict(self.options))
+
+
+@dataclass(frozen=True)
+class Replay:
+    """A run with its traces, to draw or explain: the map, the case, what the run
+    recorded, the method's name and the human model it ran with."""
+
+    imap: IntersectionMap
+    scenario: Scenario
+    result: RunResult
+    planner: str  # one of solver.planning.METHODS, or "none"
+    human: DriverParams = field(default_factory=DriverParams)
+
+
+@dataclass(frozen=True)
+class TrialResult:
+    """What one trial measured: every figure a table or a plot reads of a case."""
+
+    trial: Trial
+    success: bool  # no collision, every vehicle out of the box within the time limit
+    collided: bool
+    cleared: bool
+    mean_delay_s: float  # over the case's vehicles; NaN when not cleared
+    pet_s: tuple[float, ...]  # post-encroachment time per conflict event [s]
+    cav_rms_jerk: float  # the CAVs' RMS jerk [m/s^3]; NaN without CAVs
+
+    @property
+    def penetration(self) -> float:
+        return self.trial.penetration
+
+    @property
+    def min_pet_s(self) -> float:
+        return min(self.pet_s, default=float("nan"))
+
+
+def replay(trial: Trial) -> Replay:
+    """Run ``trial`` in the closed loop and keep its traces."""
+    imap = default_map()
+    scenario = sample_scenario(imap, trial.case_seed, penetration=trial.penetration)
+    drivers = drivers_for(scenario, trial.case_seed, human=trial.human)
+    result = run_closed_loop(imap, scenario, trial.planner(imap), drivers)
+    return Replay(imap, scenario, result, trial.method, trial.human)
+
+
+def _cav_rms_jerk(run: Replay) -> float:
+    cav = np.array([v.kind == "cav" for v in run.scenario.vehicles])
+    res = run.result
+    jerk = np.diff(res.a_mps2[:, cav], axis=0) / np.diff(res.times)[:, None]
+    return float(np.sqrt(np.mean(jerk**2))) if jerk.size else float("nan")
+
+
+def run_trial(trial: Trial) -> TrialResult:
+    """Run ``trial`` and measure it (a worker's unit of work)."""
+    run = replay(trial)
+    res = run.result
+    return TrialResult(trial, res.success, res.collided, res.cleared, res.mean_delay_s,
+                       tuple(e.pet_s for e in res.pet), _cav_rms_jerk(run))  # fmt: skip
+
+
+def map_cases(
+    fn: Callable[[T], R],
+    tasks: Sequence[T],
+    workers: int = 1,
+    progress: Callable[[], None] | None = None,
+    chunksize: int = 2,
+) -> list[R]:
+    """``[fn(t) for t in tasks]``, in ``workers`` processes when more than one, in
+    order; ``progress()`` after each (the experiments' one loop over their cases)."""
+    if workers <= 1:
+        return [_counted(fn(task), progress) for task in tasks]
+    with ProcessPoolExecutor(max_workers=workers) as pool:
+        return [_counted(r, progress) for r in pool.map(fn, tasks, chunksize=chunksize)]
+
+
+def _counted(result: R, progress: Callable[[], None] | None) -> R:
+    if progress is not None:
+        progress()
+    return result

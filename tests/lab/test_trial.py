@@ -1,0 +1,38 @@
+"""The one trial runner: a Trial is a value, and its result depends on nothing else."""
+
+from __future__ import annotations
+
+import dataclasses
+import pickle
+
+import pytest
+
+from clients.drivers import DriverParams
+from lab.trial import NO_RSU, Trial, map_cases, run_trial
+
+
+def test_a_trial_is_a_value_whatever_the_order_of_its_options() -> None:
+    a = Trial("apg", 0.5, 3, (("use_shapley", False), ("use_bp", True)))
+    b = Trial("apg", 0.5, 3, (("use_bp", True), ("use_shapley", False)))
+    assert a == b and hash(a) == hash(b) and pickle.loads(pickle.dumps(a)) == a
+    assert a.option("use_shapley") is False and a.human == DriverParams()
+    assert a != dataclasses.replace(a, human=DriverParams(ticket_reach_m=5.0))
+    with pytest.raises(KeyError):
+        Trial("fcfs", 0.5, 3).option("use_bp")
+    with pytest.raises(ValueError, match="method must be one of"):
+        Trial("nope", 0.5, 3)
+    assert Trial(NO_RSU, 0.5, 3).planner(None) is None  # type: ignore[arg-type]
+
+
+def test_a_trial_gives_the_same_result_in_any_process() -> None:
+    """DESIGN.md section 6: the runner is a pure function of the trial, so the worker
+    processes of map_cases give what a run in this process gives, in order."""
+    trials = [Trial(NO_RSU, 0.0, 1), Trial("fcfs", 0.5, 2)]
+    here = [run_trial(t) for t in trials]
+    ticks: list[int] = []
+    there = map_cases(run_trial, trials, workers=2, progress=lambda: ticks.append(1))
+    assert repr(there) == repr(here) and len(ticks) == 2  # repr: NaN equals NaN
+    assert [r.trial for r in here] == trials
+    r = here[1]
+    assert r.success == (not r.collided and r.cleared) and r.penetration == 0.5
+    assert not r.pet_s or r.min_pet_s == min(r.pet_s)
