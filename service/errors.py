@@ -3,6 +3,8 @@
 * :class:`Rejected` is recoverable: one bad or stale message.  The caller counts it by
   ``reason``, logs it (once per sender per interval), drops the message and, over HTTP,
   answers 4xx; the tick goes on.
+* :class:`UnknownVehicle` and :class:`NoPlanYet` are recoverable lookups that found
+  nothing (over HTTP a 404 and a 503).
 * :class:`Fatal` is not: the configuration is invalid or a transport is lost after its
   retries.  It reaches the command, which prints it and exits non-zero.
 
@@ -14,7 +16,15 @@ from __future__ import annotations
 
 from typing import Literal, get_args
 
-__all__ = ["REJECT_REASONS", "Fatal", "RejectReason", "Rejected", "TransportError"]
+__all__ = [
+    "REJECT_REASONS",
+    "Fatal",
+    "NoPlanYet",
+    "RejectReason",
+    "Rejected",
+    "TransportError",
+    "UnknownVehicle",
+]
 
 RejectReason = Literal[
     "oversized",  # larger than the byte limit (checked before parsing)
@@ -49,6 +59,14 @@ class Rejected(Exception):
 
     def __repr__(self) -> str:
         return f"Rejected({self.reason!r}, {self.detail!r}, vehicle_id={self.vehicle_id!r})"
+
+
+class UnknownVehicle(LookupError):
+    """No vehicle of that id is known to this RSU."""
+
+
+class NoPlanYet(LookupError):
+    """The RSU has not run its first tick."""
 
 
 class Fatal(Exception):

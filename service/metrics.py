@@ -1,53 +1,201 @@
-"""The RSU's Prometheus metrics, in a registry of their own (one per RSU, so that
-several RSUs, or several tests, in one process never share counters)."""
+"""The RSU's running figures: one object behind ``/v1/health`` and ``/metrics``.
+
+:class:`Metrics` holds every counter, gauge and recent timing of one RSU: the ticker's
+(ticks, overruns, fallbacks by cause, tick, solve and round-trip times), the ingestion's
+(states accepted, rejects by reason), the publishing's (advisories by mode, failed
+sends), the WebSocket clients', and, read live from the bus it is attached to, each
+transport's own counters (states received and dropped by its inbox, messages sent,
+errors).  The health endpoint reads the figures from it, and the Prometheus exposition
+is a collector over the same fields, so neither shows a count the other lacks.
+
+Each RSU has a registry of its own, so several RSUs (or tests) in one process never
+share counters.
+"""
 
 from __future__ import annotations
 
-from prometheus_client import CollectorRegistry, Counter, Gauge, Histogram, generate_latest
-from prometheus_client.exposition import CONTENT_TYPE_LATEST
+import time
+from collections import deque
+from collections.abc import Callable, Iterator
+from typing import Literal
 
-__all__ = ["CONTENT_TYPE_LATEST", "Metrics"]
+import numpy as np
+from prometheus_client import CollectorRegistry, Histogram, generate_latest
+from prometheus_client.core import CounterMetricFamily, GaugeMetricFamily, Metric
+from prometheus_client.exposition import CONTENT_TYPE_LATEST
+from prometheus_client.registry import Collector
+
+from service.bus import Bus, BusStats, transports
+
+__all__ = ["BUS_COUNTERS", "CONTENT_TYPE_LATEST", "KINDS", "Metrics"]
+
+KINDS = ("cav", "hdv", "chdv")
+"""The vehicle kinds counted in the snapshot."""
+
+BUS_COUNTERS: dict[str, str] = {
+    "states_received": "State payloads that reached the transport, dropped ones included",
+    "states_dropped": "State payloads the transport's full inbox dropped (oldest first)",
+    "advisories_sent": "Advisories the transport sent",
+    "plans_sent": "Plans the transport sent",
+    "errors": "Transport failures (failed sends, read retries) and handler exceptions",
+}
+"""Each transport's counters (:class:`service.bus.BusStats`), with their meaning."""
 
 _MS_BUCKETS = (1, 2, 5, 10, 20, 30, 50, 75, 100, 150, 250, 500, 1000)
 
+Window = Literal["tick_ms", "solve_ms", "trip_ms"]
+
 
 class Metrics:
-    """Counters, gauges and histograms of one RSU."""
+    """Every figure of one RSU (see the module docstring).
 
-    def __init__(self) -> None:
-        r = self.registry = CollectorRegistry(auto_describe=True)
-        self.ticks = Counter("apg_ticks", "Ticks run", registry=r)
-        self.tick_ms = Histogram(
-            "apg_tick_duration_ms", "Wall time of a tick, snapshot to published [ms]",
-            buckets=_MS_BUCKETS, registry=r,
-        )  # fmt: skip
-        self.solve_ms = Histogram(
-            "apg_solve_ms", "Wall time of the planner's solve [ms]", buckets=_MS_BUCKETS,
-            registry=r,
-        )  # fmt: skip
-        self.overruns = Counter(
-            "apg_overruns", "Ticks whose solve missed the budget (fallback sent)", registry=r
-        )
-        self.late_ticks = Counter(
-            "apg_late_ticks", "Ticks that started more than a period late", registry=r
-        )
-        self.fallbacks = Counter(
-            "apg_fallback_ticks", "Ticks that sent fallback advisories", ["cause"], registry=r
-        )
-        self.states = Counter("apg_states_accepted", "Vehicle states accepted", registry=r)
-        self.rejects = Counter(
-            "apg_rejects", "Messages rejected, by reason", ["reason"], registry=r
-        )
-        self.advisories = Counter(
-            "apg_advisories", "Advisories published, by mode", ["mode"], registry=r
-        )
-        self.vehicles = Gauge(
-            "apg_vehicles", "Vehicles in the current plan, by kind", ["kind"], registry=r
-        )
-        self.publish_errors = Counter(
-            "apg_publish_errors", "Advisories or plans a transport failed to send", registry=r
-        )
+    ``window`` bounds the recent timings the health endpoint's percentiles cover
+    [ticks]; the Prometheus histograms count every observation since start.
+    """
+
+    def __init__(self, *, window: int = 6000, clock: Callable[[], float] = time.monotonic) -> None:
+        self.clock = clock
+        self.started_s = clock()
+        # the ticker
+        self.ticks = 0
+        self.overruns = 0
+        self.late_ticks = 0
+        self.skipped_slots = 0
+        self.fallback_causes: dict[str, int] = {}
+        self.vehicles: dict[str, int] = dict.fromkeys(KINDS, 0)
+        self.deadline_margin_s = 0.0
+        self.windows: dict[Window, deque[float]] = {
+            "tick_ms": deque(maxlen=window),
+            "solve_ms": deque(maxlen=window),
+            "trip_ms": deque(maxlen=window),
+        }
+        # ingestion and publishing
+        self.states_accepted = 0
+        self.rejects: dict[str, int] = {}
+        self.advisories: dict[str, int] = {}
+        self.publish_errors = 0
+        self.ws_clients = 0
+        self.ws_dropped = 0
+        self._bus: Bus | None = None
+
+        self.registry = CollectorRegistry(auto_describe=True)
+        self._histograms: dict[Window, Histogram] = {
+            "tick_ms": Histogram(
+                "apg_tick_duration_ms", "Wall time of a tick, snapshot to published [ms]",
+                buckets=_MS_BUCKETS, registry=self.registry,
+            ),
+            "solve_ms": Histogram(
+                "apg_solve_ms", "Wall time of the planner's solve [ms]", buckets=_MS_BUCKETS,
+                registry=self.registry,
+            ),
+            "trip_ms": Histogram(
+                "apg_trip_ms", "The snapshot's way to the planner's process and the plan's "
+                "way back [ms]", buckets=_MS_BUCKETS, registry=self.registry,
+            ),
+        }  # fmt: skip
+        self.registry.register(_Collector(self))
+
+    # -- recording ------------------------------------------------------------------
+    def attach(self, bus: Bus) -> None:
+        """Read the transports' own counters from ``bus`` from now on."""
+        self._bus = bus
+
+    def observe(self, window: Window, value_ms: float) -> None:
+        """One timing [ms]: into its recent window and its histogram."""
+        self.windows[window].append(value_ms)
+        self._histograms[window].observe(value_ms)
+
+    def fallback(self, cause: str) -> None:
+        """One tick that sent fallback advisories, by ``cause``."""
+        self.fallback_causes[cause] = self.fallback_causes.get(cause, 0) + 1
+
+    def reject(self, reason: str) -> None:
+        self.rejects[reason] = self.rejects.get(reason, 0) + 1
+
+    def advisory(self, mode: str) -> None:
+        self.advisories[mode] = self.advisories.get(mode, 0) + 1
+
+    # -- reading ----------------------------------------------------------------------
+    @property
+    def fallback_ticks(self) -> int:
+        """Ticks that sent fallback advisories, any cause."""
+        return sum(self.fallback_causes.values())
+
+    @property
+    def uptime_s(self) -> float:
+        return self.clock() - self.started_s
+
+    def percentile(self, window: Window, q: float) -> float:
+        """The ``q``-th percentile of the recent window [ms]; 0 while it is empty."""
+        values = self.windows[window]
+        return float(np.percentile(np.asarray(values), q)) if values else 0.0
+
+    def bus_stats(self) -> dict[str, BusStats]:
+        """Each transport's counters by its name (none before a bus is attached)."""
+        if self._bus is None:
+            return {}
+        return {bus.name: bus.stats for bus in transports(self._bus)}
+
+    def bus_total(self) -> BusStats:
+        """Every transport's counters summed."""
+        total = BusStats()
+        for stats in self.bus_stats().values():
+            total = total + stats
+        return total
 
     def render(self) -> bytes:
-        """The text exposition format."""
+        """The Prometheus text exposition format."""
         return generate_latest(self.registry)
+
+
+class _Collector(Collector):
+    """The counters and gauges of a :class:`Metrics`, read at scrape time."""
+
+    def __init__(self, m: Metrics) -> None:
+        self.m = m
+
+    def collect(self) -> Iterator[Metric]:
+        m = self.m
+        for name, help_text, value in (
+            ("apg_ticks", "Ticks run", m.ticks),
+            ("apg_overruns", "Ticks whose solve missed the budget or was still busy "
+             "(fallback sent)", m.overruns),
+            ("apg_late_ticks", "Ticks that started more than a period late", m.late_ticks),
+            ("apg_skipped_slots", "Tick slots that passed while a late tick ran",
+             m.skipped_slots),
+            ("apg_states_accepted", "Vehicle states accepted", m.states_accepted),
+            ("apg_publish_errors", "Advisories or plans a sink failed to send",
+             m.publish_errors),
+            ("apg_ws_clients_dropped", "WebSocket clients dropped for falling behind",
+             m.ws_dropped),
+        ):  # fmt: skip
+            yield CounterMetricFamily(name, help_text, value=value)
+        for name, help_text, label, counts in (
+            ("apg_fallback_ticks", "Ticks that sent fallback advisories, by cause", "cause",
+             m.fallback_causes),
+            ("apg_rejects", "Messages rejected, by reason", "reason", m.rejects),
+            ("apg_advisories", "Advisories published, by mode", "mode", m.advisories),
+        ):  # fmt: skip
+            family = CounterMetricFamily(name, help_text, labels=[label])
+            for key, count in sorted(counts.items()):
+                family.add_metric([key], count)
+            yield family
+        per_bus = m.bus_stats()
+        for counter, help_text in BUS_COUNTERS.items():
+            family = CounterMetricFamily(f"apg_bus_{counter}", help_text, labels=["transport"])
+            for transport, stats in per_bus.items():
+                family.add_metric([transport], getattr(stats, counter))
+            yield family
+        vehicles = GaugeMetricFamily(
+            "apg_vehicles", "Vehicles in the last tick's snapshot, by kind", labels=["kind"]
+        )
+        for kind, count in m.vehicles.items():
+            vehicles.add_metric([kind], count)
+        yield vehicles
+        yield GaugeMetricFamily(
+            "apg_deadline_margin_ms",
+            "How long before the budget's end the planner is told to be done [ms]",
+            value=1e3 * m.deadline_margin_s,
+        )
+        yield GaugeMetricFamily("apg_ws_clients", "WebSocket clients connected", value=m.ws_clients)
+        yield GaugeMetricFamily("apg_uptime_seconds", "Time since the RSU started", m.uptime_s)

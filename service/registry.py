@@ -81,6 +81,13 @@ class Registry:
     def __len__(self) -> int:
         return len(self._vehicles)
 
+    def warm_up(self) -> None:
+        """Map-match one pose, so that the first real state does not wait for the
+        matcher's compiled kernel to load (its arrival time is taken before matching)."""
+        path = self.imap.paths[0]
+        x, y, heading = path.pose(0.5 * path.length_m)
+        self.imap.match(float(x), float(y), float(heading), path.entry, path.exit)
+
     def ingest(self, state: VehicleState, now_s: float | None = None) -> Tracked:
         """Accept ``state`` or raise :class:`Rejected` (``stale_seq``, ``off_map``)."""
         now = self.clock() if now_s is None else now_s

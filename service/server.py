@@ -1,5 +1,5 @@
 """``apg rsu``: the daemon in one process — the bus the settings ask for, and the app
-(:func:`service.api.create_app`) under uvicorn.
+(:func:`service.app.create_app`) under uvicorn.
 
 SIGINT or SIGTERM asks the server to stop: it stops accepting connections, the app's
 lifespan stops the ticker and closes the transports, and the process exits 0 (uvicorn
@@ -16,7 +16,7 @@ from collections.abc import Iterator
 
 import uvicorn
 
-from service.api import create_app
+from service.app import create_app
 from service.bus import Bus
 from service.config import Settings
 from service.errors import Fatal

@@ -1,28 +1,34 @@
-"""The RSU's 10 Hz loop: snapshot, solve off the event loop, publish.
+"""The RSU's tick: snapshot, solve off the event loop, one decision, publish.
 
 * **Drift-free**: tick ``k`` is due at ``start + k * period`` on the monotonic clock,
   whatever the previous ones took.  A tick that starts more than a period late is run
   at once and counted (``late_ticks``); the schedule then skips ahead to the next due
-  time, and the skipped slots are logged — a tick is never skipped silently.
+  time, and the skipped slots are counted and logged — a tick is never skipped silently.
 * **Off the loop**: the planner runs in a worker process of its own (or a thread,
   :mod:`service.worker`), one solve at a time, so the event loop keeps taking states
   and serving the API while it solves.
 * **Budget**: the planner is given the tick's deadline (``budget_s`` after the tick's
   start, less a margin for the plan's way back) and stops iterating in time for it
   (:meth:`solver.apg.APGPlanner.plan`).  The margin learns: it is at least
-  ``return_margin_s`` (unless given, a fifth of the budget and at least 12 ms: on this
-  project's machine, a VM with CPU steal, the planner's process is now and then held
-  back for 10-15 ms) and at least how late after its deadline a recent plan came back,
-  with a quarter more and 3 ms to spare (a decaying maximum), so that a planner whose
-  last iteration ran long, or a worker the OS held back, costs the next ticks some
-  solve time rather than an overrun.  A
-  solve that has not returned within ``budget_s`` all the same is an overrun: the tick
-  publishes fallback advisories at once (every CAV stops before its next conflict zone
-  unless already committed to it, :func:`solver.fallback.stop_before_next_zone`) and
-  the late solve's plan is dropped when it lands.  While a solve is still running the
-  next tick does not start another one; it sends fallbacks too.  An infeasible plan
+  ``return_margin_s`` (unless given, a fifth of the budget and at least 12 ms, for a
+  worker the OS holds back now and then) and at least how late after its deadline a
+  recent plan came back, with a quarter more and 3 ms to spare (a decaying maximum),
+  so that a planner whose last iteration ran long costs the next ticks some solve time
+  rather than an overrun; it never exceeds half the budget.  Why these figures:
+  ``docs/performance.md``, "What made 20 Hz hold its budget".
+* **One decision**: the plan, or none, becomes advisories through
+  :func:`solver.advice.decide`, the simulator's own step.  A solve that has not
+  returned within ``budget_s`` is an overrun: the tick sends fallback advisories at
+  once (every CAV stops before its next conflict zone unless already committed to it)
+  and the late plan is dropped when it lands.  While a solve is still running the next
+  tick does not start another one; it sends fallbacks too.  An infeasible plan
   (non-finite numbers, or a zone constraint violated by more than ``max_violation``)
   is treated the same way.
+* **One encoding**: each advisory and the plan are encoded once and the same bytes go
+  to every sink (the bus, the WebSocket hub); a sink's failure is counted and logged
+  and never stops the others.
+
+Every figure goes to the RSU's one :class:`~service.metrics.Metrics`.
 """
 
 from __future__ import annotations
@@ -33,20 +39,19 @@ import logging
 import math
 import time
 from collections import deque
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from concurrent.futures import Future
-from dataclasses import dataclass, field
 
 from service import messages as msg
-from service.bus import Bus
-from service.metrics import Metrics
+from service.bus import Sink
+from service.metrics import KINDS, Metrics
 from service.registry import Registry
 from service.worker import Solver
 from solver.advice import AdviceConfig, Decision, decide
 from solver.geometry import IntersectionMap
 from solver.planning import Plan
 
-__all__ = ["TickStats", "Ticker"]
+__all__ = ["Ticker", "plan_message"]
 
 log = logging.getLogger("apg.ticker")
 
@@ -54,28 +59,12 @@ _MARGIN_DECAY = 0.99  # per solve: a spike's margin halves in about 70 solves
 _MARGIN_SLACK = 1.25  # the margin allows this much more than the lateness seen...
 _MARGIN_SLACK_S = 0.003  # ...and this: the same stall again must not overrun
 _MARGIN_CAP = 0.5  # of the budget
-_MARGIN_FLOOR_S = 0.012  # the stalls measured on a VM with CPU steal: up to 10-15 ms
-
-
-@dataclass
-class TickStats:
-    """Running figures for the once-a-second log line and the health endpoint."""
-
-    ticks: int = 0
-    overruns: int = 0
-    late_ticks: int = 0
-    skipped_slots: int = 0
-    fallback_ticks: int = 0
-    fallback_causes: dict[str, int] = field(default_factory=dict)  # overrun, busy, infeasible..
-    # the last 6000 ticks (10 min at 10 Hz): what the health endpoint's percentiles cover
-    solve_ms: deque[float] = field(default_factory=lambda: deque(maxlen=6000))
-    tick_ms: deque[float] = field(default_factory=lambda: deque(maxlen=6000))
-    # the plan's way to the planner and back: the tick's wait less the planner's own time
-    trip_ms: deque[float] = field(default_factory=lambda: deque(maxlen=6000))
+_MARGIN_FLOOR_S = 0.012  # the least default margin (docs/performance.md)
 
 
 class Ticker:
-    """Runs the planner every ``period_s`` on the registry's snapshot."""
+    """Runs the planner every ``period_s`` on the registry's snapshot and hands the
+    tick's messages to ``bus`` and every one of ``sinks``."""
 
     def __init__(
         self,
@@ -84,8 +73,9 @@ class Ticker:
         imap: IntersectionMap,
         registry: Registry,
         solver: Solver,
-        bus: Bus,
+        bus: Sink,
         metrics: Metrics,
+        sinks: Sequence[Sink] = (),
         period_s: float = 0.1,
         budget_s: float = 0.08,
         plan_history: int = 600,
@@ -95,36 +85,30 @@ class Ticker:
         clock: Callable[[], float] = time.monotonic,
         wall: Callable[[], float] = time.time,
     ) -> None:
+        """``budget_s`` [s] is how long a tick waits for its plan; ``advisory_valid_s``
+        [s] how long an advisory stays valid; ``max_violation`` the largest residual a
+        plan may carry and be sent; ``return_margin_s`` [s] the least deadline margin."""
         self.rsu_id = rsu_id
         self.imap = imap
         self.registry = registry
         self.solver = solver
-        self.bus = bus
+        self.sinks: tuple[Sink, ...] = (bus, *sinks)
         self.metrics = metrics
         self.period_s = period_s
         self.budget_s = budget_s
         self.advisory_valid_s = advisory_valid_s
         self.advice = AdviceConfig(max_violation=max_violation)
-        # the least margin, unless given: a fifth of the budget, and at least 12 ms
         if return_margin_s is None:
             return_margin_s = min(max(0.2 * budget_s, _MARGIN_FLOOR_S), _MARGIN_CAP * budget_s)
         self.return_margin_s = return_margin_s
         self.margin_s = self.return_margin_s  # the learnt one (see the module's text)
+        metrics.deadline_margin_s = self.margin_s
         self.clock = clock
         self.wall = wall
-        self.stats = TickStats()
         self.tick_no = 0
         self.current: msg.Plan | None = None
         self.history: deque[msg.Plan] = deque(maxlen=plan_history)
-        self._listeners: set[Callable[[msg.Plan], None]] = set()
         self._running: Future[Plan] | None = None
-
-    # -- listeners (the WebSocket endpoint) ---------------------------------------
-    def add_listener(self, fn: Callable[[msg.Plan], None]) -> None:
-        self._listeners.add(fn)
-
-    def remove_listener(self, fn: Callable[[msg.Plan], None]) -> None:
-        self._listeners.discard(fn)
 
     # -- the loop -----------------------------------------------------------------
     async def run(self, stop: asyncio.Event) -> None:
@@ -140,8 +124,7 @@ class Ticker:
                 if stop.is_set():
                     break
             elif -delay > self.period_s:
-                self.stats.late_ticks += 1
-                self.metrics.late_ticks.inc()
+                self.metrics.late_ticks += 1
             try:
                 await self.tick()
             except Exception:  # one bad tick must not stop the loop
@@ -149,7 +132,7 @@ class Ticker:
             k += 1
             behind = math.floor((self.clock() - start) / self.period_s) - k
             if behind > 0:  # slots whose time has passed: say so, then catch up
-                self.stats.skipped_slots += behind
+                self.metrics.skipped_slots += behind
                 log.warning("tick %d: %d slot(s) of %.0f ms passed while it ran",
                             self.tick_no, behind, 1e3 * self.period_s)  # fmt: skip
                 k += behind
@@ -160,6 +143,7 @@ class Ticker:
         now_wall = self.wall()
         snap = self.registry.snapshot(t0)
         self.tick_no += 1
+        m = self.metrics
         plan: Plan | None = None
         cause = ""
         if not snap:
@@ -175,7 +159,7 @@ class Ticker:
                 plan = await asyncio.wait_for(
                     asyncio.shield(asyncio.wrap_future(self._running)), timeout=self.budget_s
                 )
-                self.stats.trip_ms.append(1e3 * (self.clock() - t0 - plan.elapsed_s))
+                m.observe("trip_ms", 1e3 * (self.clock() - t0 - plan.elapsed_s))
             except TimeoutError:
                 cause = "overrun"
                 self._running.add_done_callback(self._late_plan(self.tick_no, t0))
@@ -183,27 +167,19 @@ class Ticker:
                 log.exception("planner failed at tick %d", self.tick_no)
                 cause = "error"
         if cause in ("overrun", "busy"):
-            self.stats.overruns += 1
-            self.metrics.overruns.inc()
+            m.overruns += 1
         decision = decide(self.imap, snap, plan, config=self.advice, cause=cause)
-        cause = decision.cause
-        message = self._message(decision, now_wall)
+        message = plan_message(
+            self.rsu_id, self.tick_no, decision, now_wall, valid_s=self.advisory_valid_s
+        )
         if plan is not None:
-            solve = 1e3 * plan.elapsed_s
-            self.stats.solve_ms.append(solve)
-            self.metrics.solve_ms.observe(solve)
-        if cause:
-            self.stats.fallback_ticks += 1
-            self.stats.fallback_causes[cause] = self.stats.fallback_causes.get(cause, 0) + 1
-            self.metrics.fallbacks.labels(cause).inc()
+            m.observe("solve_ms", 1e3 * plan.elapsed_s)
+        if decision.cause:
+            m.fallback(decision.cause)
         await self._publish(message)
-        took = 1e3 * (self.clock() - t0)
-        self.stats.ticks += 1
-        self.stats.tick_ms.append(took)
-        self.metrics.ticks.inc()
-        self.metrics.tick_ms.observe(took)
-        for kind in ("cav", "hdv", "chdv"):
-            self.metrics.vehicles.labels(kind).set(sum(v.kind == kind for v in snap))
+        m.ticks += 1
+        m.observe("tick_ms", 1e3 * (self.clock() - t0))
+        m.vehicles = {kind: sum(v.kind == kind for v in snap) for kind in KINDS}
         return message
 
     def _landed(self, deadline: float) -> Callable[[Future[Plan]], None]:
@@ -215,6 +191,7 @@ class Ticker:
             needed = _MARGIN_SLACK * late + _MARGIN_SLACK_S
             cap = _MARGIN_CAP * self.budget_s  # the planner keeps at least half the budget
             self.margin_s = min(max(self.return_margin_s, needed, decayed), cap)
+            self.metrics.deadline_margin_s = self.margin_s
 
         return landed
 
@@ -232,67 +209,73 @@ class Ticker:
 
         return landed
 
-    # -- building the messages ----------------------------------------------------
-    def _message(self, decision: Decision, now_wall: float) -> msg.Plan:
-        """The tick's plan message: the decision's advice, and what the plan says of
-        every vehicle when there is one."""
-        advisories = [
-            msg.Advisory(
-                rsu_id=self.rsu_id,
-                vehicle_id=a.vehicle_id,
-                tick=self.tick_no,
-                t=now_wall,
-                acceleration=a.accel_mps2,
-                target_speed=a.target_speed_mps,
-                planned_s=list(a.planned_s_m),
-                planned_v=list(a.planned_v_mps),
-                dt=a.dt_s,
-                valid_until=now_wall + self.advisory_valid_s,
-                mode=a.mode,
-                state_seq=a.state_seq,
-            )
-            for a in decision.advice
-        ]
-        plan = decision.plan
-        if plan is None:
-            return msg.Plan(rsu_id=self.rsu_id, tick=self.tick_no, t=now_wall, solve_ms=0.0,
-                            converged=False, objective=0.0, advisories=advisories, phi={},
-                            alpha={}, beta={}, hdv_actions={}, mode=decision.mode)  # fmt: skip
-        ids = plan.vehicle_ids
-        return msg.Plan(
-            rsu_id=self.rsu_id,
-            tick=self.tick_no,
-            t=now_wall,
-            solve_ms=1e3 * plan.elapsed_s,
-            converged=bool(plan.result.converged),
-            objective=float(plan.result.objective),
-            advisories=advisories,
-            phi={v: float(x) for v, x in zip(ids, plan.phi, strict=True)},
-            alpha={v: [float(x) for x in row] for v, row in zip(ids, plan.alpha, strict=True)},
-            beta={v: float(x) for v, x in zip(ids, plan.beta, strict=True)},
-            hdv_actions={
-                v: float(plan.accel[r, 0]) for r, v in enumerate(ids) if plan.kinds[r] == "hdv"
-            },
-            mode="optimal",
-        )
-
     async def _publish(self, message: msg.Plan) -> None:
+        """Encode each advisory and the plan once; the same bytes go to every sink."""
         self.current = message
         self.history.append(message)
+        advisories = [(a.vehicle_id, msg.encode(a)) for a in message.advisories]
+        plan = msg.encode(message)
         for adv in message.advisories:
+            self.metrics.advisory(adv.mode)
+        for sink in self.sinks:
+            for vehicle_id, payload in advisories:
+                try:
+                    await sink.publish_advisory(vehicle_id, payload)
+                except Exception as exc:
+                    self.metrics.publish_errors += 1
+                    log.warning("advisory for %s not sent on %s: %s", vehicle_id, sink.name, exc)
             try:
-                await self.bus.publish_advisory(adv.vehicle_id, msg.encode(adv))
-                self.metrics.advisories.labels(adv.mode).inc()
+                await sink.publish_plan(plan)
             except Exception as exc:
-                self.metrics.publish_errors.inc()
-                log.warning("advisory for %s not sent: %s", adv.vehicle_id, exc)
-        try:
-            await self.bus.publish_plan(msg.encode(message))
-        except Exception as exc:
-            self.metrics.publish_errors.inc()
-            log.warning("plan %d not sent: %s", message.tick, exc)
-        for fn in list(self._listeners):
-            fn(message)
+                self.metrics.publish_errors += 1
+                log.warning("plan %d not sent on %s: %s", message.tick, sink.name, exc)
 
     def close(self) -> None:
         self.solver.close()
+
+
+def plan_message(
+    rsu_id: str, tick: int, decision: Decision, now_wall: float, *, valid_s: float
+) -> msg.Plan:
+    """The tick's ``Plan`` message: the decision's advice, valid for ``valid_s`` [s]
+    from ``now_wall`` (UNIX time), and what the plan says of every vehicle when there
+    is one."""
+    advisories = [
+        msg.Advisory(
+            rsu_id=rsu_id,
+            vehicle_id=a.vehicle_id,
+            tick=tick,
+            t=now_wall,
+            acceleration=a.accel_mps2,
+            target_speed=a.target_speed_mps,
+            planned_s=list(a.planned_s_m),
+            planned_v=list(a.planned_v_mps),
+            dt=a.dt_s,
+            valid_until=now_wall + valid_s,
+            mode=a.mode,
+            state_seq=a.state_seq,
+        )
+        for a in decision.advice
+    ]
+    plan = decision.plan
+    if plan is None:
+        return msg.Plan(rsu_id=rsu_id, tick=tick, t=now_wall, solve_ms=0.0, converged=False,
+                        objective=0.0, advisories=advisories, phi={}, alpha={}, beta={},
+                        hdv_actions={}, mode=decision.mode)  # fmt: skip
+    ids = plan.vehicle_ids
+    return msg.Plan(
+        rsu_id=rsu_id,
+        tick=tick,
+        t=now_wall,
+        solve_ms=1e3 * plan.elapsed_s,
+        converged=bool(plan.result.converged),
+        objective=float(plan.result.objective),
+        advisories=advisories,
+        phi={v: float(x) for v, x in zip(ids, plan.phi, strict=True)},
+        alpha={v: [float(x) for x in row] for v, row in zip(ids, plan.alpha, strict=True)},
+        beta={v: float(x) for v, x in zip(ids, plan.beta, strict=True)},
+        hdv_actions={
+            v: float(plan.accel[r, 0]) for r, v in enumerate(ids) if plan.kinds[r] == "hdv"
+        },
+        mode="optimal",
+    )

@@ -15,67 +15,35 @@ import json
 import signal
 import subprocess
 import sys
-import threading
 import time
 from collections.abc import AsyncIterator, Iterator
 from typing import Any
 
 import httpx
 import pytest
-import uvicorn
 from websockets.asyncio.client import connect as ws_connect
 
 from clients.wire import Link, state_message
 from service import messages as msg
-from service.api import create_app
+from service.app import create_app
 from service.bus.redis import RedisLink
 from service.bus.zenoh import ZenohLink
 from service.config import Settings
 from service.server import make_bus
-from service.worker import warm_up
 from solver.geometry import default_map
 from tests.helpers import SlowPlanner
 from tests.net import Collector, delete_redis_keys, free_port, new_rsu_id
+from tests.service.conftest import Server
 
 MAP = default_map()
 S_N = MAP.route_index("S", "N")
 W_E = MAP.route_index("W", "E")
 DEADLINE_S = 8.0
-START_DEADLINE_S = 120.0
-
-
-class Server:
-    """A real uvicorn serving ``app`` on 127.0.0.1:``port`` in a thread of its own."""
-
-    def __init__(self, app: Any, port: int) -> None:
-        self.port = port
-        self.server = uvicorn.Server(
-            uvicorn.Config(app, host="127.0.0.1", port=port, log_level="warning", lifespan="on")
-        )
-        self.thread = threading.Thread(target=self.server.run, name="uvicorn", daemon=True)
-
-    def __enter__(self) -> Server:
-        self.thread.start()
-        # the lifespan first starts the planner's worker process and compiles it
-        deadline = time.monotonic() + START_DEADLINE_S
-        while not self.server.started:
-            if not self.thread.is_alive() or time.monotonic() > deadline:
-                raise RuntimeError("uvicorn did not start")
-            time.sleep(0.01)  # polling the server thread's readiness, with a deadline
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.server.should_exit = True
-        self.thread.join(timeout=DEADLINE_S)
-
-    @property
-    def url(self) -> str:
-        return f"http://127.0.0.1:{self.port}"
 
 
 @pytest.fixture(scope="module", autouse=True)
-def _compiled() -> None:
-    warm_up(MAP)  # as `apg rsu` does before its first tick
+def _compiled(compiled: None) -> None:
+    """As `apg rsu` does before its first tick."""
 
 
 @contextlib.contextmanager
@@ -233,6 +201,8 @@ def test_bad_messages_are_rejected_and_counted_while_the_tick_goes_on(redis_url:
             assert health["tick"] >= tick0 + 5  # the tick went on
             assert 'apg_rejects_total{reason="oversized"}' in metrics
             assert "apg_tick_duration_ms_bucket" in metrics
+            assert health["bus"]["zenoh"]["states_received"] > 0
+            assert 'apg_bus_states_dropped_total{transport="redis"}' in metrics
 
         asyncio.run(main())
 

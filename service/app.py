@@ -1,0 +1,113 @@
+"""The RSU as an ASGI app: :func:`create_app` and the one place HTTP status codes are
+chosen.
+
+``create_app(settings, bus, ...)`` builds the :class:`~service.rsu.Rsu` and a FastAPI
+app whose lifespan starts it (the planner's worker, the bus, the ticker) and stops it
+in reverse order; nothing connects at import time or in ``create_app`` itself.
+
+Routes raise the service's errors; :func:`error_response` maps each to its status: a
+rejected message is 422 (413 when oversized), an unknown vehicle 404, no plan yet 503.
+"""
+
+from __future__ import annotations
+
+from collections.abc import AsyncIterator, Awaitable, Callable
+from contextlib import asynccontextmanager
+
+from fastapi import FastAPI, Request
+from fastapi.exceptions import RequestValidationError
+from fastapi.responses import JSONResponse, Response
+
+from service import api
+from service.bus import Bus
+from service.config import Settings
+from service.errors import NoPlanYet, Rejected, UnknownVehicle
+from service.routes import metrics
+from service.rsu import Rsu
+from solver.geometry import IntersectionMap
+from solver.planning import Planner
+
+__all__ = ["create_app", "error_response"]
+
+
+def create_app(
+    settings: Settings,
+    bus: Bus,
+    *,
+    imap: IntersectionMap | None = None,
+    planner: Planner | None = None,
+) -> FastAPI:
+    """The RSU of ``settings`` on ``bus`` as an app (``planner``: see :class:`Rsu`)."""
+    rsu = Rsu(settings, bus, imap=imap, planner=planner)
+
+    @asynccontextmanager
+    async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        await rsu.start()
+        try:
+            yield
+        finally:
+            await rsu.stop()
+
+    app = FastAPI(
+        title="APG-RSU",
+        version="1",
+        summary="Adaptive Potential Game roadside unit: vehicle states in, advisories out",
+        description=api.description(settings),
+        lifespan=lifespan,
+    )
+    app.state.rsu = rsu
+    app.include_router(api.api_router, prefix=api.API_PREFIX)
+    app.include_router(metrics.router)
+    _install_handlers(app, max_body_bytes=settings.http.max_body_bytes)
+    return app
+
+
+def error_response(exc: Exception) -> JSONResponse:
+    """The response, status code included, for an error a route raised."""
+    if isinstance(exc, Rejected):
+        code = 413 if exc.reason == "oversized" else 422
+        return JSONResponse({"detail": [{"reason": exc.reason, "msg": exc.detail}]}, code)
+    if isinstance(exc, RequestValidationError):
+        errors = [{"loc": list(e["loc"]), "msg": e["msg"], "type": e["type"]} for e in exc.errors()]
+        return JSONResponse({"detail": errors}, 422)
+    if isinstance(exc, UnknownVehicle):
+        return JSONResponse({"detail": f"no vehicle {exc.args[0]!r} known"}, 404)
+    if isinstance(exc, NoPlanYet):
+        return JSONResponse({"detail": "no plan yet: the first tick has not run"}, 503)
+    raise TypeError(f"no response for {type(exc).__name__}")  # not an error of the API
+
+
+def _install_handlers(app: FastAPI, *, max_body_bytes: int) -> None:
+    """Route every API error through :func:`error_response`; count the rejected ones."""
+
+    async def handle(request: Request, exc: Exception) -> Response:
+        return error_response(exc)
+
+    for kind in (Rejected, UnknownVehicle, NoPlanYet):
+        app.add_exception_handler(kind, handle)
+
+    @app.exception_handler(RequestValidationError)
+    async def invalid(request: Request, exc: RequestValidationError) -> Response:
+        if request.url.path.endswith("/states"):  # a state that failed the schema
+            body = exc.body
+            vid = body.get("vehicle_id") if isinstance(body, dict) else None
+            detail = "; ".join(
+                f"{'.'.join(str(x) for x in e['loc'][1:]) or 'body'}: {e['msg']}"
+                for e in exc.errors()
+            )
+            rsu: Rsu = request.app.state.rsu
+            rsu.reject(Rejected("invalid", detail, vid if isinstance(vid, str) else None))
+        return error_response(exc)
+
+    @app.middleware("http")
+    async def limit_size(
+        request: Request, call_next: Callable[[Request], Awaitable[Response]]
+    ) -> Response:
+        """A body declared over the limit is refused before it is read."""
+        length = request.headers.get("content-length")
+        if length is not None and length.isdigit() and int(length) > max_body_bytes:
+            exc = Rejected("oversized", f"{length} bytes, limit {max_body_bytes}")
+            rsu: Rsu = request.app.state.rsu
+            rsu.reject(exc)
+            return error_response(exc)
+        return await call_next(request)

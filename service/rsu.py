@@ -1,0 +1,162 @@
+"""One RSU: its registry, planner, ticker, WebSocket hub and figures, on one object.
+
+:class:`Rsu` is what the API's routes read (``app.state.rsu``) and what the app's
+lifespan starts and stops.  It ingests every state, from any transport or
+``POST /v1/states``: a good one goes to the registry, a bad one is counted by reason
+and logged once per sender and reason per ``log_interval_s``, never raised into the
+transport.  It builds nothing that connects: :meth:`start` opens the bus.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import math
+import time
+
+from service import messages as msg
+from service.bus import Bus
+from service.config import Settings
+from service.errors import Rejected
+from service.hub import WebSocketHub
+from service.metrics import Metrics
+from service.registry import Registry, Tracked
+from service.ticker import Ticker
+from service.worker import PlannerFactory, ProcessSolver, Solver, ThreadSolver
+from solver.geometry import IntersectionMap, default_map, load_map
+from solver.planning import Planner
+
+__all__ = ["Rsu"]
+
+log = logging.getLogger("apg.rsu")
+
+
+class Rsu:
+    """One RSU's state and work (see the module docstring).
+
+    ``planner`` given: it runs in a thread of this process (tests, embedding); else the
+    settings' planner runs in a worker process of its own.
+    """
+
+    def __init__(
+        self,
+        settings: Settings,
+        bus: Bus,
+        *,
+        imap: IntersectionMap | None = None,
+        planner: Planner | None = None,
+    ) -> None:
+        self.settings = settings
+        self.bus = bus
+        self.imap = imap or (load_map(settings.map) if settings.map else default_map())
+        self.metrics = Metrics(window=settings.tick.stats_window)
+        self.metrics.attach(bus)
+        reg = settings.registry
+        self.registry = Registry(
+            self.imap,
+            stale_after_s=reg.stale_after_s,
+            max_lateral_m=reg.max_lateral_m,
+            max_heading_error_rad=math.radians(reg.max_heading_error_deg),
+        )
+        if planner is None:
+            path = str(settings.map) if settings.map else None
+            self.solver: Solver = ProcessSolver(
+                PlannerFactory(settings.planner, path),
+                warmup_timeout_s=settings.tick.warmup_timeout_s,
+            )
+        else:
+            self.solver = ThreadSolver(planner)
+        self.hub = WebSocketHub(self.metrics, queue_max=settings.http.ws_queue)
+        tick = settings.tick
+        margin = tick.deadline_margin_ms
+        self.ticker = Ticker(
+            rsu_id=settings.rsu_id,
+            imap=self.imap,
+            registry=self.registry,
+            solver=self.solver,
+            bus=bus,
+            sinks=(self.hub,),
+            metrics=self.metrics,
+            period_s=tick.period_s,
+            budget_s=tick.solve_budget_ms / 1e3,
+            plan_history=settings.plan_history,
+            advisory_valid_s=tick.advisory_valid_s,
+            max_violation=tick.max_violation,
+            return_margin_s=None if margin is None else margin / 1e3,
+        )
+        self._warned: dict[tuple[str, str], float] = {}
+        self._stop = asyncio.Event()
+        self._task: asyncio.Task[None] | None = None
+
+    # -- ingestion (every transport and POST /v1/states) ----------------------------
+    def on_state(self, raw: bytes) -> None:
+        """A raw state payload from a transport: decode, map-match, keep; a bad one is
+        counted and logged, never raised."""
+        try:
+            self.accept(msg.decode_state(raw, max_bytes=self.settings.max_message_bytes))
+        except Rejected as exc:
+            self.reject(exc)
+
+    def accept(self, state: msg.VehicleState) -> Tracked:
+        """Keep ``state`` or raise :class:`Rejected` (an old ``seq``, off the map)."""
+        tracked = self.registry.ingest(state)
+        self.metrics.states_accepted += 1
+        return tracked
+
+    def reject(self, exc: Rejected) -> None:
+        """Count a rejected message and log it once per sender and reason per interval."""
+        self.metrics.reject(exc.reason)
+        key = (exc.vehicle_id or "?", exc.reason)
+        now = time.monotonic()
+        if now - self._warned.get(key, -1e9) >= self.settings.log_interval_s:
+            self._warned[key] = now
+            log.warning("rejected a state from %s: %s", key[0], exc)
+
+    # -- the background work ----------------------------------------------------------
+    async def start(self) -> None:
+        """Warm the planner and the map matching up, open the bus, start ticking."""
+        took = await asyncio.to_thread(self.solver.prepare)
+        log.info("solver ready in %.1f s", took)
+        await asyncio.to_thread(self.registry.warm_up)
+        await self.bus.start(self.on_state)
+        self._stop.clear()
+        self._task = asyncio.create_task(self.run(self._stop), name="apg-rsu")
+        s = self.settings
+        log.info("RSU %s up: bus %s, %.0f Hz, budget %.0f ms", s.rsu_id, self.bus.name,
+                 s.tick.hz, s.tick.solve_budget_ms)  # fmt: skip
+
+    async def stop(self) -> None:
+        """Stop ticking, close the bus and the planner (the reverse of :meth:`start`)."""
+        self._stop.set()
+        task, self._task = self._task, None
+        if task is not None:
+            with contextlib.suppress(asyncio.CancelledError):
+                await task
+        await self.bus.close()
+        self.ticker.close()
+        log.info("RSU %s stopped after %d ticks", self.settings.rsu_id, self.metrics.ticks)
+
+    async def run(self, stop: asyncio.Event) -> None:
+        """The ticker and the housekeeping, until ``stop`` is set."""
+        await asyncio.gather(self.ticker.run(stop), self._housekeeping(stop))
+
+    async def _housekeeping(self, stop: asyncio.Event) -> None:
+        """Forget stale vehicles and log one line per interval."""
+        interval = self.settings.log_interval_s
+        m = self.metrics
+        last_ticks, last_t = 0, time.monotonic()
+        while not stop.is_set():
+            with contextlib.suppress(TimeoutError):
+                await asyncio.wait_for(stop.wait(), timeout=interval)
+            self.registry.prune()
+            now = time.monotonic()
+            rate = (m.ticks - last_ticks) / max(now - last_t, 1e-9)
+            last_ticks, last_t = m.ticks, now
+            log.info(
+                "tick %.1f Hz, %d vehicles, solve p50 %.1f ms p99 %.1f ms, overruns %d, "
+                "states %d, dropped %d, rejects %s",
+                rate, sum(m.vehicles.values()), m.percentile("solve_ms", 50),
+                m.percentile("solve_ms", 99), m.overruns, m.states_accepted,
+                m.bus_total().states_dropped, dict(sorted(m.rejects.items())) or 0,
+            )  # fmt: skip

@@ -1,0 +1,133 @@
+"""One stats object behind /v1/health and /metrics: every figure one shows, the other
+shows too, with the same value, the states a full inbox dropped included."""
+
+from __future__ import annotations
+
+import asyncio
+from typing import Any
+
+import httpx
+from prometheus_client.parser import text_string_to_metric_families
+
+from service import messages as msg
+from service.app import create_app
+from service.bus.memory import MemoryBus, MemoryHub, MemoryLink
+from service.metrics import BUS_COUNTERS
+from solver.apg import APGPlanner
+from tests.service.conftest import MAP, S_N, W_E, memory_settings, run_rsu, state
+
+# health field -> Prometheus family (a dict field: the family's label is its key)
+COUNTERS = {
+    "tick": "apg_ticks",
+    "overruns": "apg_overruns",
+    "late_ticks": "apg_late_ticks",
+    "skipped_slots": "apg_skipped_slots",
+    "fallback_causes": "apg_fallback_ticks",
+    "states_accepted": "apg_states_accepted",
+    "rejects": "apg_rejects",
+    "advisories": "apg_advisories",
+    "publish_errors": "apg_publish_errors",
+    "ws_dropped": "apg_ws_clients_dropped",
+}
+GAUGES = {
+    "vehicles_by_kind": "apg_vehicles",
+    "ws_clients": "apg_ws_clients",
+    "deadline_margin_ms": "apg_deadline_margin_ms",
+    "uptime_s": "apg_uptime_seconds",
+}
+HISTOGRAMS = {"tick_ms": "apg_tick_duration_ms", "solve_ms": "apg_solve_ms",
+              "trip_ms": "apg_trip_ms"}  # fmt: skip
+# health fields that are sums, names or percentiles of the families above
+DERIVED = {"status", "rsu_id", "transports", "vehicles", "fallback_ticks", "states_received",
+           "states_dropped", "tick_ms_p50", "tick_ms_p99", "solve_ms_p50", "solve_ms_p99",
+           "trip_ms_p99", "bus"}  # fmt: skip
+
+
+def _families(text: str) -> dict[str, dict[tuple[str, ...], float]]:
+    """{family: {label values: value}}, counters by their name without ``_total``."""
+    out: dict[str, dict[tuple[str, ...], float]] = {}
+    for family in text_string_to_metric_families(text):
+        if family.name.endswith("_created"):
+            continue  # prometheus_client's creation times, not a figure
+        if family.type != "histogram":
+            out.setdefault(family.name, {})  # a labelled family with no sample yet
+        for sample in family.samples:
+            if sample.name.endswith("_created"):
+                continue
+            labels = tuple(v for k, v in sorted(sample.labels.items()) if k != "le")
+            name = sample.name if family.type == "histogram" else family.name
+            out.setdefault(name, {})[labels] = sample.value
+    return out
+
+
+def _flooded_rsu() -> tuple[dict[str, Any], dict[str, dict[tuple[str, ...], float]]]:
+    """An RSU with an inbox of 8 that is handed 40 states at once, and bad ones."""
+    hub = MemoryHub()
+    bus = MemoryBus(hub, "t1", inbox_max=8)  # what make_bus gives a transport of the settings
+    app = create_app(memory_settings(), bus, imap=MAP, planner=APGPlanner(MAP))
+    rsu = app.state.rsu
+    got: list[bytes] = []
+    pages: dict[str, Any] = {}
+
+    async def body(link: MemoryLink) -> None:
+        await link.subscribe_advisories("a", got.append)
+        for k in range(40):  # no await in between: the inbox cannot drain
+            await link.publish_state("x", msg.encode(state("x", S_N, 40.0, 8.0, k + 1)))
+        await link.publish_state("x", b"{not json")
+        seq = 0
+        while len(got) < 3:
+            seq += 1
+            await link.publish_state("a", msg.encode(state("a", S_N, 40 + 0.8 * seq, 8, seq)))
+            await link.publish_state("b", msg.encode(state("b", W_E, 38 + 0.8 * seq, 8, seq)))
+            await asyncio.sleep(0.1)  # the vehicles' own 10 Hz
+            assert seq < 60, "no advisories"
+
+    async def read() -> None:  # once the RSU stopped, so that both see one instant
+        transport = httpx.ASGITransport(app=app)
+        async with httpx.AsyncClient(transport=transport, base_url="http://rsu") as http:
+            pages["health"] = (await http.get("/v1/health")).json()
+            pages["metrics"] = (await http.get("/metrics")).text
+
+    run_rsu(rsu, hub, body)
+    asyncio.run(read())
+    return pages["health"], _families(pages["metrics"])
+
+
+def test_health_and_metrics_show_the_same_figures() -> None:
+    health, families = _flooded_rsu()
+    assert set(health) == set(COUNTERS) | set(GAUGES) | DERIVED
+    for field, family in {**COUNTERS, **GAUGES}.items():
+        if field == "uptime_s":
+            continue  # read at two instants
+        value = health[field]
+        if isinstance(value, dict):
+            assert {k: float(v) for k, v in value.items()} == {
+                labels[0]: v for labels, v in families[family].items()
+            }, field
+        else:
+            assert families[family] == {(): float(value)}, field
+    for name, stats in health["bus"].items():
+        for counter in BUS_COUNTERS:
+            assert families[f"apg_bus_{counter}"][(name,)] == stats[counter]
+    for window, family in HISTOGRAMS.items():
+        assert f"{family}_count" in families, window
+    assert families["apg_tick_duration_ms_count"][()] == health["tick"]
+    # nothing on /metrics that health lacks
+    shown = {
+        *COUNTERS.values(),
+        *GAUGES.values(),
+        *(f"apg_bus_{c}" for c in BUS_COUNTERS),
+        *(f"{h}_{s}" for h in HISTOGRAMS.values() for s in ("bucket", "count", "sum")),
+    }
+    assert set(families) == shown
+
+
+def test_the_states_a_full_inbox_dropped_are_counted_and_shown() -> None:
+    health, families = _flooded_rsu()
+    # 43 states before the first chance to drain (40, the bad one, the first of a and
+    # b) into an inbox of 8: the oldest 35 dropped, the newest 8 delivered
+    assert health["states_dropped"] == 35
+    assert health["bus"]["memory"]["states_dropped"] == 35
+    assert families["apg_bus_states_dropped"] == {("memory",): 35.0}
+    assert health["states_received"] == 35 + health["states_accepted"] + 1
+    assert health["rejects"] == {"malformed_json": 1}

@@ -1,0 +1,76 @@
+"""One RSU on the in-memory bus: states in, advisories out, bad messages counted on the
+tick, every figure on its one metrics object."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+from collections.abc import Callable
+from typing import Any
+
+from service import messages as msg
+from service.bus.memory import MemoryLink
+from service.rsu import Rsu
+from tests.service.conftest import S_N, W_E, run_rsu, state
+
+MemoryRsu = Callable[..., tuple[Rsu, Any]]
+
+
+def test_states_in_advisories_out_and_bad_messages_counted_on_the_tick(
+    memory_rsu: MemoryRsu,
+) -> None:
+    rsu, hub = memory_rsu()
+    got: dict[str, list[msg.Advisory]] = {"a": [], "b": []}
+
+    async def body(link: MemoryLink) -> None:
+        for vid in got:
+            await link.subscribe_advisories(
+                vid, lambda raw, vid=vid: got[vid].append(msg.Advisory.model_validate_json(raw))
+            )
+        seq = 0
+        bad = [
+            b"{not json",
+            json.dumps({**state("x", S_N, 40, 8, 1).model_dump(), "v": float("nan")}).encode(),
+            json.dumps({**state("x", S_N, 40, 8, 1).model_dump(), "entry": "Q"}).encode(),
+            b"{" + b" " * 9000 + b"}",
+        ]
+        while len(got["a"]) < 5 or len(got["b"]) < 5:
+            seq += 1
+            t = 0.1 * seq
+            await link.publish_state("a", msg.encode(state("a", S_N, 40 + 8 * t, 8, seq)))
+            await link.publish_state("b", msg.encode(state("b", W_E, 38 + 8 * t, 8, seq)))
+            await link.publish_state("a", msg.encode(state("a", S_N, 40, 8, 1)))  # replay
+            await link.publish_state("x", bad[seq % len(bad)])
+            await asyncio.sleep(0.1)  # the vehicles' own 10 Hz
+            assert seq < 50, "no advisories after 5 s"
+
+    run_rsu(rsu, hub, body)
+    modes = [a.mode for a in got["a"] + got["b"]]
+    assert all(a.rsu_id == "t1" for a in got["a"] + got["b"])
+    assert modes.count("optimal") == len(modes), modes
+    m = rsu.metrics
+    assert {"malformed_json", "invalid", "oversized", "stale_seq"} <= set(m.rejects)
+    assert m.ticks >= 5 and m.overruns == 0 and m.states_accepted >= 10
+    assert m.bus_total().states_received >= m.states_accepted and m.advisories["optimal"] >= 10
+    plan = rsu.ticker.current
+    assert plan is not None and {a.vehicle_id for a in plan.advisories} == {"a", "b"}
+
+
+def test_the_message_size_limit_is_the_setting(memory_rsu: MemoryRsu) -> None:
+    rsu, _ = memory_rsu(max_message_bytes=2048)
+    padded = json.dumps({**state("a", S_N, 50, 8, 1).model_dump(), "pad": " " * 2500})
+    rsu.on_state(padded.encode())
+    assert rsu.metrics.rejects == {"oversized": 1}
+    rsu.on_state(msg.encode(state("a", S_N, 50, 8, 1)))
+    assert rsu.metrics.states_accepted == 1 and rsu.registry.get("a") is not None
+
+
+def test_the_registry_takes_its_tolerances_from_the_settings(memory_rsu: MemoryRsu) -> None:
+    rsu, _ = memory_rsu(
+        registry={"stale_after_s": 0.3, "max_lateral_m": 2.0, "max_heading_error_deg": 30.0}
+    )
+    assert rsu.registry.stale_after_s == 0.3 and rsu.registry.max_lateral_m == 2.0
+    off = state("a", S_N, 50, 8, 1)
+    rsu.on_state(msg.encode(off.model_copy(update={"x": off.x + 3.0})))
+    rsu.on_state(msg.encode(off.model_copy(update={"heading": off.heading + 1.0, "seq": 2})))
+    assert rsu.metrics.rejects == {"off_map": 2}

@@ -1,0 +1,151 @@
+"""The tick: budget and fallbacks, the learnt deadline margin, and one encoding of each
+message for every sink."""
+
+from __future__ import annotations
+
+import asyncio
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+import pytest
+
+from service import messages as msg
+from service.bus import TransportError
+from service.metrics import Metrics
+from service.rsu import Rsu
+from service.ticker import Ticker
+from service.worker import ThreadSolver
+from solver.apg import APGPlanner
+from solver.fallback import stop_before_next_zone
+from solver.planning import VehicleSnapshot
+from tests.helpers import LatePlanner, SlowPlanner
+from tests.service.conftest import MAP, S_N, W_E, crossing_pair_advisories
+
+MemoryRsu = Callable[..., tuple[Rsu, Any]]
+
+
+def test_the_fallback_stops_before_the_next_zone_unless_committed() -> None:
+    fb = stop_before_next_zone(MAP, [S_N, W_E], [50.0, 50.0], [8.0, 8.0])
+    assert not fb.committed.any() and np.all(fb.accel < 0)
+    # braking at that rate from 8 m/s stops exactly at the stop point
+    stop_at = 50.0 + 8.0**2 / (2 * -fb.accel[0])
+    assert stop_at == pytest.approx(fb.stop_at_m[0])
+    # 2 m before its zone at 10 m/s it cannot stop with 6 m/s^2: it goes on
+    near = fb.stop_at_m[0] + 0.5 - 2.0
+    fb2 = stop_before_next_zone(MAP, [S_N, W_E], [near, 50.0], [10.0, 8.0])
+    assert fb2.committed[0] and fb2.accel[0] == 0.0 and not fb2.committed[1]
+
+
+def test_a_planner_over_its_budget_yields_fallback_advisories(memory_rsu: MemoryRsu) -> None:
+    rsu, hub = memory_rsu(thread_planner=SlowPlanner(MAP, 0.06), tick={"solve_budget_ms": 30.0})
+    got = crossing_pair_advisories(rsu, hub, wanted=6)
+    assert got and all(a.mode == "fallback" for a in got)
+    assert all(a.acceleration < 0 for a in got)  # braking before the zone
+    assert rsu.metrics.overruns >= len(got) - 1
+    text = rsu.metrics.render().decode()
+    assert "apg_overruns_total" in text and 'apg_fallback_ticks_total{cause="overrun"}' in text
+
+
+def test_the_planner_gets_a_deadline_and_the_margin_learns_its_lateness(
+    memory_rsu: MemoryRsu,
+) -> None:
+    """A planner that comes back 60 ms after its deadline (a 200 ms budget at 4 Hz, so
+    the least margin is a fifth of it, 40 ms): the first plan misses the budget, then
+    the margin grows past the lateness seen and the plans come in time again."""
+    planner = LatePlanner(MAP, late_s=0.06)
+    rsu, hub = memory_rsu(thread_planner=planner, tick={"hz": 4.0, "solve_budget_ms": 200.0})
+    got = crossing_pair_advisories(rsu, hub, wanted=6)
+    assert all(d is not None for d in planner.deadlines)
+    assert rsu.ticker.return_margin_s == pytest.approx(0.04)
+    assert 0.06 < rsu.ticker.margin_s <= 0.1  # learnt, and never more than half the budget
+    assert rsu.metrics.deadline_margin_s == rsu.ticker.margin_s
+    assert rsu.metrics.overruns <= 2  # the first plan (and the tick it kept busy)
+    assert got[-1].mode == "optimal" and sum(a.mode == "optimal" for a in got) >= 3
+
+
+def test_the_settings_set_the_margin_and_the_advisories_validity(memory_rsu: MemoryRsu) -> None:
+    rsu, _ = memory_rsu(
+        thread_planner=APGPlanner(MAP),
+        tick={"deadline_margin_ms": 20.0, "advisory_valid_s": 1.5, "max_violation": 0.1},
+    )
+    assert rsu.ticker.return_margin_s == pytest.approx(0.02)
+    assert rsu.ticker.advisory_valid_s == 1.5 and rsu.ticker.advice.max_violation == 0.1
+
+
+class Recorder:
+    """A sink that keeps what it was handed; ``fail`` makes every send raise."""
+
+    def __init__(self, name: str, fail: bool = False) -> None:
+        self.name = name
+        self.fail = fail
+        self.advisories: list[tuple[str, bytes]] = []
+        self.plans: list[bytes] = []
+
+    async def publish_advisory(self, vehicle_id: str, payload: bytes) -> None:
+        if self.fail:
+            raise TransportError(f"{self.name}: down")
+        self.advisories.append((vehicle_id, payload))
+
+    async def publish_plan(self, payload: bytes) -> None:
+        if self.fail:
+            raise TransportError(f"{self.name}: down")
+        self.plans.append(payload)
+
+
+class Snapshot:
+    """The registry's one duty to the ticker: the tick's snapshot."""
+
+    def __init__(self, snap: list[VehicleSnapshot]) -> None:
+        self.snap = snap
+
+    def snapshot(self, now_s: float | None = None) -> list[VehicleSnapshot]:
+        return self.snap
+
+
+def _one_tick(*sinks: Recorder) -> tuple[msg.Plan, Metrics]:
+    snap = [VehicleSnapshot("a", "cav", S_N, 60.0, 8.0, seq=3),
+            VehicleSnapshot("c", "chdv", W_E, 55.0, 8.0, seq=9),
+            VehicleSnapshot("h", "hdv", W_E, 40.0, 8.0)]  # fmt: skip
+    metrics = Metrics()
+
+    async def main() -> msg.Plan:
+        ticker = Ticker(rsu_id="t1", imap=MAP, registry=Snapshot(snap),  # type: ignore[arg-type]
+                        solver=ThreadSolver(APGPlanner(MAP)), bus=sinks[0], sinks=sinks[1:],
+                        metrics=metrics, budget_s=30.0)  # fmt: skip
+        try:
+            return await ticker.tick()
+        finally:
+            ticker.close()
+
+    return asyncio.run(main()), metrics
+
+
+def test_each_message_is_encoded_once_and_every_sink_gets_the_same_bytes(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    calls: list[str] = []
+    encode = msg.encode
+
+    def counted(model: Any) -> bytes:
+        calls.append(type(model).__name__)
+        return encode(model)
+
+    monkeypatch.setattr(msg, "encode", counted)
+    bus, hub = Recorder("bus"), Recorder("ws")
+    plan, metrics = _one_tick(bus, hub)
+    assert sorted(calls) == ["Advisory", "Advisory", "Plan"]  # the CAV's, the CHDV's, the plan
+    assert [vid for vid, _ in bus.advisories] == ["a", "c"]
+    for (_, mine), (_, theirs) in zip(bus.advisories, hub.advisories, strict=True):
+        assert mine is theirs  # the very same bytes
+    assert bus.plans[0] is hub.plans[0] and msg.Plan.model_validate_json(bus.plans[0]) == plan
+    assert metrics.advisories == {"optimal": 2} and metrics.ticks == 1
+    assert metrics.vehicles == {"cav": 1, "hdv": 1, "chdv": 1}
+    assert metrics.publish_errors == 0
+
+
+def test_a_failing_sink_is_counted_and_the_others_still_get_theirs() -> None:
+    down, hub = Recorder("bus", fail=True), Recorder("ws")
+    _, metrics = _one_tick(down, hub)
+    assert metrics.publish_errors == 3  # two advisories and the plan
+    assert len(hub.advisories) == 2 and len(hub.plans) == 1
