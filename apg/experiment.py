@@ -1,5 +1,5 @@
-"""``apg experiment ablation|compare|replay|failures``: the paper's experiments (lab/),
-every case run by the one trial runner (:func:`lab.trial.run_trial`)."""
+"""``apg experiment ablation|compare|replay|failures|verify``: the paper's experiments
+(lab/), every case run by the one trial runner (:func:`lab.trial.run_trial`)."""
 
 from __future__ import annotations
 
@@ -25,7 +25,7 @@ REACH_HELP = (
 def add_parser(sub: Any) -> None:
     exp = sub.add_parser("experiment", help="the paper's experiments")
     exp_sub = exp.add_subparsers(dest="experiment", required=True)
-    for add in (_add_ablation, _add_compare, _add_replay, _add_failures):
+    for add in (_add_ablation, _add_compare, _add_replay, _add_failures, _add_verify):
         add(exp_sub)
 
 
@@ -123,6 +123,31 @@ def _add_failures(exp_sub: Any) -> None:
     )
     fail.add_argument("--out", default="results/compare", help="output directory")
     fail.set_defaults(run=_failures)
+
+
+def _add_verify(exp_sub: Any) -> None:
+    ver = exp_sub.add_parser(
+        "verify",
+        help="committed results still replay: re-run rows of a cases.csv, compare exactly",
+        description=(
+            "Re-runs --rows rows of an ablation's or a comparison's cases.csv (chosen at "
+            "random with --seed) through the trial runner and says which reproduce, every "
+            "column equal as written; exit status 1 if any differs."
+        ),
+    )
+    ver.add_argument("--cases", required=True, help="an ablation's or a comparison's cases.csv")
+    ver.add_argument("--rows", type=int, default=5, help="rows to re-run (default 5)")
+    ver.add_argument("--seed", type=int, default=0, help="the seed of the choice of rows")
+    ver.add_argument("--workers", type=int, default=2, help="worker processes")
+    ver.add_argument(
+        "--ticket-reach-m",
+        type=float,
+        default=None,
+        help="the human model's all-way-stop reach the run used (default: the "
+        "ticket_reach_m of the results.json beside --cases, else anywhere)",
+    )
+    ver.add_argument("--json", action="store_true", help="print the JSON document on stdout")
+    ver.set_defaults(run=_verify)
 
 
 def _refuse(why: str) -> int:
@@ -228,3 +253,20 @@ def _failures(args: argparse.Namespace) -> int:
     write_failures(found, args.out, paired)
     print(failures_markdown(found, paired), end="")
     return 0
+
+
+def _verify(args: argparse.Namespace) -> int:
+    from lab.verify import verify, verify_lines
+
+    if args.rows < 1 or args.workers < 1:
+        return _refuse("--rows and --workers must be at least 1")
+    if args.ticket_reach_m is not None and args.ticket_reach_m < 0:
+        return _refuse("--ticket-reach-m must be >= 0")
+    try:
+        with progress("verified rows", args.rows) as advance:
+            doc = verify(args.cases, args.rows, args.seed, args.workers, advance,
+                         args.ticket_reach_m)  # fmt: skip
+    except (OSError, KeyError, ValueError) as exc:
+        return _refuse(f"cannot verify {args.cases}: {exc}")
+    print(json.dumps(doc, indent=2) if args.json else "\n".join(verify_lines(doc)))
+    return 0 if doc["reproduced"] == doc["rows"] else 1

@@ -11,6 +11,7 @@ from apg.cli import main
 from lab.ablation import ABLATION, ablation, apg_trial, results_markdown
 from lab.report import public, write_report
 from lab.trial import run_trial
+from lab.verify import verify_lines
 
 
 def test_a_tiny_ablation_writes_its_table_and_plots(tmp_path: pathlib.Path) -> None:
@@ -32,6 +33,31 @@ def test_a_tiny_ablation_writes_its_table_and_plots(tmp_path: pathlib.Path) -> N
     rows = (tmp_path / "cases.csv").read_text().splitlines()
     assert len(rows) == 5 and rows[0].startswith("shapley,bp,penetration,case_seed")
     assert (tmp_path / "pet.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_verify_replays_a_written_row_and_catches_an_altered_one(
+    tmp_path: pathlib.Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """``apg experiment verify`` re-runs rows of a cases.csv through the trial runner:
+    the row as written reproduces, the one whose jerk was altered does not (exit 1)."""
+    doc = ablation(trials=1, seed=4, workers=1, rates=(1.0,), configs=((False, True),))
+    write_report(ABLATION, doc, tmp_path)
+    head, row = (tmp_path / "cases.csv").read_text().splitlines()
+    altered = row[:-1] + ("1" if row[-1] != "1" else "2")
+    (tmp_path / "two.csv").write_text(f"{head}\n{row}\n{altered}\n")
+    args = ["experiment", "verify", "--cases", str(tmp_path / "two.csv"), "--rows", "2"]
+    assert main([*args, "--workers", "1", "--json"]) == 1
+    out = json.loads(capsys.readouterr().out)
+    assert (out["experiment"], out["rows"], out["reproduced"]) == ("ablation", 2, 1)
+    first, second = out["checked"]
+    assert first["reproduced"] and first["line"] == 2 and first["differs"] == {}
+    assert second["differs"] == {"cav_rms_jerk": [altered.split(",")[-1], row.split(",")[-1]]}
+    assert second["trial"] == {"method": "apg", "options": {"use_bp": True, "use_shapley": False},
+                               "penetration": 1.0, "case_seed": 4}  # fmt: skip
+    lines = verify_lines(out)  # what the command prints without --json
+    assert lines[0] == "line 2: apg (use_bp=True, use_shapley=False) at 100%, case 4: reproduced"
+    assert lines[1].startswith("line 3: ") and "differs (cav_rms_jerk " in lines[1]
+    assert lines[2] == f"1 of 2 rows of {tmp_path / 'two.csv'} reproduce exactly"
 
 
 def test_the_command_runs_a_one_rate_ablation(tmp_path: pathlib.Path, capsys) -> None:
