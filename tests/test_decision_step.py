@@ -17,8 +17,8 @@ from clients.world import World
 from service import messages as msg
 from service.bus.memory import MemoryBus, MemoryHub
 from service.metrics import Metrics
-from service.solving import ThreadSolver
 from service.ticker import Ticker
+from service.worker import ThreadSolver
 from solver.advice import AdviceConfig, constant_accel, decide, feasible
 from solver.apg import APGPlanner
 from solver.geometry import default_map
