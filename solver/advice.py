@@ -32,7 +32,7 @@ from solver.fallback import stop_before_next_zone
 from solver.geometry import IntersectionMap
 from solver.planning import Plan, VehicleSnapshot
 
-__all__ = ["Advice", "AdviceConfig", "Decision", "Mode", "decide", "feasible"]
+__all__ = ["Advice", "AdviceConfig", "Decision", "Mode", "constant_accel", "decide", "feasible"]
 
 Mode = Literal["optimal", "fallback"]
 
