@@ -64,11 +64,13 @@ class ThreadSolver:
 
 # --- the worker process's side ------------------------------------------------------
 _PLANNER: Planner | None = None
+_FACTORY: Callable[[], Planner] | None = None
 
 
 def _init(factory: Callable[[], Planner]) -> None:
-    global _PLANNER
+    global _PLANNER, _FACTORY
     os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+    _FACTORY = factory
     _PLANNER = factory()
 
 
@@ -77,22 +79,25 @@ def _plan(vehicles: Sequence[VehicleSnapshot], t_s: float, deadline_s: float | N
     return _PLANNER.plan(vehicles, t_s, deadline_s)
 
 
-def warm_up(imap: IntersectionMap) -> float:
-    """Compile the solver's kernels (from numba's cache when there is one) with one
-    solve of a throwaway planner on two crossing vehicles, so that the first real tick
-    is not a two-second compile and the real planner's memory stays clean.  Returns
-    the time it took [s]."""
+def warm_up(imap: IntersectionMap, throwaway: Planner | None = None) -> float:
+    """Compile a planner's kernels (from numba's cache when there is one) with one
+    solve of a throwaway planner (``throwaway``, else an APG planner) on two crossing
+    vehicles, so that the first real tick is not a compile of seconds and the real
+    planner's memory stays clean.  Returns the time it took [s]."""
     t0 = time.perf_counter()
+    planner = APGPlanner(imap) if throwaway is None else throwaway
     a, b = imap.route_index("S", "N"), imap.route_index("W", "E")
-    APGPlanner(imap).plan([VehicleSnapshot("warm-a", "cav", a, 50.0, 8.0),
-                           VehicleSnapshot("warm-b", "hdv", b, 50.0, 8.0)], 0.0)  # fmt: skip
+    planner.plan([VehicleSnapshot("warm-a", "cav", a, 50.0, 8.0),
+                  VehicleSnapshot("warm-b", "hdv", b, 50.0, 8.0)], 0.0)  # fmt: skip
     return time.perf_counter() - t0
 
 
 def _warm() -> float:
-    assert _PLANNER is not None
+    """Warm up on a second planner from the same factory: a baseline's own kernels
+    (MAPF's, say) are not the APG's."""
+    assert _PLANNER is not None and _FACTORY is not None
     imap = getattr(_PLANNER, "map", None) or default_map()
-    return warm_up(imap)
+    return warm_up(imap, _FACTORY())
 
 
 class PlannerFactory:
