@@ -99,7 +99,8 @@ class Profiles:
         seg = np.sum(x[None, :, None] > self.x[:, None, 1:], axis=2)
         a, tau, v, x0 = self._at(seg)
         dx = x[None, :] - x0
-        with np.errstate(divide="ignore", invalid="ignore"):
+        # dx / v overflows to inf for a near-standstill: inf is the answer (never reached)
+        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
             root = np.sqrt(np.maximum(v * v + 2.0 * a * dx, 0.0))
             dt = np.where(np.abs(a) > 1e-12, (root - v) / np.where(a == 0, 1.0, a), dx / v)
         t = tau + np.where(dx <= 0, 0.0, dt)
