@@ -9,10 +9,12 @@ function that runs them (``run``).
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from collections.abc import Sequence
 
 from apg import bench, demo, experiment, rsu, vehicles
+from lab.numerics import is_reference, reference_env
 
 __all__ = ["main", "parser"]
 
@@ -31,7 +33,14 @@ def parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    """Run the command ``argv`` (default the process's own arguments).  As the process's
+    entry point (``argv`` None), ``apg experiment`` first re-runs itself in the
+    reference numerics (:mod:`lab.numerics`), so that its cases come out as on any other
+    machine; called with ``argv`` (tests, embedding) it runs in the caller's."""
     args = parser().parse_args(argv)
+    if argv is None and args.command == "experiment" and not is_reference():
+        python = sys.executable
+        os.execve(python, [python, "-m", "apg", *sys.argv[1:]], reference_env())
     code: int = args.run(args)
     return code
 
