@@ -25,7 +25,8 @@ REACH_HELP = (
 def add_parser(sub: Any) -> None:
     exp = sub.add_parser("experiment", help="the paper's experiments")
     exp_sub = exp.add_subparsers(dest="experiment", required=True)
-    for add in (_add_ablation, _add_compare, _add_replay, _add_failures, _add_verify):
+    for add in (_add_ablation, _add_compare, _add_replay, _add_failures, _add_verify,
+                _add_changes):  # fmt: skip
         add(exp_sub)
 
 
@@ -148,6 +149,34 @@ def _add_verify(exp_sub: Any) -> None:
     )
     ver.add_argument("--json", action="store_true", help="print the JSON document on stdout")
     ver.set_defaults(run=_verify)
+
+
+def _add_changes(exp_sub: Any) -> None:
+    chg = exp_sub.add_parser(
+        "changes",
+        help="what changed between two runs of one experiment, paired by case",
+        description=(
+            "Pairs the cases of two cases.csv of one experiment (an old run and a new) and "
+            "says per method or configuration how many came out identical, which outcomes "
+            "(success, stall, collision) moved, the success rates with Wilson 95 %% "
+            "intervals and the exact McNemar test, and the paired change of mean delay."
+        ),
+    )
+    chg.add_argument("old", help="the earlier run's cases.csv")
+    chg.add_argument("new", help="the later run's cases.csv")
+    chg.add_argument("--json", action="store_true", help="print the JSON document on stdout")
+    chg.set_defaults(run=_changes)
+
+
+def _changes(args: argparse.Namespace) -> int:
+    from lab.changes import changes, changes_markdown
+
+    try:
+        doc = changes(args.old, args.new)
+    except (OSError, KeyError, ValueError) as exc:
+        return _refuse(str(exc))
+    print(json.dumps(doc, indent=2) if args.json else changes_markdown(doc).rstrip("\n"))
+    return 0
 
 
 def _refuse(why: str) -> int:

@@ -1,0 +1,120 @@
+"""What changed between two runs of one experiment (``apg experiment changes``): the
+same cases read from an old and a new ``cases.csv``, paired, per row of the table
+(a method, or an ablation's configuration).
+
+Per row: how many cases came out identical in every column; each case's outcome
+(success, stall: not out of the box in time, collision) before and after, and which
+outcomes turned into which; the success rates with Wilson 95 % intervals and the
+exact McNemar test of the change; and the mean delay's paired change, with its 95 %
+interval, over the cases both runs succeeded in.  This is how docs/results.md says which
+committed cases a change of the simulator moved, and whether the table moved with it.
+"""
+
+from __future__ import annotations
+
+import math
+import pathlib
+from collections import Counter
+from typing import Any
+
+from clients.drivers import DriverParams
+from lab.report import read_cases, table
+from lab.stats import mcnemar_exact, paired_mean_ci, wilson
+from lab.verify import layout_of
+
+__all__ = ["OUTCOMES", "changes", "changes_markdown", "outcome"]
+
+OUTCOMES = ("success", "stall", "collision")
+
+
+def outcome(row: dict[str, str]) -> str:
+    """A ``cases.csv`` row's outcome: ``collision``, ``success``, or ``stall``."""
+    if row["collided"] == "True":
+        return "collision"
+    return "success" if row["success"] == "True" else "stall"
+
+
+def _cases(path: str | pathlib.Path) -> tuple[Any, dict[tuple[str, ...], dict[str, str]]]:
+    header, rows = read_cases(path)
+    layout = layout_of(header)
+    ident = [*layout.columns, "penetration", "case_seed"]
+    keyed = {tuple(r[c] for c in ident): r for r in rows}
+    if len(keyed) != len(rows):
+        raise ValueError(f"{path}: a case appears twice")
+    return layout, keyed
+
+
+def _row(layout: Any, pairs: list[tuple[dict[str, str], dict[str, str]]]) -> dict[str, Any]:
+    key = layout.key(layout.trial_of(pairs[0][0], DriverParams()))
+    was = [outcome(a) for a, _ in pairs]
+    now = [outcome(b) for _, b in pairs]
+    moved = Counter(f"{a}->{b}" for a, b in zip(was, now, strict=True) if a != b)
+    only_old = sum(a == "success" != b for a, b in zip(was, now, strict=True))
+    only_new = sum(b == "success" != a for a, b in zip(was, now, strict=True))
+    ok_old, ok_new, n = was.count("success"), now.count("success"), len(pairs)
+    diffs = [float(b["mean_delay_s"]) - float(a["mean_delay_s"]) for a, b in pairs
+             if a["success"] == b["success"] == "True"]  # fmt: skip
+    mean, low, high = paired_mean_ci(diffs)
+    changed = [{"penetration": float(a["penetration"]), "case_seed": int(a["case_seed"]),
+                "old": o, "new": w}
+               for (a, _), o, w in zip(pairs, was, now, strict=True) if o != w]  # fmt: skip
+    return {
+        "key": list(key),
+        "label": layout.label(key),
+        "cases": n,
+        "identical": sum(a == b for a, b in pairs),
+        "outcomes_old": {o: was.count(o) for o in OUTCOMES},
+        "outcomes_new": {o: now.count(o) for o in OUTCOMES},
+        "moved": dict(sorted(moved.items())),
+        "success_old": [ok_old, *wilson(ok_old, n)],
+        "success_new": [ok_new, *wilson(ok_new, n)],
+        "only_old": only_old,
+        "only_new": only_new,
+        "mcnemar_p": mcnemar_exact(only_old, only_new),
+        "delay_pairs": len(diffs),
+        "delay_change_s": [mean, low, high],
+        "changed_cases": changed,
+    }
+
+
+def changes(old: str | pathlib.Path, new: str | pathlib.Path) -> dict[str, Any]:
+    """The paired comparison of two runs' ``cases.csv`` (the document ``--json``
+    prints); a ``ValueError`` if they are not of one experiment on the same cases."""
+    layout, was = _cases(old)
+    layout_new, now = _cases(new)
+    if layout_new.name != layout.name:
+        raise ValueError(f"{old} is the {layout.name}'s, {new} the {layout_new.name}'s")
+    if was.keys() != now.keys():
+        raise ValueError(f"{old} and {new} do not hold the same cases")
+    groups: dict[tuple[str, ...], list[tuple[dict[str, str], dict[str, str]]]] = {}
+    for ident, row in was.items():
+        groups.setdefault(ident[: len(layout.columns)], []).append((row, now[ident]))
+    return {"experiment": layout.name, "old": str(old), "new": str(new),
+            "rows": [_row(layout, pairs) for pairs in groups.values()]}  # fmt: skip
+
+
+def _rate(cell: list[float], n: int) -> str:
+    k, low, high = cell
+    return f"{k}/{n} [{100 * low:.1f}, {100 * high:.1f}]"
+
+
+def _delay(cell: list[float]) -> str:
+    mean, low, high = cell
+    if math.isnan(mean):
+        return "n/a"
+    if math.isnan(low):
+        return f"{mean:+.3f}"
+    return f"{mean:+.3f} [{low:+.3f}, {high:+.3f}]"
+
+
+def changes_markdown(doc: dict[str, Any]) -> str:
+    """The document as a Markdown table, one line per row of the experiment."""
+    head = ["", "identical", "success before [95 % CI]", "after", "exact McNemar p",
+            "outcomes that moved", "delay change [s], both succeeded"]  # fmt: skip
+    rows = [[r["label"], f"{r['identical']}/{r['cases']}", _rate(r["success_old"], r["cases"]),
+             _rate(r["success_new"], r["cases"]), f"{r['mcnemar_p']:.3g}",
+             ", ".join(f"{k} {v}" for k, v in r["moved"].items()) or "none",
+             _delay(r["delay_change_s"])] for r in doc["rows"]]  # fmt: skip
+    lines = [f"{doc['old']} -> {doc['new']} ({doc['experiment']}, paired by case)", "",
+             *table(head, 1, rows)]  # fmt: skip
+    return "\n".join(lines) + "\n"

@@ -1,0 +1,60 @@
+"""The statistics the tables quote: a proportion's 95 % interval, the exact paired test
+of two success rates on the same cases, and a paired mean difference's interval.
+
+Wilson's score interval (not the normal one, which leaves [0, 1] and collapses to a
+point at 0 % or 100 %, where our cells sit); McNemar's test done exactly, as a
+two-sided binomial test of the discordant pairs (the chi-square form is wrong for the
+handful of discordant cases two of our methods have); a t interval of the paired
+differences for a mean delay.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import numpy as np
+from scipy import stats
+
+__all__ = ["Z95", "mcnemar_exact", "paired_mean_ci", "wilson"]
+
+Z95 = 1.959963984540054  # the normal's 97.5 % quantile
+
+
+def wilson(successes: int, n: int, z: float = Z95) -> tuple[float, float]:
+    """Wilson's score interval of ``successes`` / ``n`` (``(nan, nan)`` when n == 0)."""
+    if not 0 <= successes <= n:
+        raise ValueError(f"need 0 <= successes <= n, got {successes} of {n}")
+    if n == 0:
+        return math.nan, math.nan
+    p = successes / n
+    centre = (p + z * z / (2 * n)) / (1 + z * z / n)
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
+    # at 0 and at n the bound is exactly 0 (1); the formula leaves a rounding error there
+    low = 0.0 if successes == 0 else max(0.0, centre - half)
+    high = 1.0 if successes == n else min(1.0, centre + half)
+    return low, high
+
+
+def mcnemar_exact(only_first: int, only_second: int) -> float:
+    """Two-sided exact McNemar p-value: ``only_first`` pairs where the first succeeded
+    and the second failed, ``only_second`` the reverse (1.0 with no discordant pair)."""
+    if only_first < 0 or only_second < 0:
+        raise ValueError("counts of discordant pairs must be >= 0")
+    n = only_first + only_second
+    if n == 0:
+        return 1.0
+    return float(stats.binomtest(only_first, n, 0.5).pvalue)
+
+
+def paired_mean_ci(diffs: Sequence[float]) -> tuple[float, float, float]:
+    """Mean of paired differences and its 95 % t interval: ``(mean, low, high)``
+    (NaN bounds with fewer than two pairs; the mean itself when all are equal)."""
+    d = np.asarray(diffs, dtype=float)
+    if d.size == 0:
+        return math.nan, math.nan, math.nan
+    mean = float(d.mean())
+    if d.size < 2:
+        return mean, math.nan, math.nan
+    half = float(stats.t.ppf(0.975, d.size - 1) * d.std(ddof=1) / math.sqrt(d.size))
+    return mean, mean - half, mean + half
