@@ -4,6 +4,7 @@ the one-line summary of a fleet's run, and JSON-or-text output."""
 from __future__ import annotations
 
 import json
+import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from typing import Any
@@ -22,12 +23,36 @@ def stderr() -> Console:
 @contextmanager
 def progress(what: str, total: int) -> Iterator[Callable[[], None]]:
     """A transient progress bar on stderr (description, bar, done/total, time left);
-    yields the callable that counts one unit done."""
+    yields the callable that counts one unit done.  When stderr is no terminal (a run
+    under nohup, CI, a pipe) there is no bar to draw: a line at every tenth done."""
+    console = stderr()
+    if not console.is_terminal:
+        yield _lines(console, what, total)
+        return
     columns = (*Progress.get_default_columns()[:1], BarColumn(), MofNCompleteColumn(),
                TimeRemainingColumn())  # fmt: skip
-    with Progress(*columns, console=stderr(), transient=True) as bar:
+    with Progress(*columns, console=console, transient=True) as bar:
         task = bar.add_task(what, total=total)
         yield lambda: bar.advance(task)
+
+
+def _lines(console: Console, what: str, total: int) -> Callable[[], None]:
+    """Counts one done; prints ``what: done/total (pct), elapsed, left`` at each tenth."""
+    started, done = time.monotonic(), 0
+    step = max(1, total // 10)
+
+    def advance() -> None:
+        nonlocal done
+        done += 1
+        if done % step and done != total:
+            return
+        took = time.monotonic() - started
+        left = took * (total - done) / done
+        console.print(f"{what}: {done}/{total} ({100 * done / max(total, 1):.0f} %), "
+                      f"{took / 60:.1f} min, about {left / 60:.1f} min left",
+                      highlight=False, soft_wrap=True)  # fmt: skip
+
+    return advance
 
 
 def emit(doc: Any, as_json: bool, text: str | Callable[[], str]) -> None:
