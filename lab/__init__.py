@@ -4,7 +4,21 @@
 ``trial`` (one case run with one method: the one trial runner, and the one loop over
 cases), ``report`` (the one report writer: cells, tables, files, plots), ``ablation``
 (Table 1), ``compare`` (Table 2, against the baselines), ``replay`` (one case drawn),
-``failures`` (how failed cases failed) and ``verify`` (committed cases still replay).
+``failures`` (how failed cases failed), ``verify`` (committed cases still replay),
+``changes`` (two runs of one experiment, paired by case), ``stats`` (the intervals and
+paired tests the tables quote) and ``numerics`` (the reference arithmetic the
+committed results are run in, so they replay on any machine).
 """
 
-__all__ = ["ablation", "compare", "failures", "replay", "report", "trial", "verify"]
+__all__ = [
+    "ablation",
+    "changes",
+    "compare",
+    "failures",
+    "numerics",
+    "replay",
+    "report",
+    "stats",
+    "trial",
+    "verify",
+]
