@@ -185,8 +185,11 @@ def _refuse(why: str) -> int:
 
 
 def _timed(doc: dict[str, Any], started: float, workers: int) -> dict[str, Any]:
+    from lab.numerics import in_effect
+
     doc["elapsed_s"] = round(time.monotonic() - started, 1)
     doc["workers"] = workers
+    doc["numerics"] = in_effect()
     return doc
 
 

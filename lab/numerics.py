@@ -23,7 +23,7 @@ import os
 import platform
 from collections.abc import Mapping
 
-__all__ = ["REFERENCE", "is_reference", "reference_env"]
+__all__ = ["REFERENCE", "in_effect", "is_reference", "reference_env"]
 
 REFERENCE: Mapping[str, str] = {
     "OPENBLAS_CORETYPE": "Haswell",
@@ -49,3 +49,9 @@ def is_reference(env: Mapping[str, str] | None = None) -> bool:
     """Whether ``env`` (default this process's) already holds the reference."""
     env = os.environ if env is None else env
     return not _applies() or all(env.get(k) == v for k, v in REFERENCE.items())
+
+
+def in_effect() -> dict[str, str | None]:
+    """What this process runs with, for a results document: each reference variable's
+    value here (None: unset, the library's own choice by the CPU)."""
+    return {k: os.environ.get(k) for k in REFERENCE}
