@@ -13,8 +13,10 @@ itself with them before it imports numpy (:mod:`apg.cli`).
 
 The reference is x86-64-v3 (AVX2 and FMA, every x86 server CPU since 2013-2015):
 OpenBLAS's Haswell kernels, numpy's dispatch capped below AVX-512, numba compiling for
-Haswell.  On another architecture (aarch64) there is no reference and the variables
-are not set: results there are exact within the machine only.
+Haswell.  On another architecture (aarch64), or an x86 CPU without AVX2 and FMA, there
+is no reference and the variables are not set: results there are exact within the
+machine only.  glibc's libm is not pinned: it takes its FMA variants on every CPU the
+reference runs on.
 """
 
 from __future__ import annotations
@@ -34,7 +36,17 @@ REFERENCE: Mapping[str, str] = {
 
 
 def _applies() -> bool:
-    return platform.machine().lower() in ("x86_64", "amd64")
+    """On x86-64 with AVX2 and FMA (forced onto a CPU without them, OpenBLAS's Haswell
+    kernels would stop on an illegal instruction)."""
+    if platform.machine().lower() not in ("x86_64", "amd64"):
+        return False
+    try:
+        with open("/proc/cpuinfo") as fh:
+            flags = next((line.split(":", 1)[1].split() for line in fh
+                          if line.startswith("flags")), [])  # fmt: skip
+    except OSError:
+        return False
+    return {"avx2", "fma"} <= set(flags)
 
 
 def reference_env(env: Mapping[str, str] | None = None) -> dict[str, str]:

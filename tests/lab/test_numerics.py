@@ -5,7 +5,6 @@ from __future__ import annotations
 import json
 import os
 import pathlib
-import platform
 import subprocess
 import sys
 
@@ -13,20 +12,20 @@ import pytest
 
 from lab.numerics import REFERENCE, in_effect, is_reference, reference_env
 
-X86 = platform.machine().lower() in ("x86_64", "amd64")
+APPLIES = not is_reference({})  # an empty environment lacks it only where it applies
 
 
 def test_the_reference_goes_on_top_of_the_environment() -> None:
     env = reference_env({"PATH": "/bin", "OPENBLAS_CORETYPE": "SkylakeX"})
     assert env["PATH"] == "/bin"
     assert is_reference(env)
-    if X86:
+    if APPLIES:
         assert env["OPENBLAS_CORETYPE"] == "Haswell"
         assert not is_reference({"PATH": "/bin"})
     assert set(in_effect()) == set(REFERENCE)
 
 
-@pytest.mark.skipif(not X86, reason="the reference numerics are defined for x86-64 only")
+@pytest.mark.skipif(not APPLIES, reason="the reference is for x86-64 with AVX2 and FMA")
 def test_apg_experiment_runs_in_the_reference_whatever_it_was_started_with(
     tmp_path: pathlib.Path,
 ) -> None:
