@@ -4,10 +4,12 @@
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import math
 import sys
 import time
+from collections.abc import Callable
 from typing import Any
 
 from apg.console import progress
@@ -34,11 +36,23 @@ def _sweep_arguments(p: argparse.ArgumentParser, out: str) -> None:
     """What the ablation and the comparison share: cases, seed, workers, output."""
     p.add_argument("--trials", type=int, default=100, help="cases per cell")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--workers", type=int, default=2, help="worker processes")
+    _executor_arguments(p)
     p.add_argument("--out", default=out, help="output directory")
     p.add_argument(
         "--rates", type=float_list, default=None, help="penetration rates (default the six)"
     )
+
+
+SCHEDULER_HELP = (
+    "run the cases on dask.distributed: 'local' (a LocalCluster of --workers processes) "
+    "or a cluster's scheduler address, tcp://HOST:PORT (default: a process pool)"
+)
+
+
+def _executor_arguments(p: argparse.ArgumentParser) -> None:
+    """Where the cases run: --workers processes, or dask.distributed by --scheduler."""
+    p.add_argument("--workers", type=int, default=2, help="worker processes")
+    p.add_argument("--scheduler", default=None, help=SCHEDULER_HELP)
 
 
 def _add_ablation(exp_sub: Any) -> None:
@@ -115,7 +129,7 @@ def _add_failures(exp_sub: Any) -> None:
         "--cases", default="results/compare/cases.csv", help="apg experiment compare's cases.csv"
     )
     fail.add_argument("--methods", default=None, help="comma-separated (default all in the file)")
-    fail.add_argument("--workers", type=int, default=2, help="worker processes")
+    _executor_arguments(fail)
     fail.add_argument(
         "--ticket-reach-m",
         type=float,
@@ -139,7 +153,7 @@ def _add_verify(exp_sub: Any) -> None:
     ver.add_argument("--cases", required=True, help="an ablation's or a comparison's cases.csv")
     ver.add_argument("--rows", type=int, default=5, help="rows to re-run (default 5)")
     ver.add_argument("--seed", type=int, default=0, help="the seed of the choice of rows")
-    ver.add_argument("--workers", type=int, default=2, help="worker processes")
+    _executor_arguments(ver)
     ver.add_argument(
         "--ticket-reach-m",
         type=float,
@@ -179,6 +193,26 @@ def _changes(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cluster_errors(run: Callable[[argparse.Namespace], int]) -> Callable[..., int]:
+    """A command that may run on a cluster: a cluster that cannot be reached, or whose
+    workers run other numerics, is a refusal with its reason, not a traceback."""
+
+    @functools.wraps(run)
+    def wrapped(args: argparse.Namespace) -> int:
+        from lab.sweep import NumericsMismatch
+
+        try:
+            return run(args)
+        except (NumericsMismatch, TimeoutError) as exc:
+            return _refuse(f"--scheduler {args.scheduler}: {exc}")
+        except OSError as exc:
+            if args.scheduler is None:
+                raise
+            return _refuse(f"--scheduler {args.scheduler}: {exc}")
+
+    return wrapped
+
+
 def _refuse(why: str) -> int:
     print(f"apg: {why}", file=sys.stderr)
     return 2
@@ -193,6 +227,7 @@ def _timed(doc: dict[str, Any], started: float, workers: int) -> dict[str, Any]:
     return doc
 
 
+@_cluster_errors
 def _ablation(args: argparse.Namespace) -> int:
     from lab.ablation import ABLATION, CONFIGS, ablation
     from lab.report import public, write_report
@@ -203,13 +238,15 @@ def _ablation(args: argparse.Namespace) -> int:
     rates = tuple(args.rates) if args.rates else RATES
     started = time.monotonic()
     with progress("ablation cases", len(CONFIGS) * len(rates) * args.trials) as advance:
-        doc = ablation(args.trials, args.seed, args.workers, rates, progress=advance)
+        doc = ablation(args.trials, args.seed, args.workers, rates, progress=advance,
+                       scheduler=args.scheduler)  # fmt: skip
     _timed(doc, started, args.workers)
     write_report(ABLATION, doc, args.out)
     print(json.dumps(public(doc), indent=2) if args.json else ABLATION.markdown(doc))
     return 0
 
 
+@_cluster_errors
 def _compare(args: argparse.Namespace) -> int:
     from lab.compare import COMPARISON, compare
     from lab.report import public, write_report
@@ -228,7 +265,8 @@ def _compare(args: argparse.Namespace) -> int:
     started = time.monotonic()
     with progress("comparison cases", len(methods) * len(rates) * args.trials) as advance:
         doc = compare(args.trials, args.seed, args.workers, rates, methods,
-                      progress=advance, ticket_reach_m=reach)  # fmt: skip
+                      progress=advance, ticket_reach_m=reach,
+                      scheduler=args.scheduler)  # fmt: skip
     _timed(doc, started, args.workers)
     write_report(COMPARISON, doc, args.out)
     print(json.dumps(public(doc), indent=2) if args.json else COMPARISON.markdown(doc))
@@ -261,6 +299,7 @@ def _replay(args: argparse.Namespace) -> int:
     return 0
 
 
+@_cluster_errors
 def _failures(args: argparse.Namespace) -> int:
     from clients.drivers import DriverParams
     from lab.failures import (
@@ -280,13 +319,15 @@ def _failures(args: argparse.Namespace) -> int:
     except (OSError, KeyError, ValueError) as exc:
         return _refuse(f"cannot read {args.cases}: {exc}")
     with progress("failed cases", len(trials)) as advance:
-        found = failures(trials, max(args.workers, 1), progress=advance)
+        found = failures(trials, max(args.workers, 1), progress=advance,
+                         scheduler=args.scheduler)  # fmt: skip
     paired = paired_delays(args.cases)
     write_failures(found, args.out, paired)
     print(failures_markdown(found, paired), end="")
     return 0
 
 
+@_cluster_errors
 def _verify(args: argparse.Namespace) -> int:
     from lab.verify import verify, verify_lines
 
@@ -297,7 +338,7 @@ def _verify(args: argparse.Namespace) -> int:
     try:
         with progress("verified rows", args.rows) as advance:
             doc = verify(args.cases, args.rows, args.seed, args.workers, advance,
-                         args.ticket_reach_m)  # fmt: skip
+                         args.ticket_reach_m, scheduler=args.scheduler)  # fmt: skip
     except (OSError, KeyError, ValueError) as exc:
         return _refuse(f"cannot verify {args.cases}: {exc}")
     print(json.dumps(doc, indent=2) if args.json else "\n".join(verify_lines(doc)))

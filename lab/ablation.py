@@ -57,11 +57,13 @@ def ablation(
     rates: Sequence[float] = RATES,
     configs: Sequence[tuple[bool, bool]] = CONFIGS,
     progress: Callable[[], None] | None = None,
+    scheduler: str | None = None,
 ) -> dict[str, Any]:
-    """Run every (configuration, rate, trial) case; the document ``--json`` prints."""
+    """Run every (configuration, rate, trial) case; the document ``--json`` prints.
+    ``scheduler``: run them on dask.distributed (:func:`lab.trial.map_cases`)."""
     cases = [apg_trial(sh, bp, rate, seed + t)
              for sh, bp in configs for rate in rates for t in range(trials)]  # fmt: skip
-    results = map_cases(run_trial, cases, workers, progress)
+    results = map_cases(run_trial, cases, workers, progress, scheduler=scheduler)
     return report.document(ABLATION, results, configs, rates, trials=trials, seed=seed)
 
 

@@ -50,16 +50,18 @@ def compare(
     methods: Sequence[str] = METHODS,
     progress: Callable[[], None] | None = None,
     ticket_reach_m: float = math.inf,
+    scheduler: str | None = None,
 ) -> dict[str, Any]:
     """Run every (method, rate, trial) case; the document ``--json`` prints.
-    ``ticket_reach_m``: the human model's all-way-stop reach (``DriverParams``)."""
+    ``ticket_reach_m``: the human model's all-way-stop reach (``DriverParams``);
+    ``scheduler``: run them on dask.distributed (:func:`lab.trial.map_cases`)."""
     unknown = [m for m in methods if m not in METHODS]
     if unknown:
         raise ValueError(f"unknown methods {unknown}; the methods are {', '.join(METHODS)}")
     human = DriverParams(ticket_reach_m=ticket_reach_m)
     cases = [Trial(m, rate, seed + t, human=human)
              for m in methods for rate in rates for t in range(trials)]  # fmt: skip
-    results = map_cases(run_trial, cases, workers, progress)
+    results = map_cases(run_trial, cases, workers, progress, scheduler=scheduler)
     reach = None if math.isinf(ticket_reach_m) else ticket_reach_m
     return report.document(COMPARISON, results, [(m,) for m in methods], rates,
                            trials=trials, seed=seed, ticket_reach_m=reach)  # fmt: skip

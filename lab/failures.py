@@ -116,9 +116,11 @@ def failures(
     trials: Sequence[Trial],
     workers: int = 1,
     progress: Callable[[], None] | None = None,
+    scheduler: str | None = None,
 ) -> list[Failure]:
-    """:func:`explain` every trial, in worker processes when ``workers > 1``."""
-    return map_cases(explain, trials, workers, progress)
+    """:func:`explain` every trial, in worker processes when ``workers > 1`` (on
+    dask.distributed with a ``scheduler``)."""
+    return map_cases(explain, trials, workers, progress, scheduler=scheduler)
 
 
 def paired_delays(

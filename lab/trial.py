@@ -133,9 +133,16 @@ def map_cases(
     workers: int = 1,
     progress: Callable[[], None] | None = None,
     chunksize: int = 2,
+    scheduler: str | None = None,
 ) -> list[R]:
     """``[fn(t) for t in tasks]``, in ``workers`` processes when more than one, in
-    order; ``progress()`` after each (the experiments' one loop over their cases)."""
+    order; ``progress()`` after each (the experiments' one loop over their cases).
+    With a ``scheduler`` (``"local"``: a LocalCluster of ``workers`` processes, or a
+    cluster's address) on dask.distributed instead (:mod:`lab.sweep`)."""
+    if scheduler is not None:
+        from lab.sweep import dask_map
+
+        return dask_map(fn, tasks, scheduler, workers, progress)
     if workers <= 1:
         return [_counted(fn(task), progress) for task in tasks]
     with ProcessPoolExecutor(max_workers=workers) as pool:

@@ -64,6 +64,7 @@ def verify(
     workers: int = 1,
     progress: Callable[[], None] | None = None,
     ticket_reach_m: float | None = None,
+    scheduler: str | None = None,
 ) -> dict[str, Any]:
     """Re-run ``rows`` rows of ``cases_csv`` chosen with ``seed``; the document
     ``--json`` prints (``"checked"``: per row its file line, its trial, whether it
@@ -75,7 +76,7 @@ def verify(
     rng = np.random.default_rng(seed)
     picks = sorted(int(i) for i in rng.choice(len(table), min(rows, len(table)), replace=False))
     results = map_cases(run_trial, [layout.trial_of(table[i], human) for i in picks],
-                        workers, progress)  # fmt: skip
+                        workers, progress, scheduler=scheduler)  # fmt: skip
     checked = [_check(layout, i + 2, table[i], r) for i, r in zip(picks, results, strict=True)]
     return {"cases": str(cases_csv), "experiment": layout.name, "seed": seed,
             "ticket_reach_m": None if math.isinf(reach) else reach, "rows": len(checked),
