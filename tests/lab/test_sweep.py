@@ -45,7 +45,7 @@ def test_a_cluster_whose_workers_run_other_numerics_is_refused() -> None:
 def test_a_scheduler_that_is_not_there_is_a_refusal(capsys: pytest.CaptureFixture[str]) -> None:
     address = f"tcp://127.0.0.1:{free_port()}"
     with dask.config.set({"distributed.comm.timeouts.connect": "2s"}):
-        code = main(["experiment", "compare", "--trials", "1", "--rates", "1",
-                     "--methods", "fcfs", "--scheduler", address, "--out", "/nonexistent"])  # fmt: skip
+        code = main(["experiment", "compare", "--trials", "1", "--rates", "1", "--methods",
+                     "fcfs", "--scheduler", address, "--out", "/nonexistent"])  # fmt: skip
     assert code == 2
     assert f"--scheduler {address}" in capsys.readouterr().err
