@@ -168,25 +168,32 @@ def _add_verify(exp_sub: Any) -> None:
 def _add_changes(exp_sub: Any) -> None:
     chg = exp_sub.add_parser(
         "changes",
-        help="what changed between two runs of one experiment, paired by case",
+        help="what changed between two runs of one experiment, or against one row, by case",
         description=(
-            "Pairs the cases of two cases.csv of one experiment (an old run and a new) and "
-            "says per method or configuration how many came out identical, which outcomes "
+            "Pairs the cases of two cases.csv of one experiment (an old run and a new), or "
+            "with --against ROW every row of one cases.csv with that row, and says per "
+            "method or configuration how many came out identical, which outcomes "
             "(success, stall, collision) moved, the success rates with Wilson 95 %% "
-            "intervals and the exact McNemar test, and the paired change of mean delay."
+            "intervals and the exact McNemar test, and the paired change of mean delay "
+            "with its 95 %% interval and the Wilcoxon signed-rank test."
         ),
     )
-    chg.add_argument("old", help="the earlier run's cases.csv")
-    chg.add_argument("new", help="the later run's cases.csv")
+    chg.add_argument("old", help="the earlier run's cases.csv (with --against: the run's)")
+    chg.add_argument("new", nargs="?", default=None, help="the later run's cases.csv")
+    chg.add_argument("--against", default=None, metavar="ROW",
+                     help="one run: each row against ROW (apg; True,True for the ablation's "
+                          "full configuration)")  # fmt: skip
     chg.add_argument("--json", action="store_true", help="print the JSON document on stdout")
     chg.set_defaults(run=_changes)
 
 
 def _changes(args: argparse.Namespace) -> int:
-    from lab.changes import changes, changes_markdown
+    from lab.changes import against, changes, changes_markdown
 
+    if (args.new is None) == (args.against is None):
+        return _refuse("give two cases.csv, or one and --against ROW")
     try:
-        doc = changes(args.old, args.new)
+        doc = changes(args.old, args.new) if args.new else against(args.old, args.against)
     except (OSError, KeyError, ValueError) as exc:
         return _refuse(str(exc))
     print(json.dumps(doc, indent=2) if args.json else changes_markdown(doc).rstrip("\n"))

@@ -1,13 +1,15 @@
 """What changed between two runs of one experiment (``apg experiment changes``): the
 same cases read from an old and a new ``cases.csv``, paired, per row of the table
-(a method, or an ablation's configuration).
+(a method, or an ablation's configuration).  And, within one run, each row against a
+reference row on the same cases (``--against apg``: every baseline against the APG).
 
 Per row: how many cases came out identical in every column; each case's outcome
 (success, stall: not out of the box in time, collision) before and after, and which
 outcomes turned into which; the success rates with Wilson 95 % intervals and the
 exact McNemar test of the change; and the mean delay's paired change, with its 95 %
-interval, over the cases both runs succeeded in.  This is how docs/results.md says which
-committed cases a change of the simulator moved, and whether the table moved with it.
+interval and the Wilcoxon signed-rank test, over the cases both succeeded in.  This is
+how docs/results.md says which committed cases a change of the simulator moved, and
+whether the table moved with it.
 """
 
 from __future__ import annotations
@@ -19,10 +21,10 @@ from typing import Any
 
 from clients.drivers import DriverParams
 from lab.report import read_cases, table
-from lab.stats import mcnemar_exact, paired_mean_ci, wilson
+from lab.stats import mcnemar_exact, paired_mean_ci, wilcoxon_p, wilson
 from lab.verify import layout_of
 
-__all__ = ["OUTCOMES", "changes", "changes_markdown", "outcome"]
+__all__ = ["OUTCOMES", "against", "changes", "changes_markdown", "outcome"]
 
 OUTCOMES = ("success", "stall", "collision")
 
@@ -45,7 +47,7 @@ def _cases(path: str | pathlib.Path) -> tuple[Any, dict[tuple[str, ...], dict[st
 
 
 def _row(layout: Any, pairs: list[tuple[dict[str, str], dict[str, str]]]) -> dict[str, Any]:
-    key = layout.key(layout.trial_of(pairs[0][0], DriverParams()))
+    key = layout.key(layout.trial_of(pairs[0][1], DriverParams()))  # the new side's row
     was = [outcome(a) for a, _ in pairs]
     now = [outcome(b) for _, b in pairs]
     moved = Counter(f"{a}->{b}" for a, b in zip(was, now, strict=True) if a != b)
@@ -73,6 +75,7 @@ def _row(layout: Any, pairs: list[tuple[dict[str, str], dict[str, str]]]) -> dic
         "mcnemar_p": mcnemar_exact(only_old, only_new),
         "delay_pairs": len(diffs),
         "delay_change_s": [mean, low, high],
+        "delay_wilcoxon_p": wilcoxon_p(diffs),
         "changed_cases": changed,
     }
 
@@ -93,6 +96,28 @@ def changes(old: str | pathlib.Path, new: str | pathlib.Path) -> dict[str, Any]:
             "rows": [_row(layout, pairs) for pairs in groups.values()]}  # fmt: skip
 
 
+def against(cases: str | pathlib.Path, reference: str = "apg") -> dict[str, Any]:
+    """Within one run: every other row of the table paired with row ``reference`` on
+    the same cases (``reference``: the row's columns as written, comma-separated, e.g.
+    ``apg``, or ``True,True`` for the ablation's full configuration); "old" is the
+    reference, "new" the other row."""
+    layout, rows = _cases(cases)
+    n = len(layout.columns)
+    ref = tuple(reference.split(","))
+    base = {ident[n:]: row for ident, row in rows.items() if ident[:n] == ref}
+    if not base:
+        raise ValueError(f"{cases} has no row {reference!r}")
+    groups: dict[tuple[str, ...], list[tuple[dict[str, str], dict[str, str]]]] = {}
+    for ident, row in rows.items():
+        if ident[:n] != ref and ident[n:] in base:
+            groups.setdefault(ident[:n], []).append((base[ident[n:]], row))
+    ref_label = layout.label(layout.key(layout.trial_of(next(iter(base.values())),
+                                                        DriverParams())))  # fmt: skip
+    return {"experiment": layout.name, "old": ref_label, "new": "each other row",
+            "against": reference, "cases": str(cases),
+            "rows": [_row(layout, pairs) for pairs in groups.values()]}  # fmt: skip
+
+
 def _rate(cell: list[float], n: int) -> str:
     k, low, high = cell
     return f"{k}/{n} [{100 * low:.1f}, {100 * high:.1f}]"
@@ -110,11 +135,17 @@ def _delay(cell: list[float]) -> str:
 def changes_markdown(doc: dict[str, Any]) -> str:
     """The document as a Markdown table, one line per row of the experiment."""
     head = ["", "identical", "success before [95 % CI]", "after", "exact McNemar p",
-            "outcomes that moved", "delay change [s], both succeeded"]  # fmt: skip
+            "outcomes that moved", "delay change [s], both succeeded", "Wilcoxon p"]  # fmt: skip
     rows = [[r["label"], f"{r['identical']}/{r['cases']}", _rate(r["success_old"], r["cases"]),
              _rate(r["success_new"], r["cases"]), f"{r['mcnemar_p']:.3g}",
              ", ".join(f"{k} {v}" for k, v in r["moved"].items()) or "none",
-             _delay(r["delay_change_s"])] for r in doc["rows"]]  # fmt: skip
-    lines = [f"{doc['old']} -> {doc['new']} ({doc['experiment']}, paired by case)", "",
-             *table(head, 1, rows)]  # fmt: skip
+             _delay(r["delay_change_s"]), f"{r['delay_wilcoxon_p']:.3g}"]
+            for r in doc["rows"]]  # fmt: skip
+    if "against" in doc:  # "identical" means nothing between two rows of one run
+        head = [head[0], f"{doc['old']} success [95 % CI]", "the row's", *head[4:]]
+        rows = [[r[0], *r[2:]] for r in rows]
+        title = f"{doc['cases']}: each row against {doc['old']} on the same cases"
+    else:
+        title = f"{doc['old']} -> {doc['new']} ({doc['experiment']}, paired by case)"
+    lines = [title, "", *table(head, 1, rows)]
     return "\n".join(lines) + "\n"

@@ -16,7 +16,7 @@ from collections.abc import Sequence
 import numpy as np
 from scipy import stats
 
-__all__ = ["Z95", "mcnemar_exact", "paired_mean_ci", "wilson"]
+__all__ = ["Z95", "mcnemar_exact", "paired_mean_ci", "wilcoxon_p", "wilson"]
 
 Z95 = 1.959963984540054  # the normal's 97.5 % quantile
 
@@ -58,3 +58,14 @@ def paired_mean_ci(diffs: Sequence[float]) -> tuple[float, float, float]:
         return mean, math.nan, math.nan
     half = float(stats.t.ppf(0.975, d.size - 1) * d.std(ddof=1) / math.sqrt(d.size))
     return mean, mean - half, mean + half
+
+
+def wilcoxon_p(diffs: Sequence[float]) -> float:
+    """Two-sided Wilcoxon signed-rank p-value of paired differences (zeros dropped, as
+    Wilcoxon's own test does; 1.0 when none is left, NaN with none at all)."""
+    d = np.asarray(diffs, dtype=float)
+    if d.size == 0:
+        return math.nan
+    if not np.any(d != 0.0):
+        return 1.0
+    return float(stats.wilcoxon(d, zero_method="wilcox").pvalue)

@@ -9,7 +9,7 @@ import pathlib
 import pytest
 
 from apg.cli import main
-from lab.changes import changes, changes_markdown, outcome
+from lab.changes import against, changes, changes_markdown, outcome
 from lab.report import CASE_COLUMNS
 
 HEAD = ["method", *CASE_COLUMNS]
@@ -68,3 +68,26 @@ def test_outcome_reads_the_three_shapes() -> None:
     assert outcome(base) == "success"
     assert outcome({**base, "success": "False", "cleared": "False"}) == "stall"
     assert outcome({**base, "success": "False", "collided": "True"}) == "collision"
+
+
+def test_against_pairs_every_row_with_the_reference_on_the_same_cases(
+    tmp_path: pathlib.Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    cases = _write(tmp_path / "cases.csv",
+                   [_row("apg", s, "success", 4.0) for s in range(6)]
+                   + [_row("pidm", s, "stall" if s < 4 else "success", 6.0) for s in range(6)]
+                   + [_row("fcfs", s, "success", 4.0 + s) for s in range(6)])  # fmt: skip
+    doc = against(cases, "apg")
+    pidm, fcfs = doc["rows"]
+    assert [pidm["label"], fcfs["label"]] == ["PIDM", "FCFS"]
+    assert pidm["moved"] == {"success->stall": 4} and pidm["only_old"] == 4
+    assert pidm["mcnemar_p"] == pytest.approx(2 * 0.5**4)
+    assert fcfs["delay_change_s"][0] == pytest.approx(2.5) and fcfs["delay_pairs"] == 6
+    # five of six slower, the tie dropped: exact p = 2 / 2**5, not significant at 5 %
+    assert fcfs["delay_wilcoxon_p"] == pytest.approx(2 * 0.5**5)
+    assert main(["experiment", "changes", str(cases), "--against", "apg"]) == 0
+    text = capsys.readouterr().out
+    assert "each row against APG" in text and "| PIDM | 6/6 [" in text
+    with pytest.raises(ValueError, match="no row 'tsc'"):
+        against(cases, "tsc")
+    assert main(["experiment", "changes", str(cases)]) == 2

@@ -10,7 +10,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 from scipy import stats as sps
 
-from lab.stats import mcnemar_exact, paired_mean_ci, wilson
+from lab.stats import mcnemar_exact, paired_mean_ci, wilcoxon_p, wilson
 
 
 @given(st.integers(1, 2000).flatmap(lambda n: st.tuples(st.integers(0, n), st.just(n))))
@@ -66,3 +66,10 @@ def test_a_single_pair_has_no_interval() -> None:
     mean, low, high = paired_mean_ci([0.5])
     assert mean == 0.5 and math.isnan(low) and math.isnan(high)
     assert all(math.isnan(x) for x in paired_mean_ci([]))
+
+
+def test_wilcoxon_drops_ties_and_agrees_with_scipy() -> None:
+    d = [0.0, 0.4, 0.9, -0.1, 1.3, 0.7, 0.2, 0.0, 0.5]
+    want = sps.wilcoxon([x for x in d if x != 0.0]).pvalue
+    assert wilcoxon_p(d) == pytest.approx(want)
+    assert wilcoxon_p([0.0, 0.0]) == 1.0 and math.isnan(wilcoxon_p([]))
