@@ -15,9 +15,9 @@ from typing import Any
 
 from apg.console import emit, fleet_line, stderr
 from apg.options import scenario_arguments
-from clients.fleet import Fleet, FleetSummary, load_scenario, make_scenario
+from clients.fleet import Fleet, FleetSummary
 from clients.obu import VIAS, Obu, advisory_line
-from clients.scenario import Scenario
+from clients.scenario import Scenario, load_scenario, sample_scenario
 from clients.wire import Link
 from lab.replay import Replay
 from service.config import DEFAULT_HTTP_URL, DEFAULT_REDIS_URL, DEFAULT_ZENOH_CONNECT
@@ -114,9 +114,7 @@ def scenario_of(args: argparse.Namespace) -> tuple[IntersectionMap, Scenario]:
         return imap, load_scenario(imap, args.scenario)
     if args.vehicles < 1:
         raise ValueError("--vehicles must be at least 1")
-    return imap, make_scenario(
-        imap, vehicles=args.vehicles, penetration=args.penetration, seed=args.seed
-    )
+    return imap, sample_scenario(imap, args.seed, args.vehicles, penetration=args.penetration)
 
 
 async def drive_fleet(

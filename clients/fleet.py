@@ -18,12 +18,9 @@ scenario vehicle with such an id is dropped) — so a real CAV can join under it
 from __future__ import annotations
 
 import asyncio
-import json
 import logging
-import math
-import pathlib
 import time
-from collections.abc import Callable, Iterable
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
@@ -31,13 +28,13 @@ import numpy as np
 from pydantic import ValidationError
 
 from clients.drivers import CavDriver, Driver
-from clients.scenario import Scenario, ScenarioVehicle, sample_scenario
+from clients.scenario import Scenario
 from clients.wire import Link, state_message
 from clients.world import RunResult, World, drivers_for
 from service import messages as msg
 from solver.geometry import IntersectionMap
 
-__all__ = ["Fleet", "FleetSummary", "load_scenario", "make_scenario"]
+__all__ = ["Fleet", "FleetSummary"]
 
 log = logging.getLogger("apg.fleet")
 
@@ -206,35 +203,3 @@ class Fleet:
             "cleared": int(np.sum(world.s >= world.box_exit_m)),
             "collisions": world.n_collisions,
         }
-
-
-def make_scenario(
-    imap: IntersectionMap, *, vehicles: int, penetration: float, seed: int
-) -> Scenario:
-    """The sampler's case (the paper's distribution), at ``penetration`` CAVs."""
-    return sample_scenario(imap, seed, vehicles, penetration=penetration)
-
-
-def load_scenario(imap: IntersectionMap, path: str | pathlib.Path) -> Scenario:
-    """A scenario file: ``{"seed": 0, "vehicles": [{"vehicle_id": "v0", "kind": "cav",
-    "entry": "S", "exit": "N", "distance_m": 40, "v_mps": 8, "driver_type": ""}, ...]}``
-    — ``distance_m`` before the stop line (or ``s_m``, the arc length on the route)."""
-    try:
-        doc = json.loads(pathlib.Path(path).read_text())
-        rows: Iterable[dict[str, Any]] = doc["vehicles"]
-        vehicles = []
-        for row in rows:
-            route = imap.route_index(row["entry"], row["exit"])
-            line = imap.paths[route].stop_line_s
-            s = float(row["s_m"]) if "s_m" in row else line - float(row["distance_m"])
-            kind = row.get("kind", "cav")
-            if kind not in ("cav", "hdv", "chdv"):
-                raise ValueError(f"kind must be cav, hdv or chdv, not {kind!r}")
-            v = float(row["v_mps"])
-            if not (math.isfinite(s) and math.isfinite(v) and v >= 0):
-                raise ValueError(f"vehicle {row.get('vehicle_id')}: bad position or speed")
-            driver = row.get("driver_type", "" if kind == "cav" else "normal")
-            vehicles.append(ScenarioVehicle(str(row["vehicle_id"]), kind, route, s, v, driver))
-        return Scenario(int(doc.get("seed", 0)), tuple(vehicles))
-    except (OSError, KeyError, TypeError, ValueError) as exc:
-        raise ValueError(f"scenario file {path}: {exc}") from exc

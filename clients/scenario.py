@@ -1,4 +1,5 @@
-"""Seeded scenario sampling with the paper's distributions (section 5.1).
+"""Scenarios: seeded sampling with the paper's distributions (section 5.1), and
+scenario files (:func:`load_scenario`).
 
 Each vehicle starts 30-50 m upstream of its stop line at 6-10 m/s on a random route.
 Vehicles sharing an inbound lane are spawned with a physically valid gap: at least the
@@ -8,14 +9,19 @@ over the leader at a comfortable deceleration.  Every case replays from its seed
 
 from __future__ import annotations
 
+import json
+import math
+import pathlib
+from collections.abc import Iterable
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
 from clients.drivers import TYPE_PRIOR
 from solver.geometry import IntersectionMap
 
-__all__ = ["Scenario", "ScenarioVehicle", "sample_scenario"]
+__all__ = ["Scenario", "ScenarioVehicle", "load_scenario", "sample_scenario"]
 
 
 @dataclass(frozen=True)
@@ -104,3 +110,28 @@ def _mixed(
     kinds = tuple("cav" if k in cav else "hdv" for k in range(n))
     types = tuple("" if k in cav else names[int(drawn[k])] for k in range(n))
     return kinds, types
+
+
+def load_scenario(imap: IntersectionMap, path: str | pathlib.Path) -> Scenario:
+    """A scenario file: ``{"seed": 0, "vehicles": [{"vehicle_id": "v0", "kind": "cav",
+    "entry": "S", "exit": "N", "distance_m": 40, "v_mps": 8, "driver_type": ""}, ...]}``
+    — ``distance_m`` before the stop line (or ``s_m``, the arc length on the route)."""
+    try:
+        doc = json.loads(pathlib.Path(path).read_text())
+        rows: Iterable[dict[str, Any]] = doc["vehicles"]
+        vehicles = []
+        for row in rows:
+            route = imap.route_index(row["entry"], row["exit"])
+            line = imap.paths[route].stop_line_s
+            s = float(row["s_m"]) if "s_m" in row else line - float(row["distance_m"])
+            kind = row.get("kind", "cav")
+            if kind not in ("cav", "hdv", "chdv"):
+                raise ValueError(f"kind must be cav, hdv or chdv, not {kind!r}")
+            v = float(row["v_mps"])
+            if not (math.isfinite(s) and math.isfinite(v) and v >= 0):
+                raise ValueError(f"vehicle {row.get('vehicle_id')}: bad position or speed")
+            driver = row.get("driver_type", "" if kind == "cav" else "normal")
+            vehicles.append(ScenarioVehicle(str(row["vehicle_id"]), kind, route, s, v, driver))
+        return Scenario(int(doc.get("seed", 0)), tuple(vehicles))
+    except (OSError, KeyError, TypeError, ValueError) as exc:
+        raise ValueError(f"scenario file {path}: {exc}") from exc

@@ -18,7 +18,8 @@ import numpy as np
 import pytest
 
 from apg.vehicles import drive_fleet
-from clients.fleet import Fleet, load_scenario, make_scenario
+from clients.fleet import Fleet
+from clients.scenario import load_scenario, sample_scenario
 from service.bus.zenoh import ZenohLink
 from service.process import RsuProcess
 from solver.geometry import default_map
@@ -144,7 +145,7 @@ def test_an_rsu_restart_mid_run_falls_back_then_resumes() -> None:
         text=True,
     )
     arrivals: list[float] = []
-    scenario = make_scenario(MAP, vehicles=4, penetration=1.0, seed=2)
+    scenario = sample_scenario(MAP, 2, 4, penetration=1.0)
     fleet_box: list[Fleet] = []
 
     async def run() -> None:
