@@ -17,7 +17,8 @@
   It reacts ``reaction_ticks`` late, with noise, and never faster than car following
   allows behind a vehicle in its lane.
 * :class:`ConnectedHdvDriver` sees its advisory and follows it with probability
-  ``compliance`` per tick; otherwise it drives as its type.
+  ``compliance`` per tick; otherwise it drives as its type.  With ``per_run`` the
+  driver instead decides once per run whether it follows every advisory.
 
 Every number of the human model is in :data:`HDV_TYPES`, :data:`TYPE_PRIOR` and
 :class:`DriverParams`.
@@ -549,14 +550,38 @@ class CavDriver:
 
 @dataclass
 class ConnectedHdvDriver:
-    """A human with an on-board unit: follows its advisory with ``compliance``."""
+    """A human with an on-board unit: follows its advisory with ``compliance``.
+
+    By default (what every committed experiment ran) each tick is a fresh draw from the
+    human's own stream: it follows this tick's advisory with probability ``compliance``.
+    With ``per_run`` the driver decides once, when it is made, from its own stream
+    ``rng``: with probability ``compliance`` it follows every advisory of the run, else
+    none (:attr:`follows`); between advisories, and when it does not follow, it drives
+    as its type.  The decision is one uniform draw ``u`` of ``rng``, ``follows = u <
+    compliance``: a seed gives the same decision every time, a driver that follows at
+    ``p`` follows at every higher ``p``, and the human's own noise stream is the same
+    whichever it decided.
+    """
 
     human: HdvDriver
     compliance: float = 0.7
+    per_run: bool = False
+    rng: np.random.Generator | None = None  # the per-run decision's stream
+    follows: bool | None = field(default=None, init=False)  # per_run: the decision
+
+    def __post_init__(self) -> None:
+        if not 0.0 <= self.compliance <= 1.0:
+            raise ValueError(f"compliance must lie in [0, 1], not {self.compliance}")
+        if self.per_run:
+            if self.rng is None:
+                raise ValueError("a per-run decision needs its own rng")
+            self.follows = bool(self.rng.random() < self.compliance)
 
     def act(self, k: int, traffic: Traffic, advisory: float | None, tick: int) -> float:
         mine = self.human.act(k, traffic, advisory, tick)  # keeps its reaction queue going
-        if advisory is not None and self.human.rng.random() < self.compliance:
+        if advisory is None:
+            return mine
+        if self.follows if self.per_run else self.human.rng.random() < self.compliance:
             prm = self.human.params
             return float(np.clip(advisory, prm.a_min_mps2, prm.a_max_mps2))
         return mine

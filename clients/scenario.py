@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from clients.drivers import TYPE_PRIOR
+from clients.drivers import HDV_TYPES, TYPE_PRIOR
 from solver.geometry import IntersectionMap
 
 __all__ = ["Scenario", "ScenarioVehicle", "load_scenario", "sample_scenario"]
@@ -32,6 +32,9 @@ class ScenarioVehicle:
     s_m: float  # [m] arc length on the path
     v_mps: float  # [m/s]
     driver_type: str = ""  # a human driver's type (clients.drivers.HDV_TYPES); "" for CAVs
+    # a connected human's probability of following its advisories (ConnectedHdvDriver);
+    # None: the runner's own (clients.world.drivers_for's compliance)
+    compliance: float | None = None
 
 
 @dataclass(frozen=True)
@@ -115,7 +118,9 @@ def _mixed(
 def load_scenario(imap: IntersectionMap, path: str | pathlib.Path) -> Scenario:
     """A scenario file: ``{"seed": 0, "vehicles": [{"vehicle_id": "v0", "kind": "cav",
     "entry": "S", "exit": "N", "distance_m": 40, "v_mps": 8, "driver_type": ""}, ...]}``
-    — ``distance_m`` before the stop line (or ``s_m``, the arc length on the route)."""
+    — ``distance_m`` before the stop line (or ``s_m``, the arc length on the route); a
+    ``"chdv"`` may set its ``"compliance"`` in [0, 1].  Other keys (a ``"description"``)
+    are not read."""
     try:
         doc = json.loads(pathlib.Path(path).read_text())
         rows: Iterable[dict[str, Any]] = doc["vehicles"]
@@ -131,7 +136,13 @@ def load_scenario(imap: IntersectionMap, path: str | pathlib.Path) -> Scenario:
             if not (math.isfinite(s) and math.isfinite(v) and v >= 0):
                 raise ValueError(f"vehicle {row.get('vehicle_id')}: bad position or speed")
             driver = row.get("driver_type", "" if kind == "cav" else "normal")
-            vehicles.append(ScenarioVehicle(str(row["vehicle_id"]), kind, route, s, v, driver))
+            if driver and driver not in HDV_TYPES:
+                raise ValueError(f"driver_type must be one of {', '.join(HDV_TYPES)}")
+            comply = row.get("compliance")
+            if comply is not None and (kind != "chdv" or not 0.0 <= float(comply) <= 1.0):
+                raise ValueError("compliance is a chdv's, in [0, 1]")
+            vehicles.append(ScenarioVehicle(str(row["vehicle_id"]), kind, route, s, v, driver,
+                                            None if comply is None else float(comply)))  # fmt: skip
         return Scenario(int(doc.get("seed", 0)), tuple(vehicles))
     except (OSError, KeyError, TypeError, ValueError) as exc:
         raise ValueError(f"scenario file {path}: {exc}") from exc

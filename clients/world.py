@@ -49,6 +49,7 @@ __all__ = [
     "PetEvent",
     "RunResult",
     "World",
+    "crossing_time",
     "drivers_for",
     "footprints",
     "overlapping_pairs",
@@ -119,7 +120,7 @@ class PetEvent:
     pet_s: float  # second_in - first_out; negative: both inside at once
 
 
-def _crossing_time(times: np.ndarray, s: np.ndarray, threshold: float) -> float:
+def crossing_time(times: np.ndarray, s: np.ndarray, threshold: float) -> float:
     """First time the (non-decreasing) trajectory ``s`` reaches ``threshold``,
     interpolated within the step; NaN if it never does."""
     reached = s >= threshold
@@ -144,10 +145,10 @@ def pet_events(
     for i in range(n):
         for j in range(i + 1, n):
             for r in ct.zones_for(int(path_index[i]), int(path_index[j])):
-                t_in_i = _crossing_time(times, s_traj[:, i], float(ct.zone_a_in[r]))
-                t_out_i = _crossing_time(times, s_traj[:, i], float(ct.zone_a_out[r]))
-                t_in_j = _crossing_time(times, s_traj[:, j], float(ct.zone_b_in[r]))
-                t_out_j = _crossing_time(times, s_traj[:, j], float(ct.zone_b_out[r]))
+                t_in_i = crossing_time(times, s_traj[:, i], float(ct.zone_a_in[r]))
+                t_out_i = crossing_time(times, s_traj[:, i], float(ct.zone_a_out[r]))
+                t_in_j = crossing_time(times, s_traj[:, j], float(ct.zone_b_in[r]))
+                t_out_j = crossing_time(times, s_traj[:, j], float(ct.zone_b_out[r]))
                 if np.isnan([t_in_i, t_out_i, t_in_j, t_out_j]).any():
                     continue
                 if t_out_i <= t_out_j:
@@ -307,10 +308,10 @@ class World:
         s_traj = np.array(self._s)
         n = self.n_vehicles
         box_exit = np.array(
-            [_crossing_time(times, s_traj[:, k], self.box_exit_m[k]) for k in range(n)]
+            [crossing_time(times, s_traj[:, k], self.box_exit_m[k]) for k in range(n)]
         )
         zone_exit = np.array(
-            [_crossing_time(times, s_traj[:, k], self.zone_exit_m[k]) for k in range(n)]
+            [crossing_time(times, s_traj[:, k], self.zone_exit_m[k]) for k in range(n)]
         )
         # a vehicle out of the box but not yet out of the zone finishes at its desired speed
         rest = np.maximum(self.zone_exit_m - self.s, 0.0) / self.v_desired
@@ -343,10 +344,13 @@ def drivers_for(
     loss: float = 0.0,
     compliance: float = 0.7,
     human: DriverParams | None = None,
+    compliance_per_run: bool = False,
 ) -> list[Driver]:
     """One driver per vehicle of ``scenario``: CAVs follow their advisories, HDVs drive as
     their type (with the human model's numbers ``human``, default ``DriverParams()``),
-    connected HDVs follow with ``compliance``; all noise from ``seed``."""
+    connected HDVs follow with their scenario entry's compliance, else ``compliance``:
+    per tick, or with ``compliance_per_run`` decided once for the run from a stream of
+    their own (:class:`clients.drivers.ConnectedHdvDriver`); all noise from ``seed``."""
     out: list[Driver] = []
     for k, veh in enumerate(scenario.vehicles):
         rng = np.random.default_rng([seed, 2, k])
@@ -354,7 +358,12 @@ def drivers_for(
             out.append(CavDriver(latency_ticks=latency_ticks, loss=loss, rng=rng))
             continue
         hdv = HdvDriver(HDV_TYPES[veh.driver_type or "normal"], rng, human or DriverParams())
-        out.append(ConnectedHdvDriver(hdv, compliance) if veh.kind == "chdv" else hdv)
+        if veh.kind != "chdv":
+            out.append(hdv)
+            continue
+        p = compliance if veh.compliance is None else veh.compliance
+        decide = np.random.default_rng([seed, 3, k]) if compliance_per_run else None
+        out.append(ConnectedHdvDriver(hdv, p, per_run=compliance_per_run, rng=decide))
     return out
 
 
