@@ -582,6 +582,11 @@ class ConnectedHdvDriver:
         if advisory is None:
             return mine
         if self.follows if self.per_run else self.human.rng.random() < self.compliance:
-            prm = self.human.params
+            # following the advice, the driver still brakes for the car ahead in its lane
+            # (as a CAV's own cruise control does): the advice was planned on estimates
+            prm, leader = self.human.params, _leader_gap(k, traffic)
+            if leader is not None:
+                v_max = self.human.kind.v_max_mps
+                advisory = min(advisory, idm_accel(float(traffic.v[k]), v_max, leader, prm))
             return float(np.clip(advisory, prm.a_min_mps2, prm.a_max_mps2))
         return mine

@@ -82,6 +82,17 @@ def test_the_default_still_draws_every_tick() -> None:
     assert 0 < advised.count(ADVICE) < len(advised)  # some ticks it follows, some not
 
 
+def test_a_following_driver_still_brakes_for_the_car_ahead() -> None:
+    """Advice to press on behind a car standing 10 m ahead: it brakes instead."""
+    route = MAP.route_index("S", "N")
+    line = MAP.paths[route].stop_line_s
+    vehicles = (ScenarioVehicle("h", "hdv", route, line - 2, 0.0, "normal"),
+                ScenarioVehicle("c", "chdv", route, line - 16, 8.0, "normal"))  # fmt: skip
+    world = World(MAP, Scenario(0, vehicles))
+    driver = ConnectedHdvDriver(_human(0), 1.0, per_run=True, rng=np.random.default_rng(0))
+    assert driver.act(1, world, 2.0, 0) < -1.0
+
+
 def test_bad_compliance_and_a_per_run_decision_without_its_stream_are_refused() -> None:
     with pytest.raises(ValueError, match="compliance"):
         ConnectedHdvDriver(_human(0), 1.5)
