@@ -36,13 +36,18 @@ def add_parser(sub: Any) -> None:
         "demo",
         help="the RSU and a virtual fleet on an embedded Zenoh peer: no other server needed",
         description=(
-            "Starts apg rsu (Zenoh on loopback, HTTP API on localhost) and a virtual fleet, "
-            "runs until every vehicle has cleared or --duration, prints the summary and "
-            "writes the trajectory plot to --out. Exits 1 on a collision or a vehicle that "
-            "did not clear."
+            "Starts apg rsu (Zenoh on loopback, HTTP API on localhost) and a virtual fleet "
+            "(the sampler's case, or --scenario FILE), runs until every vehicle has cleared "
+            "or --duration, prints the summary and writes the trajectory plot to --out. "
+            "Exits 1 on a collision or a vehicle that did not clear."
         ),
     )
     scenario_arguments(demo, duration=120.0)
+    demo.add_argument(
+        "--scenario",
+        metavar="FILE",
+        help="a scenario file instead of the sampler (e.g. scenarios/field_mixed.json)",
+    )
     demo.add_argument("--out", default="demo-output", help="where the plot and summary go")
     demo.add_argument("--http-port", type=int, default=DEFAULT_HTTP_PORT, help="the RSU's API port")
     demo.add_argument(
@@ -122,7 +127,11 @@ def run_demo(
 
 
 def run(args: argparse.Namespace) -> int:
-    imap, scenario = scenario_of(args)
+    try:
+        imap, scenario = scenario_of(args)
+    except ValueError as exc:
+        print(f"apg demo: {exc}", file=sys.stderr)
+        return 2
     try:
         result = run_demo(
             imap, scenario, seed=args.seed, duration_s=args.duration, out_dir=args.out,
