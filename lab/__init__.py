@@ -5,7 +5,8 @@
 cases), ``report`` (the one report writer: cells, tables, files, plots), ``ablation``
 (Table 1), ``compare`` (Table 2, against the baselines), ``replay`` (one case drawn),
 ``failures`` (how failed cases failed), ``verify`` (committed cases still replay),
-``changes`` (two runs of one experiment, paired by case), ``stats`` (the intervals and
+``changes`` (two runs of one experiment, paired by case), ``field`` (the paper's
+field-test scenarios, run per planner and over compliance), ``stats`` (the intervals and
 paired tests the tables quote) and ``numerics`` (the reference arithmetic the
 committed results are run in, so they replay on any machine).
 """
@@ -15,6 +16,7 @@ __all__ = [
     "changes",
     "compare",
     "failures",
+    "field",
     "numerics",
     "replay",
     "report",

@@ -21,7 +21,7 @@ from lab.report import pyplot
 from lab.trial import Replay, replay
 from solver.geometry import IntersectionMap
 
-__all__ = ["Replay", "draw", "replay", "summary", "write_replay"]
+__all__ = ["Replay", "draw", "draw_roads", "replay", "summary", "write_replay"]
 
 # colour and line style per kind of driver: CAVs solid, humans by type
 STYLE: dict[str, tuple[str, str]] = {
@@ -93,7 +93,7 @@ def summary(rep: Replay) -> dict[str, Any]:
     }
 
 
-def _draw_roads(top: Any, imap: IntersectionMap) -> None:
+def draw_roads(top: Any, imap: IntersectionMap) -> None:
     """Every path's centre line in grey, the junction box, the stop lines."""
     for path in imap.paths:
         top.plot(path.xy[:, 0], path.xy[:, 1], color="0.88", lw=0.8, zorder=0)
@@ -142,7 +142,7 @@ def draw(rep: Replay, out_png: str | pathlib.Path, title: str | None = None) -> 
     top = fig.add_subplot(grid[:, 0])
     speed = fig.add_subplot(grid[0, 1])
     dist = fig.add_subplot(grid[1, 1], sharex=speed)
-    _draw_roads(top, rep.imap)
+    draw_roads(top, rep.imap)
     _draw_vehicles(rep, top, speed, dist)
     _draw_collisions(rep, top, speed)
     reach = rep.imap.cooperation_radius_m
