@@ -28,7 +28,7 @@ the experiments measure what a vehicle is actually told.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -174,6 +174,8 @@ class RunResult:
     s_m: np.ndarray = field(repr=False)  # (steps, N)
     v_mps: np.ndarray = field(repr=False)
     a_mps2: np.ndarray = field(repr=False)
+    rsu_ticks: int = 0  # ticks on which the RSU advised anyone
+    fallback_ticks: int = 0  # of those, ticks whose plan the decision step refused
 
     @property
     def mean_delay_s(self) -> float:
@@ -391,13 +393,15 @@ def run_closed_loop(
     world = World(imap, scenario, dt_s=dt_s, time_limit_s=time_limit_s, v_desired_mps=v_des)
     if planner is not None:
         planner.reset()
-    tick = 0
+    tick = rsu_ticks = fallback_ticks = 0
     while not world.done():
         advice: dict[int, float] = {}
         if planner is not None:
             inside, decision = world.advise(planner, advice_config)
             advice = {int(inside[row]): a for row, a in decision.accel_by_row().items()}
+            rsu_ticks += bool(decision.advice)
+            fallback_ticks += bool(decision.advice) and decision.mode == "fallback"
         accel = np.array([drv.act(k, world, advice.get(k), tick) for k, drv in enumerate(drivers)])
         world.step(accel)
         tick += 1
-    return world.result()
+    return replace(world.result(), rsu_ticks=rsu_ticks, fallback_ticks=fallback_ticks)

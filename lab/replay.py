@@ -87,6 +87,8 @@ def summary(rep: Replay) -> dict[str, Any]:
         "time_s": res.time_s,
         "collisions": [{"a": ids[i], "b": ids[j], "t_s": t} for i, j, t in res.collisions],
         "mean_delay_s": None if np.isnan(res.mean_delay_s) else res.mean_delay_s,
+        "rsu_ticks": res.rsu_ticks,  # ticks the RSU advised anyone on
+        "fallback_ticks": res.fallback_ticks,  # of those, refused plans: the braking fallback
         "min_pet_s": min(pets) if pets else None,
         "high_risk_pet": res.high_risk_share() if pets else None,
         "vehicles": vehicles,

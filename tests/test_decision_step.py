@@ -13,7 +13,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from clients.scenario import sample_scenario
-from clients.world import World
+from clients.world import World, drivers_for, run_closed_loop
 from service import messages as msg
 from service.bus.memory import MemoryBus, MemoryHub
 from service.metrics import Metrics
@@ -158,3 +158,24 @@ def test_a_constant_acceleration_profile_never_reverses(
     )
     if a >= 0:
         assert v_plan[-1] == pytest.approx(v + a * dt * steps)
+
+
+class Refused(Fixed):
+    """Every plan infeasible, solved cheaply: the fallback every tick."""
+
+    def plan(
+        self, vehicles: Sequence[VehicleSnapshot], t_s: float, deadline_s: float | None = None
+    ) -> Plan:
+        plan = APGPlanner(MAP).plan(vehicles, 0.0)
+        return dataclasses.replace(plan, result=dataclasses.replace(plan.result,
+                                                                    max_violation=1.0))  # fmt: skip
+
+
+def test_a_run_counts_the_ticks_whose_plan_the_decision_step_refused() -> None:
+    sc = sample_scenario(MAP, 3, 3, penetration=1.0)
+    every = run_closed_loop(MAP, sc, Refused(), drivers_for(sc, 3))
+    assert every.rsu_ticks > 0 and every.fallback_ticks == every.rsu_ticks
+    apg = run_closed_loop(MAP, sc, APGPlanner(MAP), drivers_for(sc, 3))
+    assert 0 < apg.rsu_ticks and apg.fallback_ticks < apg.rsu_ticks / 10
+    alone = run_closed_loop(MAP, sc, None, drivers_for(sc, 3))
+    assert (alone.rsu_ticks, alone.fallback_ticks) == (0, 0)
