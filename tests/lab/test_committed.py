@@ -1,25 +1,56 @@
-"""The committed results' named cases, as docs/results.md tells them, still happen.
-
-Case 71 at 75 % collides without the preference update and clears with the full APG;
-case 97 at 87.5 % is the full APG's one stall (docs/results.md, "The updates show where
-the failures are" and "The remaining failures are stalls")."""
+"""The committed results' named cases, as docs/results.md tells them, still happen:
+run in the reference numerics the committed tables were run in (:mod:`lab.numerics`),
+in a process of their own, so that they hold on any machine and not only this one."""
 
 from __future__ import annotations
 
+import json
+import subprocess
+import sys
+from typing import Any
+
 import pytest
 
-from lab.trial import Trial, run_trial
+from lab.numerics import is_reference, reference_env
 
 pytestmark = pytest.mark.slow
 
+RUN = """
+import json, sys
+from lab.trial import Trial, run_trial
+out = []
+for method, rate, seed, options in json.loads(sys.argv[1]):
+    r = run_trial(Trial(method, rate, seed, tuple(map(tuple, options))))
+    out.append({"success": r.success, "collided": r.collided, "cleared": r.cleared})
+print(json.dumps(out))
+"""
+
+
+def _outcomes(*trials: tuple[str, float, int, dict[str, bool]]) -> list[dict[str, Any]]:
+    args = json.dumps([[m, p, s, sorted(o.items())] for m, p, s, o in trials])
+    done = subprocess.run([sys.executable, "-c", RUN, args], env=reference_env(),
+                          capture_output=True, text=True, timeout=600, check=True)  # fmt: skip
+    out: list[dict[str, Any]] = json.loads(done.stdout)
+    return out
+
 
 def test_case_71_collides_without_the_preference_update_and_clears_with_it() -> None:
-    without = run_trial(Trial("apg", 0.75, 71, (("use_bp", False), ("use_shapley", True))))
-    full = run_trial(Trial("apg", 0.75, 71))
-    assert without.collided and not without.success
-    assert full.success and not full.collided
+    without, full = _outcomes(("apg", 0.75, 71, {"use_bp": False, "use_shapley": True}),
+                              ("apg", 0.75, 71, {}))  # fmt: skip
+    assert without["collided"] and not without["success"]
+    assert full["success"] and not full["collided"]
 
 
-def test_case_97_is_the_full_apgs_stall() -> None:
-    res = run_trial(Trial("apg", 0.875, 97))
-    assert not res.collided and not res.cleared
+@pytest.mark.skipif(is_reference({}), reason="no reference numerics on this CPU")
+def test_case_97_clears_in_the_reference_and_stalls_with_generic_blas_kernels() -> None:
+    """The case docs/results.md names for why the numerics are pinned: the full APG's
+    case 97 at 87.5 % clears in the reference (the comparison's 600 of 600), and stalls
+    when OpenBLAS's generic kernels do the same arithmetic in another order."""
+    (ref,) = _outcomes(("apg", 0.875, 97, {}))
+    assert ref["success"]
+    env = {**reference_env(), "OPENBLAS_CORETYPE": "Prescott"}
+    args = json.dumps([["apg", 0.875, 97, []]])
+    done = subprocess.run([sys.executable, "-c", RUN, args], env=env, capture_output=True,
+                          text=True, timeout=600, check=True)  # fmt: skip
+    (generic,) = json.loads(done.stdout)
+    assert not generic["collided"] and not generic["cleared"]
