@@ -1,5 +1,6 @@
-"""``apg experiment ablation|compare|replay|failures|verify``: the paper's experiments
-(lab/), every case run by the one trial runner (:func:`lab.trial.run_trial`)."""
+"""``apg experiment ablation|compare|calibrate|replay|failures|verify|changes``: the
+paper's experiments (lab/), every case run by the one trial runner
+(:func:`lab.trial.run_trial`)."""
 
 from __future__ import annotations
 
@@ -13,7 +14,7 @@ from collections.abc import Callable
 from typing import Any
 
 from apg.console import progress
-from apg.options import float_list, rate
+from apg.options import float_list, humans, rate
 from solver.planning import METHODS
 
 __all__ = ["add_parser"]
@@ -27,8 +28,8 @@ REACH_HELP = (
 def add_parser(sub: Any) -> None:
     exp = sub.add_parser("experiment", help="the paper's experiments")
     exp_sub = exp.add_subparsers(dest="experiment", required=True)
-    for add in (_add_ablation, _add_compare, _add_replay, _add_failures, _add_verify,
-                _add_changes):  # fmt: skip
+    for add in (_add_ablation, _add_compare, _add_calibrate, _add_replay, _add_failures,
+                _add_verify, _add_changes):  # fmt: skip
         add(exp_sub)
 
 
@@ -41,6 +42,14 @@ def _sweep_arguments(p: argparse.ArgumentParser, out: str) -> None:
     p.add_argument(
         "--rates", type=float_list, default=None, help="penetration rates (default the six)"
     )
+    p.add_argument("--humans", type=humans, default="lawful", help=HUMANS_HELP)
+
+
+HUMANS_HELP = (
+    "the human population: lawful (default, every committed table), paper, violators, "
+    "heterogeneous, aggressive-50, aggressive-100, switching, or a .json file "
+    "(docs/simulator.md, 'Human populations')"
+)
 
 
 SCHEDULER_HELP = (
@@ -87,6 +96,28 @@ def _add_compare(exp_sub: Any) -> None:
     cmp_.set_defaults(run=_compare)
 
 
+def _add_calibrate(exp_sub: Any) -> None:
+    cal = exp_sub.add_parser(
+        "calibrate",
+        help="the human populations on their own: all-human traffic, no RSU",
+        description=(
+            "Every population on the same seeded all-human cases with no RSU: collision, "
+            "stall, PET < 1 s and delay with 95 %% intervals, and what each is set "
+            "against; writes results.md, results.csv, results.json, cases.csv and "
+            "calibration.png to --out.  Run before any planner runs on a population."
+        ),
+    )
+    cal.add_argument(
+        "--humans", default="all", help="comma-separated populations or .json files (default all)"
+    )
+    cal.add_argument("--trials", type=int, default=100, help="cases per population")
+    cal.add_argument("--seed", type=int, default=0)
+    _executor_arguments(cal)
+    cal.add_argument("--out", default="results/calibration", help="output directory")
+    cal.add_argument("--json", action="store_true", help="print the JSON document on stdout")
+    cal.set_defaults(run=_calibrate)
+
+
 def _add_replay(exp_sub: Any) -> None:
     rep = exp_sub.add_parser(
         "replay",
@@ -110,6 +141,7 @@ def _add_replay(exp_sub: Any) -> None:
     rep.add_argument("--no-bp", action="store_true", help="HDV preferences stay at the prior")
     rep.add_argument("--ticket-reach-m", type=float, default=None,
                      help=REACH_HELP + "as the experiments ran)")  # fmt: skip
+    rep.add_argument("--humans", type=humans, default="lawful", help=HUMANS_HELP)
     rep.add_argument("--json", action="store_true", help="print replay.json on stdout")
     rep.set_defaults(run=_replay)
 
@@ -246,7 +278,7 @@ def _ablation(args: argparse.Namespace) -> int:
     started = time.monotonic()
     with progress("ablation cases", len(CONFIGS) * len(rates) * args.trials) as advance:
         doc = ablation(args.trials, args.seed, args.workers, rates, progress=advance,
-                       scheduler=args.scheduler)  # fmt: skip
+                       scheduler=args.scheduler, humans=args.humans)  # fmt: skip
     _timed(doc, started, args.workers)
     write_report(ABLATION, doc, args.out)
     print(json.dumps(public(doc), indent=2) if args.json else ABLATION.markdown(doc))
@@ -273,10 +305,33 @@ def _compare(args: argparse.Namespace) -> int:
     with progress("comparison cases", len(methods) * len(rates) * args.trials) as advance:
         doc = compare(args.trials, args.seed, args.workers, rates, methods,
                       progress=advance, ticket_reach_m=reach,
-                      scheduler=args.scheduler)  # fmt: skip
+                      scheduler=args.scheduler, humans=args.humans)  # fmt: skip
     _timed(doc, started, args.workers)
     write_report(COMPARISON, doc, args.out)
     print(json.dumps(public(doc), indent=2) if args.json else COMPARISON.markdown(doc))
+    return 0
+
+
+@_cluster_errors
+def _calibrate(args: argparse.Namespace) -> int:
+    from lab.calibrate import ALL, CALIBRATION, calibrate
+    from lab.report import public, write_report
+
+    names = ALL if args.humans == "all" else tuple(n.strip() for n in args.humans.split(","))
+    if args.trials < 1 or args.workers < 1:
+        return _refuse("--trials and --workers must be at least 1")
+    try:
+        for name in names:
+            humans(name)
+    except argparse.ArgumentTypeError as exc:
+        return _refuse(str(exc))
+    started = time.monotonic()
+    with progress("all-human cases", len(names) * args.trials) as advance:
+        doc = calibrate(names, args.trials, args.seed, args.workers, progress=advance,
+                        scheduler=args.scheduler)  # fmt: skip
+    _timed(doc, started, args.workers)
+    write_report(CALIBRATION, doc, args.out)
+    print(json.dumps(public(doc), indent=2) if args.json else CALIBRATION.markdown(doc))
     return 0
 
 
@@ -291,7 +346,7 @@ def _replay(args: argparse.Namespace) -> int:
     options = (("use_shapley", not args.no_shapley), ("use_bp", not args.no_bp))
     rep = replay(Trial(args.planner, args.penetration, args.seed,
                        options if args.planner == "apg" else (),
-                       DriverParams(ticket_reach_m=reach)))  # fmt: skip
+                       DriverParams(ticket_reach_m=reach), args.humans))  # fmt: skip
     png, _ = write_replay(rep, args.out)
     doc = summary(rep)
     if args.json:

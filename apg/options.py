@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-__all__ = ["float_list", "int_list", "rate", "scenario_arguments"]
+__all__ = ["float_list", "humans", "int_list", "rate", "scenario_arguments"]
 
 
 def int_list(text: str) -> list[int]:
@@ -27,6 +27,18 @@ def float_list(text: str) -> list[float]:
     if not values or min(values) < 0 or max(values) > 1:
         raise argparse.ArgumentTypeError("penetration rates lie in [0, 1]")
     return values
+
+
+def humans(text: str) -> str:
+    """A human population: a name of ``clients.humans.POPULATIONS`` or a .json file,
+    checked here so that a typo fails before any case runs."""
+    from clients.humans import population
+
+    try:
+        population(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from exc
+    return text
 
 
 def rate(text: str) -> float:

@@ -15,7 +15,9 @@
   for every driver so that two of them do not both claim a zone; when it is not its
   turn it drives up to the stop line (or, past it, to just before the zone) and waits.
   It reacts ``reaction_ticks`` late, with noise, and never faster than car following
-  allows behind a vehicle in its lane.
+  allows behind a vehicle in its lane.  Its ``rule`` may instead be the game alone
+  (``"game"``, the authors' simulator) or its own gap test (``"violator"``); who the
+  humans of an experiment are is a population (:mod:`clients.humans`).
 * :class:`ConnectedHdvDriver` sees its advisory and follows it with probability
   ``compliance`` per tick; otherwise it drives as its type.  With ``per_run`` the
   driver instead decides once per run whether it follows every advisory.
@@ -425,6 +427,11 @@ class HdvDriver:
     kind: HdvType
     rng: np.random.Generator
     params: DriverParams = field(default_factory=DriverParams)
+    # how it takes its turn: "lawful" (right_of_way), "game" (the game's action alone,
+    # the authors' simulator) or "violator" (its own gap test; see clients.humans)
+    rule: str = "lawful"
+    switch_at_s: float = math.inf  # when the driver becomes ``switch_to`` (its type)
+    switch_to: HdvType | None = None
     yields: int = 0  # times the driver began to hold for one
     waited_s: float = 0.0  # time at a standstill while holding
     holding: bool = False
@@ -450,11 +457,18 @@ class HdvDriver:
                 self._tickets[o] = self._clock_s
         return self._tickets
 
+    @property
+    def desired_speed_mps(self) -> float:
+        """The speed it drives at when free (the delay measure's free-flow speed)."""
+        return self.kind.v_max_mps
+
     def decide(self, k: int, traffic: Traffic) -> float:
         """This tick's intended acceleration, before reaction delay and noise."""
         prm = self.params
         s, v = float(traffic.s[k]), float(traffic.v[k])
         tickets = self._watch(traffic)
+        if self.switch_to is not None and self._clock_s >= self.switch_at_s - 1e-9:
+            self.kind, self.switch_to = self.switch_to, None
         path = traffic.imap.paths[int(traffic.path_index[k])]
         follow = idm_accel(v, self.kind.v_max_mps, _leader_gap(k, traffic), prm)
         conflict = _most_relevant_conflict(k, traffic, prm)
@@ -465,14 +479,26 @@ class HdvDriver:
         # impatience wears the critical gap down while the driver stands waiting
         ttc = self.kind.ttc_s * 0.5 ** (self.waited_s / prm.patience_s)
         gap = prm.gap_share * ttc
-        a_game, _ = bayesian_action(
+        a_game, clear = bayesian_action(
             self.kind, s, v, cp_me, float(traffic.s[o]), float(traffic.v[o]), cp_other, prm,
             ttc_s=ttc,
         )  # fmt: skip
-        go, wait_before = right_of_way(k, traffic, gap, tickets, prm, self.kind.lag_s)
+        if self.rule == "game":  # the game's action alone, behind the car ahead
+            self.holding, self.waited_s = False, 0.0
+            return min(follow, a_game)
         # at speed the game sets the pace; from a crawl the driver moves off by car
         # following (the game's one-second look would keep a crawling car crawling)
         target = min(follow, a_game) if v >= prm.move_off_mps else follow
+        if self.rule == "violator":
+            # its own game's gap test against the most relevant opponent, whoever has
+            # the right of way
+            go, wait_before = clear, math.inf
+            if not go and s >= path.stop_line_s:  # past the line it brakes only when close
+                if self._arrival_gap_s(k, traffic, o, cp_me, cp_other) < 1.0:
+                    return prm.a_min_mps2
+                return target
+        else:
+            go, wait_before = right_of_way(k, traffic, gap, tickets, prm, self.kind.lag_s)
         if go:
             self.holding, self.waited_s = False, 0.0
             if _inside_a_zone(k, traffic):  # clear the zone rather than dawdle in it
@@ -491,6 +517,15 @@ class HdvDriver:
             target = min(target, -prm.comfort_decel_mps2)
         self.waited_s = self.waited_s + DT_S if v < prm.standing_mps else 0.0
         return target
+
+    def _arrival_gap_s(self, k: int, traffic: Traffic, o: int, cp_me: float, cp_o: float) -> float:
+        """Its own reading of the arrival gap at the conflict point with ``o`` (inf when
+        either is past it)."""
+        floor = self.params.v_floor_mps
+        d_me, d_o = cp_me - float(traffic.s[k]), cp_o - float(traffic.s[o])
+        if d_me <= 0.0 or d_o <= 0.0:
+            return math.inf
+        return abs(d_me / max(float(traffic.v[k]), floor) - d_o / max(float(traffic.v[o]), floor))
 
     def act(self, k: int, traffic: Traffic, advisory: float | None, tick: int) -> float:
         self._queue.append(self.decide(k, traffic))
@@ -517,6 +552,10 @@ class CavDriver:
     )
     _inbox: deque[tuple[int, float]] = field(default_factory=deque, repr=False)
     _last: tuple[int, float] | None = field(default=None, repr=False)
+
+    @property
+    def desired_speed_mps(self) -> float:
+        return self.v_max_mps
 
     def act(self, k: int, traffic: Traffic, advisory: float | None, tick: int) -> float:
         if advisory is not None and self.rng.random() >= self.loss:
@@ -576,6 +615,10 @@ class ConnectedHdvDriver:
             if self.rng is None:
                 raise ValueError("a per-run decision needs its own rng")
             self.follows = bool(self.rng.random() < self.compliance)
+
+    @property
+    def desired_speed_mps(self) -> float:
+        return self.human.desired_speed_mps
 
     def act(self, k: int, traffic: Traffic, advisory: float | None, tick: int) -> float:
         mine = self.human.act(k, traffic, advisory, tick)  # keeps its reaction queue going

@@ -32,14 +32,8 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from clients.drivers import (
-    HDV_TYPES,
-    CavDriver,
-    ConnectedHdvDriver,
-    Driver,
-    DriverParams,
-    HdvDriver,
-)
+from clients.drivers import CavDriver, ConnectedHdvDriver, Driver, DriverParams
+from clients.humans import POPULATIONS, Population
 from clients.scenario import Scenario
 from solver.advice import AdviceConfig, Decision, decide
 from solver.geometry import IntersectionMap
@@ -347,19 +341,23 @@ def drivers_for(
     compliance: float = 0.7,
     human: DriverParams | None = None,
     compliance_per_run: bool = False,
+    humans: Population | None = None,
 ) -> list[Driver]:
     """One driver per vehicle of ``scenario``: CAVs follow their advisories, HDVs drive as
     their type (with the human model's numbers ``human``, default ``DriverParams()``),
-    connected HDVs follow with their scenario entry's compliance, else ``compliance``:
-    per tick, or with ``compliance_per_run`` decided once for the run from a stream of
-    their own (:class:`clients.drivers.ConnectedHdvDriver`); all noise from ``seed``."""
+    as the population ``humans`` makes them (default ``lawful``; its type mix is the
+    caller's to apply, :meth:`clients.humans.Population.retype`), connected HDVs follow
+    with their scenario entry's compliance, else ``compliance``: per tick, or with
+    ``compliance_per_run`` decided once for the run from a stream of their own
+    (:class:`clients.drivers.ConnectedHdvDriver`); all noise from ``seed``."""
     out: list[Driver] = []
+    pop = humans or POPULATIONS["lawful"]
     for k, veh in enumerate(scenario.vehicles):
         rng = np.random.default_rng([seed, 2, k])
         if veh.kind == "cav":
             out.append(CavDriver(latency_ticks=latency_ticks, loss=loss, rng=rng))
             continue
-        hdv = HdvDriver(HDV_TYPES[veh.driver_type or "normal"], rng, human or DriverParams())
+        hdv = pop.driver(veh.driver_type or "normal", k, seed, rng, human or DriverParams())
         if veh.kind != "chdv":
             out.append(hdv)
             continue
@@ -384,12 +382,8 @@ def run_closed_loop(
     through the RSU's own decision step (:func:`solver.advice.decide`: the feasibility
     check and the braking fallback), each driver acts on its advice (or on its own),
     and the world steps.  ``planner=None``: no RSU."""
-    v_des = np.array(
-        [
-            HDV_TYPES[v.driver_type].v_max_mps if v.kind != "cav" and v.driver_type else 10.0
-            for v in scenario.vehicles
-        ]
-    )
+    # the delay measure's free-flow speed: each driver's own desired speed
+    v_des = np.array([getattr(d, "desired_speed_mps", 10.0) for d in drivers], dtype=float)
     world = World(imap, scenario, dt_s=dt_s, time_limit_s=time_limit_s, v_desired_mps=v_des)
     if planner is not None:
         planner.reset()

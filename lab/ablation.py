@@ -31,9 +31,13 @@ PAPER_SUCCESS: dict[tuple[bool, bool], tuple[float, ...]] = {
 }
 
 
-def apg_trial(shapley: bool, bp: bool, rate: float, case_seed: int) -> Trial:
-    """Case ``case_seed`` at ``rate`` with the APG, its two updates switched."""
-    return Trial("apg", rate, case_seed, (("use_shapley", shapley), ("use_bp", bp)))
+def apg_trial(
+    shapley: bool, bp: bool, rate: float, case_seed: int, humans: str = "lawful"
+) -> Trial:
+    """Case ``case_seed`` at ``rate`` with the APG, its two updates switched, among the
+    human population ``humans``."""
+    return Trial("apg", rate, case_seed, (("use_shapley", shapley), ("use_bp", bp)),
+                 humans=humans)  # fmt: skip
 
 
 def _key(trial: Trial) -> tuple[bool, bool]:
@@ -58,13 +62,16 @@ def ablation(
     configs: Sequence[tuple[bool, bool]] = CONFIGS,
     progress: Callable[[], None] | None = None,
     scheduler: str | None = None,
+    humans: str = "lawful",
 ) -> dict[str, Any]:
-    """Run every (configuration, rate, trial) case; the document ``--json`` prints.
-    ``scheduler``: run them on dask.distributed (:func:`lab.trial.map_cases`)."""
-    cases = [apg_trial(sh, bp, rate, seed + t)
+    """Run every (configuration, rate, trial) case among the population ``humans``;
+    the document ``--json`` prints.  ``scheduler``: run them on dask.distributed
+    (:func:`lab.trial.map_cases`)."""
+    cases = [apg_trial(sh, bp, rate, seed + t, humans)
              for sh, bp in configs for rate in rates for t in range(trials)]  # fmt: skip
     results = map_cases(run_trial, cases, workers, progress, scheduler=scheduler)
-    return report.document(ABLATION, results, configs, rates, trials=trials, seed=seed)
+    return report.document(ABLATION, results, configs, rates, trials=trials, seed=seed,
+                           humans=humans)  # fmt: skip
 
 
 def _success_row(cfg: dict[str, Any]) -> list[str]:
@@ -76,6 +83,11 @@ def _success_row(cfg: dict[str, Any]) -> list[str]:
     return ["yes" if cfg["shapley"] else "no", "yes" if cfg["bp"] else "no", *cells]
 
 
+def _humans(doc: dict[str, Any]) -> str:
+    humans = doc.get("humans", "lawful")
+    return "" if humans == "lawful" else f" Human population: {humans} (--humans)."
+
+
 def results_markdown(doc: dict[str, Any]) -> str:
     """Table 1 laid out as the paper's, ours beside the paper's success rates."""
     rates = [c["penetration"] for c in doc["configs"][0]["rates"]]
@@ -84,7 +96,8 @@ def results_markdown(doc: dict[str, Any]) -> str:
              for cfg in doc["configs"] for c in cfg["rates"]]  # fmt: skip
     lines = [
         f"Success rate, ours (paper's), {doc['trials']} trials per cell, seed {doc['seed']}."
-        + report.took(doc),
+        + report.took(doc)
+        + _humans(doc),
         "",
         *report.table(head, 2, (_success_row(cfg) for cfg in doc["configs"])),
         "",

@@ -33,6 +33,7 @@ from lab.compare import COMPARISON, NAMES
 from lab.replay import summary
 from lab.report import read_cases
 from lab.trial import Trial, map_cases, replay
+from lab.verify import trials_of
 
 __all__ = [
     "Failure",
@@ -103,13 +104,12 @@ def failed_cases(
     human: DriverParams | None = None,
 ) -> list[Trial]:
     """The failed trials of a comparison's ``cases.csv``, with the human model ``human``
-    the comparison ran (default ``DriverParams()``)."""
+    the comparison ran (default ``DriverParams()``) and its population (recorded beside
+    the file, :func:`lab.verify.trials_of`)."""
     _, rows = read_cases(cases_csv)
-    return [
-        COMPARISON.trial_of(r, human or DriverParams())
-        for r in rows
-        if r["success"] == "False" and (methods is None or r["method"] in methods)
-    ]
+    wanted = [r for r in rows if methods is None or r["method"] in methods]
+    failed = [r for r in wanted if r["success"] == "False"]
+    return trials_of(COMPARISON, failed, cases_csv, human or DriverParams())
 
 
 def failures(

@@ -74,6 +74,7 @@ def cell(results: Sequence[TrialResult]) -> dict[str, Any]:
     """One cell of a table: the summary of its trials (all at one penetration rate)."""
     pets = np.array([p for r in results for p in r.pet_s])
     delays = [r.mean_delay_s for r in results if r.cleared]
+    jerk = np.array([r.cav_rms_jerk for r in results])  # NaN for a case with no CAV
     return {
         "penetration": results[0].penetration,
         "trials": len(results),
@@ -81,7 +82,7 @@ def cell(results: Sequence[TrialResult]) -> dict[str, Any]:
         "collision": float(np.mean([r.collided for r in results])),
         "delay_s": float(np.mean(delays)) if delays else float("nan"),
         "high_risk_pet": float(np.mean(pets < 1.0)) if pets.size else float("nan"),
-        "cav_rms_jerk": float(np.nanmean([r.cav_rms_jerk for r in results])),
+        "cav_rms_jerk": float(np.nanmean(jerk)) if np.isfinite(jerk).any() else float("nan"),
     }
 
 

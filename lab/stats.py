@@ -5,7 +5,8 @@ Wilson's score interval (not the normal one, which leaves [0, 1] and collapses t
 point at 0 % or 100 %, where our cells sit); McNemar's test done exactly, as a
 two-sided binomial test of the discordant pairs (the chi-square form is wrong for the
 handful of discordant cases two of our methods have); a t interval of the paired
-differences for a mean delay.
+differences for a mean delay; percentile-bootstrap intervals of a mean and of a share
+pooled over cases (resampling whole cases).
 """
 
 from __future__ import annotations
@@ -16,7 +17,15 @@ from collections.abc import Sequence
 import numpy as np
 from scipy import stats
 
-__all__ = ["Z95", "mcnemar_exact", "paired_mean_ci", "wilcoxon_p", "wilson"]
+__all__ = [
+    "Z95",
+    "bootstrap_mean_ci",
+    "bootstrap_ratio_ci",
+    "mcnemar_exact",
+    "paired_mean_ci",
+    "wilcoxon_p",
+    "wilson",
+]
 
 Z95 = 1.959963984540054  # the normal's 97.5 % quantile
 
@@ -69,3 +78,48 @@ def wilcoxon_p(diffs: Sequence[float]) -> float:
     if not np.any(d != 0.0):
         return 1.0
     return float(stats.wilcoxon(d, zero_method="wilcox").pvalue)
+
+
+def bootstrap_mean_ci(
+    values: Sequence[float], resamples: int = 2000, seed: int = 0
+) -> tuple[float, float, float]:
+    """Mean of ``values`` and its 95 % percentile-bootstrap interval
+    (``scipy.stats.bootstrap``, seeded): ``(mean, low, high)``; NaN bounds with fewer
+    than two values, the mean itself when all are equal."""
+    x = np.asarray(values, dtype=float)
+    if x.size == 0:
+        return math.nan, math.nan, math.nan
+    mean = float(x.mean())
+    if x.size < 2:
+        return mean, math.nan, math.nan
+    if np.all(x == x[0]):
+        return mean, mean, mean
+    res = stats.bootstrap((x,), np.mean, n_resamples=resamples, method="percentile",
+                          random_state=np.random.default_rng(seed))  # fmt: skip
+    return mean, float(res.confidence_interval.low), float(res.confidence_interval.high)
+
+
+def bootstrap_ratio_ci(
+    numerators: Sequence[float], denominators: Sequence[float], resamples: int = 2000, seed: int = 0
+) -> tuple[float, float, float]:
+    """A pooled share ``sum(num) / sum(den)`` over clusters (cases, each with its own
+    count of events) and its 95 % percentile-bootstrap interval, resampling whole
+    clusters: events of one case are not independent.  NaN without any event."""
+    num = np.asarray(numerators, dtype=float)
+    den = np.asarray(denominators, dtype=float)
+    if num.shape != den.shape:
+        raise ValueError("one numerator per denominator")
+    if den.sum() <= 0:
+        return math.nan, math.nan, math.nan
+    share = float(num.sum() / den.sum())
+    if num.size < 2 or np.all(num * den.sum() == den * num.sum()):
+        return share, share, share
+
+    def ratio(n: np.ndarray, d: np.ndarray, axis: int = -1) -> np.ndarray:
+        total = d.sum(axis=axis)
+        return np.where(total > 0, n.sum(axis=axis) / np.maximum(total, 1e-300), np.nan)
+
+    rng = np.random.default_rng(seed)
+    res = stats.bootstrap((num, den), ratio, paired=True, vectorized=True,
+                          n_resamples=resamples, method="percentile", random_state=rng)  # fmt: skip
+    return share, float(res.confidence_interval.low), float(res.confidence_interval.high)

@@ -19,6 +19,7 @@ from typing import Any, TypeVar
 import numpy as np
 
 from clients.drivers import DriverParams
+from clients.humans import population
 from clients.scenario import Scenario, sample_scenario
 from clients.world import RunResult, drivers_for, run_closed_loop
 from solver.geometry import IntersectionMap, default_map
@@ -46,17 +47,20 @@ NO_RSU = "none"  # the method of a trial run with no RSU at all
 class Trial:
     """What a trial runs: the method (one of ``solver.planning.METHODS``, or
     :data:`NO_RSU`) with its keyword ``options`` (the APG's ``use_shapley``, ``use_bp``),
-    the case (CAV share ``penetration``, ``case_seed``) and the human model."""
+    the case (CAV share ``penetration``, ``case_seed``), the human model's numbers and
+    the human population."""
 
     method: str
     penetration: float
     case_seed: int
     options: tuple[tuple[str, Any], ...] = ()  # (name, value) pairs, kept sorted
     human: DriverParams = field(default_factory=DriverParams)
+    humans: str = "lawful"  # the human population (clients.humans), a name or a .json file
 
     def __post_init__(self) -> None:
         if self.method not in (*METHODS, NO_RSU):
             raise ValueError(f"method must be one of {', '.join(METHODS)} or {NO_RSU!r}")
+        population(self.humans)  # fails here, not in a worker, on an unknown population
         object.__setattr__(self, "options", tuple(sorted(self.options)))
 
     def option(self, name: str) -> Any:
@@ -106,8 +110,10 @@ class TrialResult:
 def replay(trial: Trial) -> Replay:
     """Run ``trial`` in the closed loop and keep its traces."""
     imap = default_map()
+    humans = population(trial.humans)
     scenario = sample_scenario(imap, trial.case_seed, penetration=trial.penetration)
-    drivers = drivers_for(scenario, trial.case_seed, human=trial.human)
+    scenario = humans.retype(scenario)
+    drivers = drivers_for(scenario, trial.case_seed, human=trial.human, humans=humans)
     result = run_closed_loop(imap, scenario, trial.planner(imap), drivers)
     return Replay(imap, scenario, result, trial.method, trial.human)
 

@@ -3,8 +3,9 @@ choice of the rows of a ``cases.csv`` through :func:`lab.trial.run_trial` and ch
 that each comes out the same, every column equal as written.
 
 The file's columns say whose it is (the ablation's begin ``shapley,bp``, the
-comparison's ``method``); the human model a comparison ran with is its
-``results.json``'s ``ticket_reach_m`` beside the file, unless the caller gives one.
+comparison's ``method``, the calibration's ``humans``); the human model a run drove
+is its ``results.json``'s ``ticket_reach_m`` and ``humans`` beside the file, unless
+the caller gives one.
 """
 
 from __future__ import annotations
@@ -13,19 +14,29 @@ import json
 import math
 import pathlib
 from collections.abc import Callable, Sequence
+from dataclasses import replace
 from typing import Any
 
 import numpy as np
 
 from clients.drivers import DriverParams
 from lab.ablation import ABLATION
+from lab.calibrate import CALIBRATION
 from lab.compare import COMPARISON
 from lab.report import CASE_COLUMNS, Layout, as_written, case_row, read_cases
 from lab.trial import Trial, TrialResult, map_cases, run_trial
 
-__all__ = ["LAYOUTS", "layout_of", "recorded_reach_m", "verify", "verify_lines"]
+__all__ = [
+    "LAYOUTS",
+    "layout_of",
+    "recorded_humans",
+    "recorded_reach_m",
+    "trials_of",
+    "verify",
+    "verify_lines",
+]
 
-LAYOUTS = (ABLATION, COMPARISON)
+LAYOUTS = (ABLATION, COMPARISON, CALIBRATION)
 
 
 def layout_of(header: Sequence[str]) -> Layout:
@@ -36,16 +47,36 @@ def layout_of(header: Sequence[str]) -> Layout:
     raise ValueError(f"not an experiment's cases.csv: columns {', '.join(header)}")
 
 
+def _recorded(cases_csv: str | pathlib.Path, key: str) -> Any:
+    doc = pathlib.Path(cases_csv).with_name("results.json")
+    return json.loads(doc.read_text()).get(key) if doc.exists() else None
+
+
 def recorded_reach_m(cases_csv: str | pathlib.Path) -> float:
     """The ``ticket_reach_m`` in the ``results.json`` beside ``cases_csv`` (inf: none)."""
-    doc = pathlib.Path(cases_csv).with_name("results.json")
-    reach = json.loads(doc.read_text()).get("ticket_reach_m") if doc.exists() else None
+    reach = _recorded(cases_csv, "ticket_reach_m")
     return math.inf if reach is None else float(reach)
+
+
+def recorded_humans(cases_csv: str | pathlib.Path) -> str:
+    """The human population in the ``results.json`` beside ``cases_csv`` (default
+    ``lawful``, what every run before the populations drove)."""
+    return str(_recorded(cases_csv, "humans") or "lawful")
+
+
+def trials_of(layout: Layout, rows: Sequence[dict[str, str]], cases_csv: str | pathlib.Path,
+              human: DriverParams) -> list[Trial]:  # fmt: skip
+    """The trials of ``rows`` of ``cases_csv`` as its run ran them: the human model
+    ``human`` and, unless the file names it per row, the population of its run."""
+    humans = recorded_humans(cases_csv)
+    out = [layout.trial_of(row, human) for row in rows]
+    return [t if "humans" in layout.columns else replace(t, humans=humans) for t in out]
 
 
 def _trial_doc(trial: Trial) -> dict[str, Any]:
     return {"method": trial.method, "options": dict(trial.options),
-            "penetration": trial.penetration, "case_seed": trial.case_seed}  # fmt: skip
+            "penetration": trial.penetration, "case_seed": trial.case_seed,
+            "humans": trial.humans}  # fmt: skip
 
 
 def _check(layout: Layout, line: int, row: dict[str, str], result: TrialResult) -> dict[str, Any]:
@@ -75,8 +106,8 @@ def verify(
     human = DriverParams(ticket_reach_m=reach)
     rng = np.random.default_rng(seed)
     picks = sorted(int(i) for i in rng.choice(len(table), min(rows, len(table)), replace=False))
-    results = map_cases(run_trial, [layout.trial_of(table[i], human) for i in picks],
-                        workers, progress, scheduler=scheduler)  # fmt: skip
+    trials = trials_of(layout, [table[i] for i in picks], cases_csv, human)
+    results = map_cases(run_trial, trials, workers, progress, scheduler=scheduler)
     checked = [_check(layout, i + 2, table[i], r) for i, r in zip(picks, results, strict=True)]
     return {"cases": str(cases_csv), "experiment": layout.name, "seed": seed,
             "ticket_reach_m": None if math.isinf(reach) else reach, "rows": len(checked),

@@ -1,4 +1,5 @@
-"""The tables' statistics: Wilson's interval, the exact McNemar test, the paired mean."""
+"""The tables' statistics: Wilson's interval, the exact McNemar test, the paired mean,
+the bootstrap intervals."""
 
 from __future__ import annotations
 
@@ -10,7 +11,14 @@ from hypothesis import given
 from hypothesis import strategies as st
 from scipy import stats as sps
 
-from lab.stats import mcnemar_exact, paired_mean_ci, wilcoxon_p, wilson
+from lab.stats import (
+    bootstrap_mean_ci,
+    bootstrap_ratio_ci,
+    mcnemar_exact,
+    paired_mean_ci,
+    wilcoxon_p,
+    wilson,
+)
 
 
 @given(st.integers(1, 2000).flatmap(lambda n: st.tuples(st.integers(0, n), st.just(n))))
@@ -73,3 +81,40 @@ def test_wilcoxon_drops_ties_and_agrees_with_scipy() -> None:
     want = sps.wilcoxon([x for x in d if x != 0.0]).pvalue
     assert wilcoxon_p(d) == pytest.approx(want)
     assert wilcoxon_p([0.0, 0.0]) == 1.0 and math.isnan(wilcoxon_p([]))
+
+
+@given(st.lists(st.floats(-50, 50), min_size=2, max_size=40))
+def test_a_bootstrap_interval_holds_the_mean_and_replays(values: list[float]) -> None:
+    mean, low, high = bootstrap_mean_ci(values)
+    assert math.isclose(mean, float(np.mean(values)), abs_tol=1e-12)
+    assert low <= mean + 1e-9 and mean - 1e-9 <= high
+    assert min(values) - 1e-9 <= low and high <= max(values) + 1e-9
+    assert bootstrap_mean_ci(values) == (mean, low, high)  # seeded
+
+
+def test_a_bootstrap_interval_narrows_with_more_data_and_degenerates_honestly() -> None:
+    rng = np.random.default_rng(1)
+    few, many = rng.normal(10, 2, 20), rng.normal(10, 2, 500)
+    assert np.diff(bootstrap_mean_ci(many)[1:])[0] < np.diff(bootstrap_mean_ci(few)[1:])[0]
+    # 500 draws of sd 2: the interval is about +-1.96 * 2 / sqrt(500) = +-0.18
+    _, low, high = bootstrap_mean_ci(many)
+    assert 0.25 < high - low < 0.45
+    assert bootstrap_mean_ci([3.0, 3.0, 3.0]) == (3.0, 3.0, 3.0)
+    assert bootstrap_mean_ci([3.0])[0] == 3.0 and math.isnan(bootstrap_mean_ci([3.0])[1])
+    assert all(math.isnan(x) for x in bootstrap_mean_ci([]))
+
+
+def test_a_pooled_share_resamples_whole_cases() -> None:
+    """Ten cases of 10 events: one case has all ten below 1 s, the rest none.  The
+    pooled share is 10 %; resampling cases (not events) leaves it anywhere from 0 to
+    about 30 % — far wider than 100 independent events would allow."""
+    low = [10.0] + [0.0] * 9
+    events = [10.0] * 10
+    share, lo, hi = bootstrap_ratio_ci(low, events)
+    assert share == 0.1 and lo == 0.0 and hi >= 0.2
+    independent = wilson(10, 100)
+    assert hi - lo > independent[1] - independent[0]
+    assert bootstrap_ratio_ci([1.0, 2.0], [2.0, 4.0]) == (0.5, 0.5, 0.5)  # every case alike
+    assert all(math.isnan(x) for x in bootstrap_ratio_ci([0.0], [0.0]))
+    with pytest.raises(ValueError):
+        bootstrap_ratio_ci([1.0], [1.0, 2.0])
