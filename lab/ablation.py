@@ -101,11 +101,17 @@ def results_markdown(doc: dict[str, Any]) -> str:
         "",
         *report.table(head, 2, (_success_row(cfg) for cfg in doc["configs"])),
         "",
-        "Per cell: collision rate, mean delay [s], high-risk PET share, CAV RMS jerk.",
+        "Per cell: success and collision rate, mean delay [s], high-risk PET share (95 % "
+        "intervals in brackets), CAV RMS jerk.",
         "",
         *report.cells_table(["Shapley", "BP"], cells,
-                            ["penetration", "collision", "delay", "PET < 1 s", "jerk"]),
+                            ["penetration", "success", "collision", "delay", "PET < 1 s",
+                             "jerk"]),
     ]  # fmt: skip
+    paired = report.paired_table(ABLATION, doc, (True, True))
+    if paired:
+        lines += ["", "Each configuration against the full APG on the same cases, every rate:",
+                  "", *paired]  # fmt: skip
     return "\n".join(lines) + "\n"
 
 

@@ -110,10 +110,14 @@ def compare_markdown(doc: dict[str, Any]) -> str:
         "",
         *report.table(head, 1, success),
         "",
-        "Per cell: success, collision, mean delay [s], PET < 1 s share, CAV RMS jerk.",
+        "Per cell: success, collision, mean delay [s], PET < 1 s share (95 % intervals in "
+        "brackets), CAV RMS jerk.",
         "",
         *report.cells_table(["method"], cells, columns),
     ]
+    paired = report.paired_table(COMPARISON, doc, ("apg",))
+    if paired:
+        lines += ["", "Each method against the APG on the same cases, every rate:", "", *paired]
     return "\n".join(lines) + "\n"
 
 

@@ -4,9 +4,10 @@ files ``results.md``, ``results.csv``, ``results.json``, ``cases.csv`` and the p
 An experiment's table has one row per configuration (the ablation) or per method (the
 comparison) and one cell per penetration rate; a cell is its trials' success rate,
 collision rate, mean delay over the cleared cases, share of high-risk conflict events
-(PET < 1 s, pooled) and the CAVs' RMS jerk.  What differs between experiments — how a
-trial falls into a row, how a row is named, its Markdown and its figures — is its
-:class:`Layout`; everything else is written here once.
+(PET < 1 s, pooled) and the CAVs' RMS jerk, each but the jerk with its 95 % interval.
+What differs between experiments — how a trial falls into a row, how a row is named,
+its Markdown and its figures — is its :class:`Layout`; everything else is written
+here once.
 """
 
 from __future__ import annotations
@@ -22,10 +23,19 @@ from typing import Any
 import numpy as np
 
 from clients.drivers import DriverParams
+from lab.stats import (
+    bootstrap_mean_ci,
+    bootstrap_ratio_ci,
+    mcnemar_exact,
+    paired_mean_ci,
+    wilcoxon_p,
+    wilson,
+)
 from lab.trial import RATES, Trial, TrialResult
 
 __all__ = [
     "CASE_COLUMNS",
+    "CELL_INTERVALS",
     "CELL_KEYS",
     "Layout",
     "as_written",
@@ -33,6 +43,7 @@ __all__ = [
     "cell",
     "cells_table",
     "document",
+    "paired_table",
     "paper_at",
     "pct",
     "public",
@@ -41,6 +52,7 @@ __all__ = [
     "read_cases",
     "table",
     "took",
+    "with_ci",
     "write_report",
 ]
 
@@ -49,6 +61,9 @@ Doc = dict[str, Any]
 
 CELL_KEYS = ("penetration", "trials", "success", "collision", "delay_s", "high_risk_pet",
              "cav_rms_jerk")  # fmt: skip
+# each figure's 95 % interval: Wilson for the rates, a bootstrap over the cases for the
+# mean delay (of the cleared cases) and for the PET share pooled over a cell's events
+CELL_INTERVALS = ("success_ci", "collision_ci", "delay_ci_s", "high_risk_pet_ci")
 # cases.csv: a row's own columns (Layout.columns), then these
 CASE_COLUMNS = ("penetration", "case_seed", "success", "collided", "cleared", "mean_delay_s",
                 "min_pet_s", "pet_events", "cav_rms_jerk")  # fmt: skip
@@ -71,18 +86,28 @@ class Layout:
 
 
 def cell(results: Sequence[TrialResult]) -> dict[str, Any]:
-    """One cell of a table: the summary of its trials (all at one penetration rate)."""
+    """One cell of a table: the summary of its trials (all at one penetration rate),
+    each rate and the delay with its 95 % interval (:data:`CELL_INTERVALS`)."""
     pets = np.array([p for r in results for p in r.pet_s])
     delays = [r.mean_delay_s for r in results if r.cleared]
     jerk = np.array([r.cav_rms_jerk for r in results])  # NaN for a case with no CAV
+    n = len(results)
+    ok, hit = sum(r.success for r in results), sum(r.collided for r in results)
+    low = [float(sum(p < 1.0 for p in r.pet_s)) for r in results]
     return {
         "penetration": results[0].penetration,
-        "trials": len(results),
-        "success": float(np.mean([r.success for r in results])),
-        "collision": float(np.mean([r.collided for r in results])),
+        "trials": n,
+        "success": ok / n,
+        "collision": hit / n,
         "delay_s": float(np.mean(delays)) if delays else float("nan"),
         "high_risk_pet": float(np.mean(pets < 1.0)) if pets.size else float("nan"),
         "cav_rms_jerk": float(np.nanmean(jerk)) if np.isfinite(jerk).any() else float("nan"),
+        "success_ci": list(wilson(ok, n)),
+        "collision_ci": list(wilson(hit, n)),
+        "delay_ci_s": list(bootstrap_mean_ci(delays)[1:]),
+        "high_risk_pet_ci": list(
+            bootstrap_ratio_ci(low, [float(len(r.pet_s)) for r in results])[1:]
+        ),
     }
 
 
@@ -134,12 +159,25 @@ def table(head: Sequence[str], left: int, rows: Iterable[Sequence[str]]) -> list
     ]
 
 
+def with_ci(value: float, ci: Sequence[float] | None, fmt: Callable[[float], str]) -> str:
+    """``value`` and, when known, its interval in brackets: ``12% [7, 20]``."""
+    if np.isnan(value):
+        return "n/a"
+    if ci is None or np.isnan(ci[0]):
+        return fmt(value)
+    return f"{fmt(value)} [{fmt(ci[0]).rstrip('%')}, {fmt(ci[1]).rstrip('%')}]"
+
+
+def _pct1(x: float) -> str:
+    return f"{100 * x:.0f}%" if x in (0.0, 1.0) else f"{100 * x:.1f}%"
+
+
 _CELL_TEXT: dict[str, Callable[[dict[str, Any]], str]] = {
     "penetration": lambda c: f"{100 * c['penetration']:g}%",
-    "success": lambda c: pct(c["success"]),
-    "collision": lambda c: pct(c["collision"]),
-    "delay": lambda c: f"{c['delay_s']:.2f}",
-    "PET < 1 s": lambda c: pct(c["high_risk_pet"]),
+    "success": lambda c: with_ci(c["success"], c.get("success_ci"), _pct1),
+    "collision": lambda c: with_ci(c["collision"], c.get("collision_ci"), _pct1),
+    "delay": lambda c: with_ci(c["delay_s"], c.get("delay_ci_s"), lambda x: f"{x:.2f}"),
+    "PET < 1 s": lambda c: with_ci(c["high_risk_pet"], c.get("high_risk_pet_ci"), _pct1),
     "jerk": lambda c: f"{c['cav_rms_jerk']:.2f}",
 }
 
@@ -152,6 +190,43 @@ def cells_table(head: Sequence[str], rows: Iterable[Labelled], columns: Sequence
     cell (``penetration``, ``success``, ``collision``, ``delay``, ``PET < 1 s``, ``jerk``)."""
     body = ([*labels, *(_CELL_TEXT[k](c) for k in columns)] for labels, c in rows)
     return table([*head, *columns], len(head), body)
+
+
+def paired_table(layout: Layout, doc: Doc, reference: Key) -> list[str]:
+    """Every other row of the table against row ``reference`` on the same cases (the
+    document's per-case records): success of each with Wilson 95 % intervals and the
+    exact McNemar test, and the paired change of mean delay over the cases both
+    succeeded in, with its 95 % t interval and the Wilcoxon signed-rank test.  Empty
+    without the per-case records or without the reference row."""
+    cases = doc.get("cases") or []
+    ident = {(layout.key(r.trial), r.penetration, r.trial.case_seed): r for r in cases}
+    base = {(rate, seed): r for (key, rate, seed), r in ident.items() if key == reference}
+    if not base:
+        return []
+    others = sorted({key for key, _, _ in ident if key != reference}, key=str)
+    head = ["", f"{layout.label(reference)} success [95 % CI]", "the row's", "exact McNemar p",
+            "delay change [s], both succeeded [95 % CI]", "Wilcoxon p"]  # fmt: skip
+    rows = []
+    for key in others:
+        pairs = [(base[(rate, seed)], r) for (k, rate, seed), r in ident.items()
+                 if k == key and (rate, seed) in base]  # fmt: skip
+        n = len(pairs)
+        ok_ref, ok = sum(a.success for a, _ in pairs), sum(b.success for _, b in pairs)
+        only_ref = sum(a.success and not b.success for a, b in pairs)
+        only_row = sum(b.success and not a.success for a, b in pairs)
+        diffs = [b.mean_delay_s - a.mean_delay_s for a, b in pairs if a.success and b.success]
+        mean, low, high = paired_mean_ci(diffs)
+        delay = "n/a" if np.isnan(mean) else f"{mean:+.2f}" + (
+            "" if np.isnan(low) else f" [{low:+.2f}, {high:+.2f}]")  # fmt: skip
+        rows.append([layout.label(key), _count(ok_ref, n), _count(ok, n),
+                     f"{mcnemar_exact(only_ref, only_row):.3g}", delay,
+                     f"{wilcoxon_p(diffs):.3g}"])  # fmt: skip
+    return table(head, 1, rows)
+
+
+def _count(k: int, n: int) -> str:
+    low, high = wilson(k, n)
+    return f"{k}/{n} [{100 * low:.1f}, {100 * high:.1f}]"
 
 
 def as_written(values: Sequence[Any]) -> list[str]:
@@ -189,15 +264,21 @@ def write_report(layout: Layout, doc: Doc, out_dir: str | pathlib.Path) -> list[
     out.mkdir(parents=True, exist_ok=True)
     written = [out / "results.md", out / "results.csv", out / "results.json"]
     written[0].write_text(layout.markdown(doc))
-    cells = ([*(row[f] for f in layout.fields), *(c[k] for k in CELL_KEYS)]
+    bounds = [f"{k}_{end}" for k in CELL_INTERVALS for end in ("low", "high")]
+    cells = ([*(row[f] for f in layout.fields), *(c[k] for k in CELL_KEYS),
+              *(x for k in CELL_INTERVALS for x in c.get(k, (np.nan, np.nan)))]
              for row in doc[layout.rows_key] for c in row["rates"])  # fmt: skip
-    _write_csv(written[1], [*layout.columns, *CELL_KEYS], cells)
+    _write_csv(written[1], [*layout.columns, *CELL_KEYS, *bounds], cells)
     written[2].write_text(json.dumps(public(doc), indent=2))
     if doc.get("cases"):
         written.append(out / "cases.csv")
         rows = (case_row(layout, r) for r in doc["cases"])
         _write_csv(written[-1], [*layout.columns, *CASE_COLUMNS], rows)
     return written + layout.figures(doc, out)
+
+
+_INTERVAL_OF = {"success": "success_ci", "collision": "collision_ci", "delay_s": "delay_ci_s",
+                "high_risk_pet": "high_risk_pet_ci"}  # fmt: skip
 
 
 def pyplot() -> Any:
@@ -229,6 +310,10 @@ def rate_plots(
             k = tuple(row[f] for f in layout.fields)
             rates = [100 * c["penetration"] for c in row["rates"]]
             ax.plot(rates, [c[key] for c in row["rates"]], layout.style(k), label=layout.label(k))
+            ci = _INTERVAL_OF.get(key)
+            if ci is not None and all(ci in c for c in row["rates"]):  # the 95 % band
+                band = np.array([c[ci] for c in row["rates"]], dtype=float)
+                ax.fill_between(rates, band[:, 0], band[:, 1], alpha=0.12)
         if extra is not None:
             extra(ax, key)
         ax.set(xlabel="CAV penetration [%]", ylabel=label)
