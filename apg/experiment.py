@@ -15,6 +15,7 @@ from typing import Any
 
 from apg.console import progress
 from apg.options import float_list, humans, rate
+from clients.sensing import SENSING
 from solver.planning import METHODS
 
 __all__ = ["add_parser"]
@@ -43,8 +44,14 @@ def _sweep_arguments(p: argparse.ArgumentParser, out: str) -> None:
         "--rates", type=float_list, default=None, help="penetration rates (default the six)"
     )
     p.add_argument("--humans", type=humans, default="lawful", help=HUMANS_HELP)
+    p.add_argument("--sensing", choices=tuple(SENSING), default="perfect", help=SENSING_HELP)
 
 
+SENSING_HELP = (
+    "what the RSU sees and how its advice travels: perfect (default, every committed "
+    "table: the ground truth at once) or field (noise, latency, loss, estimated human "
+    "accelerations and the 90 ms deadline; docs/simulator.md, 'Sensing')"
+)
 HUMANS_HELP = (
     "the human population: lawful (default, every committed table), paper, violators, "
     "heterogeneous, aggressive-50, aggressive-100, switching, or a .json file "
@@ -142,6 +149,7 @@ def _add_replay(exp_sub: Any) -> None:
     rep.add_argument("--ticket-reach-m", type=float, default=None,
                      help=REACH_HELP + "as the experiments ran)")  # fmt: skip
     rep.add_argument("--humans", type=humans, default="lawful", help=HUMANS_HELP)
+    rep.add_argument("--sensing", choices=tuple(SENSING), default="perfect", help=SENSING_HELP)
     rep.add_argument("--json", action="store_true", help="print replay.json on stdout")
     rep.set_defaults(run=_replay)
 
@@ -278,7 +286,8 @@ def _ablation(args: argparse.Namespace) -> int:
     started = time.monotonic()
     with progress("ablation cases", len(CONFIGS) * len(rates) * args.trials) as advance:
         doc = ablation(args.trials, args.seed, args.workers, rates, progress=advance,
-                       scheduler=args.scheduler, humans=args.humans)  # fmt: skip
+                       scheduler=args.scheduler, humans=args.humans,
+                       sensing=args.sensing)  # fmt: skip
     _timed(doc, started, args.workers)
     write_report(ABLATION, doc, args.out)
     print(json.dumps(public(doc), indent=2) if args.json else ABLATION.markdown(doc))
@@ -305,7 +314,8 @@ def _compare(args: argparse.Namespace) -> int:
     with progress("comparison cases", len(methods) * len(rates) * args.trials) as advance:
         doc = compare(args.trials, args.seed, args.workers, rates, methods,
                       progress=advance, ticket_reach_m=reach,
-                      scheduler=args.scheduler, humans=args.humans)  # fmt: skip
+                      scheduler=args.scheduler, humans=args.humans,
+                      sensing=args.sensing)  # fmt: skip
     _timed(doc, started, args.workers)
     write_report(COMPARISON, doc, args.out)
     print(json.dumps(public(doc), indent=2) if args.json else COMPARISON.markdown(doc))
@@ -346,7 +356,8 @@ def _replay(args: argparse.Namespace) -> int:
     options = (("use_shapley", not args.no_shapley), ("use_bp", not args.no_bp))
     rep = replay(Trial(args.planner, args.penetration, args.seed,
                        options if args.planner == "apg" else (),
-                       DriverParams(ticket_reach_m=reach), args.humans))  # fmt: skip
+                       DriverParams(ticket_reach_m=reach), args.humans,
+                       args.sensing))  # fmt: skip
     png, _ = write_replay(rep, args.out)
     doc = summary(rep)
     if args.json:

@@ -28,6 +28,7 @@ the experiments measure what a vehicle is actually told.
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -35,6 +36,7 @@ import numpy as np
 from clients.drivers import CavDriver, ConnectedHdvDriver, Driver, DriverParams
 from clients.humans import POPULATIONS, Population
 from clients.scenario import Scenario
+from clients.sensing import Channel, Observer, Sensing
 from solver.advice import AdviceConfig, Decision, decide
 from solver.geometry import IntersectionMap
 from solver.planning import Planner, VehicleSnapshot
@@ -170,6 +172,7 @@ class RunResult:
     a_mps2: np.ndarray = field(repr=False)
     rsu_ticks: int = 0  # ticks on which the RSU advised anyone
     fallback_ticks: int = 0  # of those, ticks whose plan the decision step refused
+    overrun_ticks: int = 0  # ticks whose solve missed the sensing profile's deadline
 
     @property
     def mean_delay_s(self) -> float:
@@ -376,12 +379,18 @@ def run_closed_loop(
     dt_s: float = 0.1,
     time_limit_s: float = 40.0,
     advice_config: AdviceConfig | None = None,
+    sensing: Sensing | None = None,
 ) -> RunResult:
     """One case: every 0.1 s the planner sees what an RSU would (states of the vehicles
     in the cooperation zone, their kinds, no driver types), its plan becomes advice
     through the RSU's own decision step (:func:`solver.advice.decide`: the feasibility
     check and the braking fallback), each driver acts on its advice (or on its own),
-    and the world steps.  ``planner=None``: no RSU."""
+    and the world steps.  ``planner=None``: no RSU.  ``sensing``: what the RSU sees and
+    how its advice travels (:mod:`clients.sensing`; default ``perfect``, the ground
+    truth at once), its draws from the scenario's seed."""
+    if sensing is not None and not sensing.perfect:
+        return _run_sensed(imap, scenario, planner, drivers, dt_s, time_limit_s,
+                           advice_config, sensing)  # fmt: skip
     # the delay measure's free-flow speed: each driver's own desired speed
     v_des = np.array([getattr(d, "desired_speed_mps", 10.0) for d in drivers], dtype=float)
     world = World(imap, scenario, dt_s=dt_s, time_limit_s=time_limit_s, v_desired_mps=v_des)
@@ -399,3 +408,51 @@ def run_closed_loop(
         world.step(accel)
         tick += 1
     return replace(world.result(), rsu_ticks=rsu_ticks, fallback_ticks=fallback_ticks)
+
+
+def _run_sensed(
+    imap: IntersectionMap,
+    scenario: Scenario,
+    planner: Planner | None,
+    drivers: list[Driver],
+    dt_s: float,
+    time_limit_s: float,
+    advice_config: AdviceConfig | None,
+    sensing: Sensing,
+) -> RunResult:
+    """:func:`run_closed_loop` through a sensing profile: the planner sees the
+    :class:`clients.sensing.Observer`'s snapshot, a solve longer than the profile's
+    deadline is dropped for the fallback (cause ``overrun``), as ``apg rsu`` drops it,
+    and every advisory travels through a :class:`clients.sensing.Channel`."""
+    v_des = np.array([getattr(d, "desired_speed_mps", 10.0) for d in drivers], dtype=float)
+    world = World(imap, scenario, dt_s=dt_s, time_limit_s=time_limit_s, v_desired_mps=v_des)
+    observer = Observer(sensing, np.random.default_rng([scenario.seed, 7]), dt_s=dt_s)
+    channel = Channel(sensing.advisory_latency_ticks, sensing.advisory_loss,
+                      np.random.default_rng([scenario.seed, 8]))  # fmt: skip
+    if planner is not None:
+        planner.reset()
+    tick = rsu_ticks = fallback_ticks = overrun_ticks = 0
+    while not world.done():
+        observer.measure(tick, world.s, world.v, world.a, world.kinds)
+        if planner is not None:
+            inside = np.flatnonzero(world.s < world.zone_exit_m)
+            rows, snap = observer.snapshot(tick, inside, world.ids, world.kinds, world.path_index)
+            plan, cause = None, ""
+            if snap:
+                started = time.perf_counter()
+                budget = sensing.deadline_s
+                deadline = None if budget is None else time.monotonic() + budget
+                plan = planner.plan(snap, world.t, deadline)
+                if budget is not None and time.perf_counter() - started > budget:
+                    plan, cause = None, "overrun"
+                    overrun_ticks += 1
+            decision = decide(imap, snap, plan, config=advice_config, cause=cause)
+            rsu_ticks += bool(decision.advice)
+            fallback_ticks += bool(decision.advice) and decision.mode == "fallback"
+            channel.send(tick, {int(rows[r]): a for r, a in decision.accel_by_row().items()})
+        advice = channel.receive(tick)
+        accel = np.array([drv.act(k, world, advice.get(k), tick) for k, drv in enumerate(drivers)])
+        world.step(accel)
+        tick += 1
+    return replace(world.result(), rsu_ticks=rsu_ticks, fallback_ticks=fallback_ticks,
+                   overrun_ticks=overrun_ticks)  # fmt: skip

@@ -32,12 +32,17 @@ PAPER_SUCCESS: dict[tuple[bool, bool], tuple[float, ...]] = {
 
 
 def apg_trial(
-    shapley: bool, bp: bool, rate: float, case_seed: int, humans: str = "lawful"
+    shapley: bool,
+    bp: bool,
+    rate: float,
+    case_seed: int,
+    humans: str = "lawful",
+    sensing: str = "perfect",
 ) -> Trial:
     """Case ``case_seed`` at ``rate`` with the APG, its two updates switched, among the
-    human population ``humans``."""
+    human population ``humans``, seen through the sensing profile ``sensing``."""
     return Trial("apg", rate, case_seed, (("use_shapley", shapley), ("use_bp", bp)),
-                 humans=humans)  # fmt: skip
+                 humans=humans, sensing=sensing)  # fmt: skip
 
 
 def _key(trial: Trial) -> tuple[bool, bool]:
@@ -63,15 +68,16 @@ def ablation(
     progress: Callable[[], None] | None = None,
     scheduler: str | None = None,
     humans: str = "lawful",
+    sensing: str = "perfect",
 ) -> dict[str, Any]:
     """Run every (configuration, rate, trial) case among the population ``humans``;
     the document ``--json`` prints.  ``scheduler``: run them on dask.distributed
     (:func:`lab.trial.map_cases`)."""
-    cases = [apg_trial(sh, bp, rate, seed + t, humans)
+    cases = [apg_trial(sh, bp, rate, seed + t, humans, sensing)
              for sh, bp in configs for rate in rates for t in range(trials)]  # fmt: skip
     results = map_cases(run_trial, cases, workers, progress, scheduler=scheduler)
     return report.document(ABLATION, results, configs, rates, trials=trials, seed=seed,
-                           humans=humans)  # fmt: skip
+                           humans=humans, sensing=sensing)  # fmt: skip
 
 
 def _success_row(cfg: dict[str, Any]) -> list[str]:
@@ -84,8 +90,7 @@ def _success_row(cfg: dict[str, Any]) -> list[str]:
 
 
 def _humans(doc: dict[str, Any]) -> str:
-    humans = doc.get("humans", "lawful")
-    return "" if humans == "lawful" else f" Human population: {humans} (--humans)."
+    return report.world(doc)
 
 
 def results_markdown(doc: dict[str, Any]) -> str:

@@ -52,22 +52,24 @@ def compare(
     ticket_reach_m: float = math.inf,
     scheduler: str | None = None,
     humans: str = "lawful",
+    sensing: str = "perfect",
 ) -> dict[str, Any]:
     """Run every (method, rate, trial) case; the document ``--json`` prints.
     ``ticket_reach_m``: the human model's all-way-stop reach (``DriverParams``);
     ``scheduler``: run them on dask.distributed (:func:`lab.trial.map_cases`);
-    ``humans``: the human population (:mod:`clients.humans`)."""
+    ``humans``: the human population (:mod:`clients.humans`); ``sensing``: the
+    sensing profile (:mod:`clients.sensing`)."""
     unknown = [m for m in methods if m not in METHODS]
     if unknown:
         raise ValueError(f"unknown methods {unknown}; the methods are {', '.join(METHODS)}")
     human = DriverParams(ticket_reach_m=ticket_reach_m)
-    cases = [Trial(m, rate, seed + t, human=human, humans=humans)
+    cases = [Trial(m, rate, seed + t, human=human, humans=humans, sensing=sensing)
              for m in methods for rate in rates for t in range(trials)]  # fmt: skip
     results = map_cases(run_trial, cases, workers, progress, scheduler=scheduler)
     reach = None if math.isinf(ticket_reach_m) else ticket_reach_m
     return report.document(COMPARISON, results, [(m,) for m in methods], rates,
                            trials=trials, seed=seed, ticket_reach_m=reach,
-                           humans=humans)  # fmt: skip
+                           humans=humans, sensing=sensing)  # fmt: skip
 
 
 def _name(method: str) -> str:
@@ -79,8 +81,7 @@ def _header(doc: dict[str, Any]) -> str:
     if doc.get("ticket_reach_m") is not None:
         human = (f" Humans take their all-way-stop turn only within {doc['ticket_reach_m']:g} m"
                  " of their stop line (--ticket-reach-m).")  # fmt: skip
-    if doc.get("humans", "lawful") != "lawful":
-        human += f" Human population: {doc['humans']} (--humans)."
+    human += report.world(doc)
     return (f"Collision rate, ours (paper's), {doc['trials']} trials per cell, seed "
             f"{doc['seed']}." + report.took(doc) + human)  # fmt: skip
 

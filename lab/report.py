@@ -53,6 +53,7 @@ __all__ = [
     "table",
     "took",
     "with_ci",
+    "world",
     "write_report",
 ]
 
@@ -141,6 +142,17 @@ def paper_at(values: Sequence[float] | None, rate: float) -> float | None:
     """The paper's figure at ``rate`` of a row given at :data:`RATES` (None: none)."""
     at = [k for k, r in enumerate(RATES) if abs(r - rate) < 1e-9]
     return values[at[0]] if values is not None and at else None
+
+
+def world(doc: Doc) -> str:
+    """The sentence naming a run's human population and sensing profile, when not the
+    defaults every committed table ran."""
+    out = ""
+    if doc.get("humans", "lawful") != "lawful":
+        out += f" Human population: {doc['humans']} (--humans)."
+    if doc.get("sensing", "perfect") != "perfect":
+        out += f" Sensing: {doc['sensing']} (--sensing)."
+    return out
 
 
 def took(doc: Doc) -> str:

@@ -21,6 +21,7 @@ import numpy as np
 from clients.drivers import DriverParams
 from clients.humans import population
 from clients.scenario import Scenario, sample_scenario
+from clients.sensing import sensing
 from clients.world import RunResult, drivers_for, run_closed_loop
 from solver.geometry import IntersectionMap, default_map
 from solver.planning import METHODS, Planner, make_planner
@@ -47,8 +48,9 @@ NO_RSU = "none"  # the method of a trial run with no RSU at all
 class Trial:
     """What a trial runs: the method (one of ``solver.planning.METHODS``, or
     :data:`NO_RSU`) with its keyword ``options`` (the APG's ``use_shapley``, ``use_bp``),
-    the case (CAV share ``penetration``, ``case_seed``), the human model's numbers and
-    the human population."""
+    the case (CAV share ``penetration``, ``case_seed``), the human model's numbers, the
+    human population and the sensing profile.  Under a profile with a deadline a trial
+    depends on how fast this machine solves: it replays exactly only without one."""
 
     method: str
     penetration: float
@@ -56,11 +58,13 @@ class Trial:
     options: tuple[tuple[str, Any], ...] = ()  # (name, value) pairs, kept sorted
     human: DriverParams = field(default_factory=DriverParams)
     humans: str = "lawful"  # the human population (clients.humans), a name or a .json file
+    sensing: str = "perfect"  # what the RSU sees and how advice travels (clients.sensing)
 
     def __post_init__(self) -> None:
         if self.method not in (*METHODS, NO_RSU):
             raise ValueError(f"method must be one of {', '.join(METHODS)} or {NO_RSU!r}")
         population(self.humans)  # fails here, not in a worker, on an unknown population
+        sensing(self.sensing)
         object.__setattr__(self, "options", tuple(sorted(self.options)))
 
     def option(self, name: str) -> Any:
@@ -97,6 +101,9 @@ class TrialResult:
     mean_delay_s: float  # over the case's vehicles; NaN when not cleared
     pet_s: tuple[float, ...]  # post-encroachment time per conflict event [s]
     cav_rms_jerk: float  # the CAVs' RMS jerk [m/s^3]; NaN without CAVs
+    rsu_ticks: int = 0  # ticks the RSU advised anyone
+    fallback_ticks: int = 0  # of those, ticks of braking fallback (refused, or no plan)
+    overrun_ticks: int = 0  # ticks whose solve missed the sensing profile's deadline
 
     @property
     def penetration(self) -> float:
@@ -114,7 +121,8 @@ def replay(trial: Trial) -> Replay:
     scenario = sample_scenario(imap, trial.case_seed, penetration=trial.penetration)
     scenario = humans.retype(scenario)
     drivers = drivers_for(scenario, trial.case_seed, human=trial.human, humans=humans)
-    result = run_closed_loop(imap, scenario, trial.planner(imap), drivers)
+    result = run_closed_loop(imap, scenario, trial.planner(imap), drivers,
+                             sensing=sensing(trial.sensing))  # fmt: skip
     return Replay(imap, scenario, result, trial.method, trial.human)
 
 
@@ -130,7 +138,8 @@ def run_trial(trial: Trial) -> TrialResult:
     run = replay(trial)
     res = run.result
     return TrialResult(trial, res.success, res.collided, res.cleared, res.mean_delay_s,
-                       tuple(e.pet_s for e in res.pet), _cav_rms_jerk(run))  # fmt: skip
+                       tuple(e.pet_s for e in res.pet), _cav_rms_jerk(run), res.rsu_ticks,
+                       res.fallback_ticks, res.overrun_ticks)  # fmt: skip
 
 
 def map_cases(

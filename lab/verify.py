@@ -67,9 +67,11 @@ def recorded_humans(cases_csv: str | pathlib.Path) -> str:
 def trials_of(layout: Layout, rows: Sequence[dict[str, str]], cases_csv: str | pathlib.Path,
               human: DriverParams) -> list[Trial]:  # fmt: skip
     """The trials of ``rows`` of ``cases_csv`` as its run ran them: the human model
-    ``human`` and, unless the file names it per row, the population of its run."""
+    ``human``, the sensing profile of its run and, unless the file names it per row,
+    its population."""
     humans = recorded_humans(cases_csv)
-    out = [layout.trial_of(row, human) for row in rows]
+    profile = str(_recorded(cases_csv, "sensing") or "perfect")
+    out = [replace(layout.trial_of(row, human), sensing=profile) for row in rows]
     return [t if "humans" in layout.columns else replace(t, humans=humans) for t in out]
 
 
