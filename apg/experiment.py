@@ -29,8 +29,8 @@ REACH_HELP = (
 def add_parser(sub: Any) -> None:
     exp = sub.add_parser("experiment", help="the paper's experiments")
     exp_sub = exp.add_subparsers(dest="experiment", required=True)
-    for add in (_add_ablation, _add_compare, _add_calibrate, _add_replay, _add_failures,
-                _add_verify, _add_changes):  # fmt: skip
+    for add in (_add_ablation, _add_compare, _add_calibrate, _add_diagnose, _add_replay,
+                _add_failures, _add_verify, _add_changes):  # fmt: skip
         add(exp_sub)
 
 
@@ -123,6 +123,30 @@ def _add_calibrate(exp_sub: Any) -> None:
     cal.add_argument("--out", default="results/calibration", help="output directory")
     cal.add_argument("--json", action="store_true", help="print the JSON document on stdout")
     cal.set_defaults(run=_calibrate)
+
+
+def _add_diagnose(exp_sub: Any) -> None:
+    diag = exp_sub.add_parser(
+        "diagnose",
+        help="the preference update and the Shapley weights looked at directly",
+        description=(
+            "The full APG with BP on and off on the same cases: each human's estimated "
+            "preferences over time against its true type, how well they separate the "
+            "types (AUC), the prediction error of each human's position 1 s and 2 s ahead "
+            "(paired, with intervals and the Wilcoxon test) and phi over time; writes "
+            "results.md, results.json, estimates.png, prediction.png and phi.png to --out."
+        ),
+    )
+    diag.add_argument("--trials", type=int, default=50, help="cases per rate")
+    diag.add_argument("--seed", type=int, default=0)
+    diag.add_argument("--rates", type=float_list, default=[0.375, 0.625],
+                      help="penetration rates (default 0.375,0.625)")  # fmt: skip
+    diag.add_argument("--humans", type=humans, default="lawful", help=HUMANS_HELP)
+    diag.add_argument("--sensing", choices=tuple(SENSING), default="perfect", help=SENSING_HELP)
+    _executor_arguments(diag)
+    diag.add_argument("--out", default="results/diagnostics", help="output directory")
+    diag.add_argument("--json", action="store_true", help="print the JSON document on stdout")
+    diag.set_defaults(run=_diagnose)
 
 
 def _add_replay(exp_sub: Any) -> None:
@@ -342,6 +366,23 @@ def _calibrate(args: argparse.Namespace) -> int:
     _timed(doc, started, args.workers)
     write_report(CALIBRATION, doc, args.out)
     print(json.dumps(public(doc), indent=2) if args.json else CALIBRATION.markdown(doc))
+    return 0
+
+
+@_cluster_errors
+def _diagnose(args: argparse.Namespace) -> int:
+    from lab.diagnostics import diagnose, diagnostics_markdown, write_diagnostics
+
+    if args.trials < 1 or args.workers < 1:
+        return _refuse("--trials and --workers must be at least 1")
+    started = time.monotonic()
+    with progress("diagnosed runs", 2 * len(args.rates) * args.trials) as advance:
+        doc = diagnose(args.trials, args.seed, tuple(args.rates), args.workers, advance,
+                       args.scheduler, args.humans, args.sensing)  # fmt: skip
+    _timed(doc, started, args.workers)
+    write_diagnostics(doc, args.out)
+    public = {k: v for k, v in doc.items() if k != "cases"}
+    print(json.dumps(public, indent=2) if args.json else diagnostics_markdown(doc), end="")
     return 0
 
 
