@@ -43,8 +43,22 @@ def _sweep_arguments(p: argparse.ArgumentParser, out: str) -> None:
     p.add_argument(
         "--rates", type=float_list, default=None, help="penetration rates (default the six)"
     )
+    _conditions_arguments(p)
+
+
+def _conditions_arguments(p: argparse.ArgumentParser) -> None:
+    """The world a run drives in: --humans, --sensing, --cavs (lab.trial.Conditions)."""
     p.add_argument("--humans", type=humans, default="lawful", help=HUMANS_HELP)
     p.add_argument("--sensing", choices=tuple(SENSING), default="perfect", help=SENSING_HELP)
+    p.add_argument("--cavs", choices=("guarded", "rsu-only"), default="guarded",
+                   help="guarded (default): each CAV caps its advice by its own cruise "
+                        "control; rsu-only: the RSU's advice alone")  # fmt: skip
+
+
+def _conditions(args: argparse.Namespace) -> Any:
+    from lab.trial import Conditions
+
+    return Conditions(args.humans, args.sensing, args.cavs)
 
 
 SENSING_HELP = (
@@ -141,8 +155,7 @@ def _add_diagnose(exp_sub: Any) -> None:
     diag.add_argument("--seed", type=int, default=0)
     diag.add_argument("--rates", type=float_list, default=[0.375, 0.625],
                       help="penetration rates (default 0.375,0.625)")  # fmt: skip
-    diag.add_argument("--humans", type=humans, default="lawful", help=HUMANS_HELP)
-    diag.add_argument("--sensing", choices=tuple(SENSING), default="perfect", help=SENSING_HELP)
+    _conditions_arguments(diag)
     _executor_arguments(diag)
     diag.add_argument("--out", default="results/diagnostics", help="output directory")
     diag.add_argument("--json", action="store_true", help="print the JSON document on stdout")
@@ -172,8 +185,7 @@ def _add_replay(exp_sub: Any) -> None:
     rep.add_argument("--no-bp", action="store_true", help="HDV preferences stay at the prior")
     rep.add_argument("--ticket-reach-m", type=float, default=None,
                      help=REACH_HELP + "as the experiments ran)")  # fmt: skip
-    rep.add_argument("--humans", type=humans, default="lawful", help=HUMANS_HELP)
-    rep.add_argument("--sensing", choices=tuple(SENSING), default="perfect", help=SENSING_HELP)
+    _conditions_arguments(rep)
     rep.add_argument("--json", action="store_true", help="print replay.json on stdout")
     rep.set_defaults(run=_replay)
 
@@ -310,8 +322,7 @@ def _ablation(args: argparse.Namespace) -> int:
     started = time.monotonic()
     with progress("ablation cases", len(CONFIGS) * len(rates) * args.trials) as advance:
         doc = ablation(args.trials, args.seed, args.workers, rates, progress=advance,
-                       scheduler=args.scheduler, humans=args.humans,
-                       sensing=args.sensing)  # fmt: skip
+                       scheduler=args.scheduler, conditions=_conditions(args))  # fmt: skip
     _timed(doc, started, args.workers)
     write_report(ABLATION, doc, args.out)
     print(json.dumps(public(doc), indent=2) if args.json else ABLATION.markdown(doc))
@@ -338,8 +349,7 @@ def _compare(args: argparse.Namespace) -> int:
     with progress("comparison cases", len(methods) * len(rates) * args.trials) as advance:
         doc = compare(args.trials, args.seed, args.workers, rates, methods,
                       progress=advance, ticket_reach_m=reach,
-                      scheduler=args.scheduler, humans=args.humans,
-                      sensing=args.sensing)  # fmt: skip
+                      scheduler=args.scheduler, conditions=_conditions(args))  # fmt: skip
     _timed(doc, started, args.workers)
     write_report(COMPARISON, doc, args.out)
     print(json.dumps(public(doc), indent=2) if args.json else COMPARISON.markdown(doc))
@@ -378,7 +388,7 @@ def _diagnose(args: argparse.Namespace) -> int:
     started = time.monotonic()
     with progress("diagnosed runs", 2 * len(args.rates) * args.trials) as advance:
         doc = diagnose(args.trials, args.seed, tuple(args.rates), args.workers, advance,
-                       args.scheduler, args.humans, args.sensing)  # fmt: skip
+                       args.scheduler, _conditions(args))  # fmt: skip
     _timed(doc, started, args.workers)
     write_diagnostics(doc, args.out)
     public = {k: v for k, v in doc.items() if k != "cases"}
@@ -395,10 +405,9 @@ def _replay(args: argparse.Namespace) -> int:
     if reach < 0:
         return _refuse("--ticket-reach-m must be >= 0")
     options = (("use_shapley", not args.no_shapley), ("use_bp", not args.no_bp))
-    rep = replay(Trial(args.planner, args.penetration, args.seed,
-                       options if args.planner == "apg" else (),
-                       DriverParams(ticket_reach_m=reach), args.humans,
-                       args.sensing))  # fmt: skip
+    rep = replay(_conditions(args).apply(Trial(args.planner, args.penetration, args.seed,
+                 options if args.planner == "apg" else (),
+                 DriverParams(ticket_reach_m=reach))))  # fmt: skip
     png, _ = write_replay(rep, args.out)
     doc = summary(rep)
     if args.json:

@@ -5,6 +5,7 @@
   younger than ``stale_ticks`` it brakes to stop before its next conflict zone.  Its
   own adaptive cruise control (the car-following model below, on the leader it sees)
   caps either: the RSU plans on estimates of the humans, the car sees the real one.
+  With ``guarded=False`` it has none: what the RSU alone guarantees.
 * :class:`HdvDriver` never sees the APG's utility.  It plays the authors' one-step
   non-cooperative Bayesian game (:func:`bayesian_action`) against its most relevant
   conflicting opponent, with the IRL-calibrated preferences of its type
@@ -546,6 +547,9 @@ class CavDriver:
     stale_ticks: int = 5
     v_max_mps: float = 10.0
     rng: np.random.Generator = field(default_factory=lambda: np.random.default_rng(0))
+    # its own cruise control caps every command behind the leader it sees; False: the
+    # RSU's advice alone (what the RSU by itself guarantees)
+    guarded: bool = True
     # a connected automated car follows closer than a human: 0.6 s, 1 m at a standstill
     params: DriverParams = field(
         default_factory=lambda: DriverParams(headway_s=0.6, standstill_m=1.0)
@@ -568,7 +572,7 @@ class CavDriver:
             command = self.fallback(k, traffic)
         # the vehicle's own adaptive cruise control on the leader it sees: an advisory
         # planned on a human's estimated action must not drive it into that human
-        leader = _leader_gap(k, traffic)
+        leader = _leader_gap(k, traffic) if self.guarded else None
         if leader is not None:
             own = idm_accel(float(traffic.v[k]), self.v_max_mps, leader, self.params)
             command = min(command, own)

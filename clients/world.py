@@ -345,6 +345,7 @@ def drivers_for(
     human: DriverParams | None = None,
     compliance_per_run: bool = False,
     humans: Population | None = None,
+    cavs_guarded: bool = True,
 ) -> list[Driver]:
     """One driver per vehicle of ``scenario``: CAVs follow their advisories, HDVs drive as
     their type (with the human model's numbers ``human``, default ``DriverParams()``),
@@ -352,13 +353,15 @@ def drivers_for(
     caller's to apply, :meth:`clients.humans.Population.retype`), connected HDVs follow
     with their scenario entry's compliance, else ``compliance``: per tick, or with
     ``compliance_per_run`` decided once for the run from a stream of their own
-    (:class:`clients.drivers.ConnectedHdvDriver`); all noise from ``seed``."""
+    (:class:`clients.drivers.ConnectedHdvDriver`); ``cavs_guarded=False``: CAVs without
+    their own cruise control (the RSU's advice alone); all noise from ``seed``."""
     out: list[Driver] = []
     pop = humans or POPULATIONS["lawful"]
     for k, veh in enumerate(scenario.vehicles):
         rng = np.random.default_rng([seed, 2, k])
         if veh.kind == "cav":
-            out.append(CavDriver(latency_ticks=latency_ticks, loss=loss, rng=rng))
+            out.append(CavDriver(latency_ticks=latency_ticks, loss=loss, rng=rng,
+                                 guarded=cavs_guarded))  # fmt: skip
             continue
         hdv = pop.driver(veh.driver_type or "normal", k, seed, rng, human or DriverParams())
         if veh.kind != "chdv":

@@ -17,7 +17,7 @@ import numpy as np
 
 from clients.drivers import DriverParams
 from lab import report
-from lab.trial import RATES, Trial, TrialResult, map_cases, run_trial
+from lab.trial import RATES, Conditions, Trial, TrialResult, map_cases, run_trial
 
 __all__ = ["ABLATION", "CONFIGS", "PAPER_SUCCESS", "ablation", "apg_trial", "results_markdown"]
 
@@ -36,13 +36,12 @@ def apg_trial(
     bp: bool,
     rate: float,
     case_seed: int,
-    humans: str = "lawful",
-    sensing: str = "perfect",
+    conditions: Conditions | None = None,
 ) -> Trial:
-    """Case ``case_seed`` at ``rate`` with the APG, its two updates switched, among the
-    human population ``humans``, seen through the sensing profile ``sensing``."""
-    return Trial("apg", rate, case_seed, (("use_shapley", shapley), ("use_bp", bp)),
-                 humans=humans, sensing=sensing)  # fmt: skip
+    """Case ``case_seed`` at ``rate`` with the APG, its two updates switched, under
+    ``conditions`` (default: every committed table's)."""
+    trial = Trial("apg", rate, case_seed, (("use_shapley", shapley), ("use_bp", bp)))
+    return trial if conditions is None else conditions.apply(trial)
 
 
 def _key(trial: Trial) -> tuple[bool, bool]:
@@ -67,17 +66,17 @@ def ablation(
     configs: Sequence[tuple[bool, bool]] = CONFIGS,
     progress: Callable[[], None] | None = None,
     scheduler: str | None = None,
-    humans: str = "lawful",
-    sensing: str = "perfect",
+    conditions: Conditions | None = None,
 ) -> dict[str, Any]:
-    """Run every (configuration, rate, trial) case among the population ``humans``;
-    the document ``--json`` prints.  ``scheduler``: run them on dask.distributed
+    """Run every (configuration, rate, trial) case under ``conditions``; the document
+    ``--json`` prints.  ``scheduler``: run them on dask.distributed
     (:func:`lab.trial.map_cases`)."""
-    cases = [apg_trial(sh, bp, rate, seed + t, humans, sensing)
+    conditions = conditions or Conditions()
+    cases = [apg_trial(sh, bp, rate, seed + t, conditions)
              for sh, bp in configs for rate in rates for t in range(trials)]  # fmt: skip
     results = map_cases(run_trial, cases, workers, progress, scheduler=scheduler)
     return report.document(ABLATION, results, configs, rates, trials=trials, seed=seed,
-                           humans=humans, sensing=sensing)  # fmt: skip
+                           **conditions.header())  # fmt: skip
 
 
 def _success_row(cfg: dict[str, Any]) -> list[str]:
@@ -89,10 +88,6 @@ def _success_row(cfg: dict[str, Any]) -> list[str]:
     return ["yes" if cfg["shapley"] else "no", "yes" if cfg["bp"] else "no", *cells]
 
 
-def _humans(doc: dict[str, Any]) -> str:
-    return report.world(doc)
-
-
 def results_markdown(doc: dict[str, Any]) -> str:
     """Table 1 laid out as the paper's, ours beside the paper's success rates."""
     rates = [c["penetration"] for c in doc["configs"][0]["rates"]]
@@ -102,7 +97,7 @@ def results_markdown(doc: dict[str, Any]) -> str:
     lines = [
         f"Success rate, ours (paper's), {doc['trials']} trials per cell, seed {doc['seed']}."
         + report.took(doc)
-        + _humans(doc),
+        + report.world(doc),
         "",
         *report.table(head, 2, (_success_row(cfg) for cfg in doc["configs"])),
         "",

@@ -18,7 +18,7 @@ import numpy as np
 
 from clients.drivers import DriverParams
 from lab import report
-from lab.trial import RATES, Trial, TrialResult, map_cases, run_trial
+from lab.trial import RATES, Conditions, Trial, TrialResult, map_cases, run_trial
 from solver.planning import METHODS
 
 __all__ = ["COMPARISON", "NAMES", "PAPER_COLLISION", "compare", "compare_markdown"]
@@ -51,25 +51,25 @@ def compare(
     progress: Callable[[], None] | None = None,
     ticket_reach_m: float = math.inf,
     scheduler: str | None = None,
-    humans: str = "lawful",
-    sensing: str = "perfect",
+    conditions: Conditions | None = None,
 ) -> dict[str, Any]:
     """Run every (method, rate, trial) case; the document ``--json`` prints.
     ``ticket_reach_m``: the human model's all-way-stop reach (``DriverParams``);
     ``scheduler``: run them on dask.distributed (:func:`lab.trial.map_cases`);
-    ``humans``: the human population (:mod:`clients.humans`); ``sensing``: the
-    sensing profile (:mod:`clients.sensing`)."""
+    ``conditions``: the humans, the sensing, the CAVs' own layer
+    (:class:`lab.trial.Conditions`)."""
     unknown = [m for m in methods if m not in METHODS]
     if unknown:
         raise ValueError(f"unknown methods {unknown}; the methods are {', '.join(METHODS)}")
     human = DriverParams(ticket_reach_m=ticket_reach_m)
-    cases = [Trial(m, rate, seed + t, human=human, humans=humans, sensing=sensing)
+    conditions = conditions or Conditions()
+    cases = [conditions.apply(Trial(m, rate, seed + t, human=human))
              for m in methods for rate in rates for t in range(trials)]  # fmt: skip
     results = map_cases(run_trial, cases, workers, progress, scheduler=scheduler)
     reach = None if math.isinf(ticket_reach_m) else ticket_reach_m
     return report.document(COMPARISON, results, [(m,) for m in methods], rates,
                            trials=trials, seed=seed, ticket_reach_m=reach,
-                           humans=humans, sensing=sensing)  # fmt: skip
+                           **conditions.header())  # fmt: skip
 
 
 def _name(method: str) -> str:

@@ -37,7 +37,7 @@ from clients.sensing import sensing
 from clients.world import drivers_for, run_closed_loop
 from lab.report import pyplot, table
 from lab.stats import bootstrap_mean_ci, wilcoxon_p
-from lab.trial import Trial, map_cases
+from lab.trial import Conditions, Trial, map_cases
 from solver.geometry import default_map
 from solver.planning import Plan, Planner, VehicleSnapshot
 
@@ -105,7 +105,8 @@ def diagnose_case(trial: Trial) -> CaseDiagnostics:
     imap = default_map()
     humans = population(trial.humans)
     scenario = humans.retype(sample_scenario(imap, trial.case_seed, penetration=trial.penetration))
-    drivers = drivers_for(scenario, trial.case_seed, human=trial.human, humans=humans)
+    drivers = drivers_for(scenario, trial.case_seed, human=trial.human, humans=humans,
+                          cavs_guarded=trial.cavs == "guarded")  # fmt: skip
     planner = trial.planner(imap)
     if planner is None:
         raise ValueError("diagnostics need a planner")
@@ -167,19 +168,19 @@ def diagnose(
     workers: int = 1,
     progress: Callable[[], None] | None = None,
     scheduler: str | None = None,
-    humans: str = "lawful",
-    sensing_profile: str = "perfect",
+    conditions: Conditions | None = None,
 ) -> dict[str, Any]:
     """Run ``trials`` cases per rate with BP on and off; the document ``--json``
     prints, with the per-case records under ``"cases"``."""
-    base = [Trial("apg", rate, seed + t, (("use_shapley", True), ("use_bp", True)),
-                  humans=humans, sensing=sensing_profile)
+    conditions = conditions or Conditions()
+    full = (("use_shapley", True), ("use_bp", True))
+    base = [conditions.apply(Trial("apg", rate, seed + t, full))
             for rate in rates for t in range(trials)]  # fmt: skip
     off = [replace(t, options=(("use_bp", False), ("use_shapley", True))) for t in base]
     cases = map_cases(diagnose_case, [*base, *off], workers, progress, scheduler=scheduler)
     on_cases, off_cases = cases[: len(base)], cases[len(base) :]
-    return {"trials": trials, "seed": seed, "rates": list(rates), "humans": humans,
-            "sensing": sensing_profile, "separation": _separation(on_cases),
+    return {"trials": trials, "seed": seed, "rates": list(rates), **conditions.header(),
+            "separation": _separation(on_cases),
             "prediction": _prediction(on_cases, off_cases),
             "cases": cases}  # fmt: skip
 
@@ -243,7 +244,7 @@ def diagnostics_markdown(doc: dict[str, Any]) -> str:
     lines = [
         f"The full APG with BP on and off on the same cases: {doc['trials']} cases at each "
         f"of {', '.join(f'{100 * r:g}%' for r in doc['rates'])}, seed {doc['seed']}, "
-        f"humans {doc['humans']}, sensing {doc['sensing']}.",
+        f"humans {doc['humans']}, sensing {doc['sensing']}, CAVs {doc['cavs']}.",
         "",
         "Prediction of each human's position [m], mean absolute error per human "
         "(bootstrap 95 % intervals), paired BP on - off:",

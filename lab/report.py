@@ -145,13 +145,15 @@ def paper_at(values: Sequence[float] | None, rate: float) -> float | None:
 
 
 def world(doc: Doc) -> str:
-    """The sentence naming a run's human population and sensing profile, when not the
-    defaults every committed table ran."""
+    """The sentence naming a run's conditions (humans, sensing, the CAVs' own layer),
+    when not the defaults every committed table ran."""
     out = ""
     if doc.get("humans", "lawful") != "lawful":
         out += f" Human population: {doc['humans']} (--humans)."
     if doc.get("sensing", "perfect") != "perfect":
         out += f" Sensing: {doc['sensing']} (--sensing)."
+    if doc.get("cavs", "guarded") != "guarded":
+        out += " CAVs without their own safety layer: the RSU's advice alone (--cavs)."
     return out
 
 

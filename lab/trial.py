@@ -13,7 +13,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any, TypeVar
 
 import numpy as np
@@ -27,8 +27,10 @@ from solver.geometry import IntersectionMap, default_map
 from solver.planning import METHODS, Planner, make_planner
 
 __all__ = [
+    "CAV_LAYERS",
     "NO_RSU",
     "RATES",
+    "Conditions",
     "Replay",
     "Trial",
     "TrialResult",
@@ -42,6 +44,37 @@ R = TypeVar("R")
 
 RATES = (0.375, 0.5, 0.625, 0.75, 0.875, 1.0)  # the paper's penetration rates
 NO_RSU = "none"  # the method of a trial run with no RSU at all
+CAV_LAYERS = ("guarded", "rsu-only")  # a CAV's own safety layer, or the RSU's advice alone
+
+
+@dataclass(frozen=True)
+class Conditions:
+    """The world a table runs in, beside its method and cases: who the humans are
+    (:mod:`clients.humans`), what the RSU sees and how its advice travels
+    (:mod:`clients.sensing`), and whether CAVs keep their own safety layer
+    (:data:`CAV_LAYERS`).  The defaults are what every committed table ran."""
+
+    humans: str = "lawful"
+    sensing: str = "perfect"
+    cavs: str = "guarded"
+
+    def __post_init__(self) -> None:
+        population(self.humans)  # fails here, not in a worker, on an unknown name
+        sensing(self.sensing)
+        if self.cavs not in CAV_LAYERS:
+            raise ValueError(f"cavs must be one of {', '.join(CAV_LAYERS)}, not {self.cavs!r}")
+
+    @classmethod
+    def of(cls, doc: dict[str, Any]) -> Conditions:
+        """The conditions a results document (or its JSON) records; defaults for what
+        it does not name (a run from before they existed)."""
+        return cls(**{k: str(doc[k]) for k in ("humans", "sensing", "cavs") if doc.get(k)})
+
+    def header(self) -> dict[str, str]:
+        return {"humans": self.humans, "sensing": self.sensing, "cavs": self.cavs}
+
+    def apply(self, trial: Trial) -> Trial:
+        return replace(trial, humans=self.humans, sensing=self.sensing, cavs=self.cavs)
 
 
 @dataclass(frozen=True)
@@ -49,8 +82,9 @@ class Trial:
     """What a trial runs: the method (one of ``solver.planning.METHODS``, or
     :data:`NO_RSU`) with its keyword ``options`` (the APG's ``use_shapley``, ``use_bp``),
     the case (CAV share ``penetration``, ``case_seed``), the human model's numbers, the
-    human population and the sensing profile.  Under a profile with a deadline a trial
-    depends on how fast this machine solves: it replays exactly only without one."""
+    human population, the sensing profile and the CAVs' own safety layer.  Under a
+    profile with a deadline a trial depends on how fast this machine solves: it
+    replays exactly only without one."""
 
     method: str
     penetration: float
@@ -59,12 +93,12 @@ class Trial:
     human: DriverParams = field(default_factory=DriverParams)
     humans: str = "lawful"  # the human population (clients.humans), a name or a .json file
     sensing: str = "perfect"  # what the RSU sees and how advice travels (clients.sensing)
+    cavs: str = "guarded"  # "guarded": CAVs cap advice by their own ACC; "rsu-only": none
 
     def __post_init__(self) -> None:
         if self.method not in (*METHODS, NO_RSU):
             raise ValueError(f"method must be one of {', '.join(METHODS)} or {NO_RSU!r}")
-        population(self.humans)  # fails here, not in a worker, on an unknown population
-        sensing(self.sensing)
+        Conditions(self.humans, self.sensing, self.cavs)  # checks them
         object.__setattr__(self, "options", tuple(sorted(self.options)))
 
     def option(self, name: str) -> Any:
@@ -120,7 +154,8 @@ def replay(trial: Trial) -> Replay:
     humans = population(trial.humans)
     scenario = sample_scenario(imap, trial.case_seed, penetration=trial.penetration)
     scenario = humans.retype(scenario)
-    drivers = drivers_for(scenario, trial.case_seed, human=trial.human, humans=humans)
+    drivers = drivers_for(scenario, trial.case_seed, human=trial.human, humans=humans,
+                          cavs_guarded=trial.cavs == "guarded")  # fmt: skip
     result = run_closed_loop(imap, scenario, trial.planner(imap), drivers,
                              sensing=sensing(trial.sensing))  # fmt: skip
     return Replay(imap, scenario, result, trial.method, trial.human)

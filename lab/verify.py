@@ -4,8 +4,8 @@ that each comes out the same, every column equal as written.
 
 The file's columns say whose it is (the ablation's begin ``shapley,bp``, the
 comparison's ``method``, the calibration's ``humans``); the human model a run drove
-is its ``results.json``'s ``ticket_reach_m`` and ``humans`` beside the file, unless
-the caller gives one.
+is its ``results.json``'s ``ticket_reach_m`` beside the file, unless the caller gives
+one, and its conditions (humans, sensing, CAVs) that file's too.
 """
 
 from __future__ import annotations
@@ -24,12 +24,12 @@ from lab.ablation import ABLATION
 from lab.calibrate import CALIBRATION
 from lab.compare import COMPARISON
 from lab.report import CASE_COLUMNS, Layout, as_written, case_row, read_cases
-from lab.trial import Trial, TrialResult, map_cases, run_trial
+from lab.trial import Conditions, Trial, TrialResult, map_cases, run_trial
 
 __all__ = [
     "LAYOUTS",
     "layout_of",
-    "recorded_humans",
+    "recorded_conditions",
     "recorded_reach_m",
     "trials_of",
     "verify",
@@ -58,27 +58,31 @@ def recorded_reach_m(cases_csv: str | pathlib.Path) -> float:
     return math.inf if reach is None else float(reach)
 
 
-def recorded_humans(cases_csv: str | pathlib.Path) -> str:
-    """The human population in the ``results.json`` beside ``cases_csv`` (default
-    ``lawful``, what every run before the populations drove)."""
-    return str(_recorded(cases_csv, "humans") or "lawful")
+def recorded_conditions(cases_csv: str | pathlib.Path) -> Conditions:
+    """The conditions in the ``results.json`` beside ``cases_csv`` (the defaults, what
+    every run before them drove, for what it does not name)."""
+    doc = pathlib.Path(cases_csv).with_name("results.json")
+    return Conditions.of(json.loads(doc.read_text()) if doc.exists() else {})
 
 
 def trials_of(layout: Layout, rows: Sequence[dict[str, str]], cases_csv: str | pathlib.Path,
               human: DriverParams) -> list[Trial]:  # fmt: skip
     """The trials of ``rows`` of ``cases_csv`` as its run ran them: the human model
-    ``human``, the sensing profile of its run and, unless the file names it per row,
-    its population."""
-    humans = recorded_humans(cases_csv)
-    profile = str(_recorded(cases_csv, "sensing") or "perfect")
-    out = [replace(layout.trial_of(row, human), sensing=profile) for row in rows]
-    return [t if "humans" in layout.columns else replace(t, humans=humans) for t in out]
+    ``human`` and its run's conditions (a population the file names per row, as the
+    calibration's does, stays the row's)."""
+    cond = recorded_conditions(cases_csv)
+    out = []
+    for row in rows:
+        trial = layout.trial_of(row, human)
+        kept = trial.humans if "humans" in layout.columns else cond.humans
+        out.append(replace(cond.apply(trial), humans=kept))
+    return out
 
 
 def _trial_doc(trial: Trial) -> dict[str, Any]:
     return {"method": trial.method, "options": dict(trial.options),
             "penetration": trial.penetration, "case_seed": trial.case_seed,
-            "humans": trial.humans}  # fmt: skip
+            **Conditions(trial.humans, trial.sensing, trial.cavs).header()}  # fmt: skip
 
 
 def _check(layout: Layout, line: int, row: dict[str, str], result: TrialResult) -> dict[str, Any]:

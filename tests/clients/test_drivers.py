@@ -198,6 +198,12 @@ def test_a_cav_told_to_accelerate_does_not_rear_end_the_human_ahead() -> None:
         world.step(np.array([0.0, cav.act(1, world, 2.0, tick)]))
     assert not world.result().collided
     assert world.v[1] < 0.5 and world.s[0] - world.s[1] > MAP.vehicle_length_m
+    # without its own layer the same advice drives it into the human: the RSU alone
+    world = World(MAP, sc)
+    bare = CavDriver(guarded=False)
+    for tick in range(150):
+        world.step(np.array([0.0, bare.act(1, world, 2.0, tick)]))
+    assert world.result().collided
 
 
 def test_the_all_way_stop_ticket_reach() -> None:

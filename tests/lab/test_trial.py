@@ -8,7 +8,7 @@ import pickle
 import pytest
 
 from clients.drivers import DriverParams
-from lab.trial import NO_RSU, Trial, map_cases, run_trial
+from lab.trial import NO_RSU, Conditions, Trial, map_cases, run_trial
 
 
 def test_a_trial_is_a_value_whatever_the_order_of_its_options() -> None:
@@ -36,3 +36,16 @@ def test_a_trial_gives_the_same_result_in_any_process() -> None:
     r = here[1]
     assert r.success == (not r.collided and r.cleared) and r.penetration == 0.5
     assert not r.pet_s or r.min_pet_s == min(r.pet_s)
+
+
+def test_conditions_are_checked_recorded_and_applied() -> None:
+    cond = Conditions("paper", "field", "rsu-only")
+    assert Conditions.of(cond.header()) == cond
+    assert Conditions.of({"trials": 100}) == Conditions()  # a run from before them
+    trial = cond.apply(Trial("apg", 0.5, 3))
+    assert (trial.humans, trial.sensing, trial.cavs) == ("paper", "field", "rsu-only")
+    for bad in ({"humans": "reckless"}, {"sensing": "telepathy"}, {"cavs": "armoured"}):
+        with pytest.raises(ValueError):
+            Conditions(**bad)
+        with pytest.raises(ValueError):
+            Trial("apg", 0.5, 3, **bad)
