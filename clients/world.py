@@ -293,14 +293,29 @@ class World:
         return inside, snap
 
     def advise(
-        self, planner: Planner, config: AdviceConfig | None = None
+        self,
+        planner: Planner,
+        config: AdviceConfig | None = None,
+        *,
+        seen: tuple[np.ndarray, list[VehicleSnapshot]] | None = None,
+        deadline_s: float | None = None,
     ) -> tuple[np.ndarray, Decision]:
-        """One RSU tick on the ground truth: the snapshot, the planner's plan of it (no
-        deadline: experiments replay from their seed) and the advice the RSU's decision
-        step makes of it.  Returns the snapshot's vehicle indices and the decision."""
-        inside, snap = self.snapshot()
-        plan = planner.plan(snap, self.t) if snap else None
-        return inside, decide(self.imap, snap, plan, config=config)
+        """One RSU tick: the snapshot (the ground truth's, or ``seen``: what a sensing
+        profile let the RSU see, :class:`clients.sensing.Observer`), the planner's plan of
+        it and the advice the RSU's decision step makes of it.  With no ``deadline_s``
+        the planner stops on its own caps and a run replays from its seed; a solve longer
+        than ``deadline_s`` of wall time is dropped for the fallback (cause
+        ``overrun``), as ``apg rsu`` drops it.  Returns the snapshot's vehicle indices
+        and the decision."""
+        inside, snap = self.snapshot() if seen is None else seen
+        plan, cause = None, ""
+        if snap:
+            started = time.perf_counter()
+            deadline = None if deadline_s is None else time.monotonic() + deadline_s
+            plan = planner.plan(snap, self.t, deadline)
+            if deadline_s is not None and time.perf_counter() - started > deadline_s:
+                plan, cause = None, "overrun"
+        return inside, decide(self.imap, snap, plan, config=config, cause=cause)
 
     def result(self) -> RunResult:
         times = np.array(self._times)
@@ -390,70 +405,42 @@ def run_closed_loop(
     check and the braking fallback), each driver acts on its advice (or on its own),
     and the world steps.  ``planner=None``: no RSU.  ``sensing``: what the RSU sees and
     how its advice travels (:mod:`clients.sensing`; default ``perfect``, the ground
-    truth at once), its draws from the scenario's seed."""
-    if sensing is not None and not sensing.perfect:
-        return _run_sensed(imap, scenario, planner, drivers, dt_s, time_limit_s,
-                           advice_config, sensing)  # fmt: skip
+    truth at once), its draws from the scenario's seed: the planner sees the
+    :class:`clients.sensing.Observer`'s snapshot, a solve past the profile's deadline
+    is dropped (:meth:`World.advise`) and every advisory travels through a
+    :class:`clients.sensing.Channel`."""
     # the delay measure's free-flow speed: each driver's own desired speed
     v_des = np.array([getattr(d, "desired_speed_mps", 10.0) for d in drivers], dtype=float)
     world = World(imap, scenario, dt_s=dt_s, time_limit_s=time_limit_s, v_desired_mps=v_des)
-    if planner is not None:
-        planner.reset()
-    tick = rsu_ticks = fallback_ticks = 0
-    while not world.done():
-        advice: dict[int, float] = {}
-        if planner is not None:
-            inside, decision = world.advise(planner, advice_config)
-            advice = {int(inside[row]): a for row, a in decision.accel_by_row().items()}
-            rsu_ticks += bool(decision.advice)
-            fallback_ticks += bool(decision.advice) and decision.mode == "fallback"
-        accel = np.array([drv.act(k, world, advice.get(k), tick) for k, drv in enumerate(drivers)])
-        world.step(accel)
-        tick += 1
-    return replace(world.result(), rsu_ticks=rsu_ticks, fallback_ticks=fallback_ticks)
-
-
-def _run_sensed(
-    imap: IntersectionMap,
-    scenario: Scenario,
-    planner: Planner | None,
-    drivers: list[Driver],
-    dt_s: float,
-    time_limit_s: float,
-    advice_config: AdviceConfig | None,
-    sensing: Sensing,
-) -> RunResult:
-    """:func:`run_closed_loop` through a sensing profile: the planner sees the
-    :class:`clients.sensing.Observer`'s snapshot, a solve longer than the profile's
-    deadline is dropped for the fallback (cause ``overrun``), as ``apg rsu`` drops it,
-    and every advisory travels through a :class:`clients.sensing.Channel`."""
-    v_des = np.array([getattr(d, "desired_speed_mps", 10.0) for d in drivers], dtype=float)
-    world = World(imap, scenario, dt_s=dt_s, time_limit_s=time_limit_s, v_desired_mps=v_des)
-    observer = Observer(sensing, np.random.default_rng([scenario.seed, 7]), dt_s=dt_s)
-    channel = Channel(sensing.advisory_latency_ticks, sensing.advisory_loss,
-                      np.random.default_rng([scenario.seed, 8]))  # fmt: skip
+    observer: Observer | None = None
+    channel: Channel | None = None
+    deadline_s = None
+    if sensing is not None and not sensing.perfect:
+        observer = Observer(sensing, np.random.default_rng([scenario.seed, 7]), dt_s=dt_s)
+        channel = Channel(sensing.advisory_latency_ticks, sensing.advisory_loss,
+                          np.random.default_rng([scenario.seed, 8]))  # fmt: skip
+        deadline_s = sensing.deadline_s
     if planner is not None:
         planner.reset()
     tick = rsu_ticks = fallback_ticks = overrun_ticks = 0
     while not world.done():
-        observer.measure(tick, world.s, world.v, world.a, world.kinds)
+        advice: dict[int, float] = {}
+        if observer is not None:
+            observer.measure(tick, world.s, world.v, world.a, world.kinds)
         if planner is not None:
-            inside = np.flatnonzero(world.s < world.zone_exit_m)
-            rows, snap = observer.snapshot(tick, inside, world.ids, world.kinds, world.path_index)
-            plan, cause = None, ""
-            if snap:
-                started = time.perf_counter()
-                budget = sensing.deadline_s
-                deadline = None if budget is None else time.monotonic() + budget
-                plan = planner.plan(snap, world.t, deadline)
-                if budget is not None and time.perf_counter() - started > budget:
-                    plan, cause = None, "overrun"
-                    overrun_ticks += 1
-            decision = decide(imap, snap, plan, config=advice_config, cause=cause)
+            seen = None
+            if observer is not None:
+                inside = np.flatnonzero(world.s < world.zone_exit_m)
+                seen = observer.snapshot(tick, inside, world.ids, world.kinds, world.path_index)
+            rows, decision = world.advise(planner, advice_config, seen=seen,
+                                          deadline_s=deadline_s)  # fmt: skip
+            advice = {int(rows[r]): a for r, a in decision.accel_by_row().items()}
             rsu_ticks += bool(decision.advice)
             fallback_ticks += bool(decision.advice) and decision.mode == "fallback"
-            channel.send(tick, {int(rows[r]): a for r, a in decision.accel_by_row().items()})
-        advice = channel.receive(tick)
+            overrun_ticks += decision.cause == "overrun"
+        if channel is not None:
+            channel.send(tick, advice)
+            advice = channel.receive(tick)
         accel = np.array([drv.act(k, world, advice.get(k), tick) for k, drv in enumerate(drivers)])
         world.step(accel)
         tick += 1

@@ -23,7 +23,7 @@ import numpy as np
 from clients.drivers import DriverParams
 from clients.humans import POPULATIONS, REAL_WORLD, population
 from lab import report
-from lab.stats import bootstrap_mean_ci, bootstrap_ratio_ci, wilson
+from lab.stats import wilson
 from lab.trial import NO_RSU, Trial, TrialResult, map_cases, run_trial
 
 __all__ = ["ALL", "CALIBRATION", "calibrate", "calibration_markdown", "summary"]
@@ -38,23 +38,21 @@ def _trial_of(row: dict[str, str], human: DriverParams) -> Trial:
 
 
 def summary(results: Sequence[TrialResult]) -> dict[str, Any]:
-    """One population's figures with their 95 % intervals."""
+    """One population's figures with their 95 % intervals: its table cell
+    (:func:`lab.report.cell`) and what only the calibration reads, the stall rate and
+    the share of cases with a PET below 1 s."""
+    c = report.cell(results)
     n = len(results)
-    collided = sum(r.collided for r in results)
     stalled = sum(not r.cleared and not r.collided for r in results)
     risky = sum(any(p < 1.0 for p in r.pet_s) for r in results)
-    low = [float(sum(p < 1.0 for p in r.pet_s)) for r in results]
-    events = [float(len(r.pet_s)) for r in results]
-    delay = bootstrap_mean_ci([r.mean_delay_s for r in results if r.cleared])
-    share = bootstrap_ratio_ci(low, events)
     return {
         "cases": n,
-        "collision": collided / n, "collision_ci": wilson(collided, n),
+        "collision": c["collision"], "collision_ci": c["collision_ci"],
         "stall": stalled / n, "stall_ci": wilson(stalled, n),
         "cases_pet_below_1s": risky / n, "cases_pet_below_1s_ci": wilson(risky, n),
-        "pet_events": int(sum(events)),
-        "high_risk_pet": share[0], "high_risk_pet_ci": share[1:],
-        "delay_s": delay[0], "delay_ci_s": delay[1:],
+        "pet_events": sum(len(r.pet_s) for r in results),
+        "high_risk_pet": c["high_risk_pet"], "high_risk_pet_ci": c["high_risk_pet_ci"],
+        "delay_s": c["delay_s"], "delay_ci_s": c["delay_ci_s"],
     }  # fmt: skip
 
 

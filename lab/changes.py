@@ -20,8 +20,8 @@ from collections import Counter
 from typing import Any
 
 from clients.drivers import DriverParams
-from lab.report import read_cases, table
-from lab.stats import mcnemar_exact, paired_mean_ci, wilcoxon_p, wilson
+from lab.report import count_ci, read_cases, table
+from lab.stats import paired_outcomes, wilson
 from lab.verify import layout_of
 
 __all__ = ["OUTCOMES", "against", "changes", "changes_markdown", "outcome"]
@@ -51,12 +51,10 @@ def _row(layout: Any, pairs: list[tuple[dict[str, str], dict[str, str]]]) -> dic
     was = [outcome(a) for a, _ in pairs]
     now = [outcome(b) for _, b in pairs]
     moved = Counter(f"{a}->{b}" for a, b in zip(was, now, strict=True) if a != b)
-    only_old = sum(a == "success" != b for a, b in zip(was, now, strict=True))
-    only_new = sum(b == "success" != a for a, b in zip(was, now, strict=True))
     ok_old, ok_new, n = was.count("success"), now.count("success"), len(pairs)
-    diffs = [float(b["mean_delay_s"]) - float(a["mean_delay_s"]) for a, b in pairs
-             if a["success"] == b["success"] == "True"]  # fmt: skip
-    mean, low, high = paired_mean_ci(diffs)
+    test = paired_outcomes([o == "success" for o in was], [o == "success" for o in now],
+                           [float(a["mean_delay_s"]) for a, _ in pairs],
+                           [float(b["mean_delay_s"]) for _, b in pairs])  # fmt: skip
     changed = [{"penetration": float(a["penetration"]), "case_seed": int(a["case_seed"]),
                 "old": o, "new": w}
                for (a, _), o, w in zip(pairs, was, now, strict=True) if o != w]  # fmt: skip
@@ -70,12 +68,12 @@ def _row(layout: Any, pairs: list[tuple[dict[str, str], dict[str, str]]]) -> dic
         "moved": dict(sorted(moved.items())),
         "success_old": [ok_old, *wilson(ok_old, n)],
         "success_new": [ok_new, *wilson(ok_new, n)],
-        "only_old": only_old,
-        "only_new": only_new,
-        "mcnemar_p": mcnemar_exact(only_old, only_new),
-        "delay_pairs": len(diffs),
-        "delay_change_s": [mean, low, high],
-        "delay_wilcoxon_p": wilcoxon_p(diffs),
+        "only_old": test["only_first"],
+        "only_new": test["only_second"],
+        "mcnemar_p": test["mcnemar_p"],
+        "delay_pairs": test["delay_pairs"],
+        "delay_change_s": test["delay_change_s"],
+        "delay_wilcoxon_p": test["delay_wilcoxon_p"],
         "changed_cases": changed,
     }
 
@@ -119,8 +117,7 @@ def against(cases: str | pathlib.Path, reference: str = "apg") -> dict[str, Any]
 
 
 def _rate(cell: list[float], n: int) -> str:
-    k, low, high = cell
-    return f"{k}/{n} [{100 * low:.1f}, {100 * high:.1f}]"
+    return count_ci(int(cell[0]), n)
 
 
 def _delay(cell: list[float]) -> str:

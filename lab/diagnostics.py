@@ -31,13 +31,9 @@ from typing import Any
 import numpy as np
 from scipy import stats
 
-from clients.humans import population
-from clients.scenario import sample_scenario
-from clients.sensing import sensing
-from clients.world import drivers_for, run_closed_loop
 from lab.report import pyplot, table
 from lab.stats import bootstrap_mean_ci, wilcoxon_p
-from lab.trial import Conditions, Trial, map_cases
+from lab.trial import Conditions, Trial, map_cases, replay
 from solver.geometry import default_map
 from solver.planning import Plan, Planner, VehicleSnapshot
 
@@ -102,16 +98,12 @@ class CaseDiagnostics:
 
 def diagnose_case(trial: Trial) -> CaseDiagnostics:
     """Run ``trial`` (an APG trial) with a :class:`Recorder` and read off its humans."""
-    imap = default_map()
-    humans = population(trial.humans)
-    scenario = humans.retype(sample_scenario(imap, trial.case_seed, penetration=trial.penetration))
-    drivers = drivers_for(scenario, trial.case_seed, human=trial.human, humans=humans,
-                          cavs_guarded=trial.cavs == "guarded")  # fmt: skip
-    planner = trial.planner(imap)
+    planner = trial.planner(default_map())
     if planner is None:
         raise ValueError("diagnostics need a planner")
     rec = Recorder(planner)
-    res = run_closed_loop(imap, scenario, rec, drivers, sensing=sensing(trial.sensing))
+    run = replay(trial, rec)
+    scenario, res = run.scenario, run.result
     index = {v.vehicle_id: k for k, v in enumerate(scenario.vehicles)}
     rows: dict[str, list[tuple[float, np.ndarray, float, float, np.ndarray]]] = {}
     cav_phi = []

@@ -23,14 +23,7 @@ from typing import Any
 import numpy as np
 
 from clients.drivers import DriverParams
-from lab.stats import (
-    bootstrap_mean_ci,
-    bootstrap_ratio_ci,
-    mcnemar_exact,
-    paired_mean_ci,
-    wilcoxon_p,
-    wilson,
-)
+from lab.stats import bootstrap_mean_ci, bootstrap_ratio_ci, paired_outcomes, wilson
 from lab.trial import RATES, Trial, TrialResult
 
 __all__ = [
@@ -42,6 +35,7 @@ __all__ = [
     "case_row",
     "cell",
     "cells_table",
+    "count_ci",
     "document",
     "paired_table",
     "paper_at",
@@ -89,26 +83,25 @@ class Layout:
 def cell(results: Sequence[TrialResult]) -> dict[str, Any]:
     """One cell of a table: the summary of its trials (all at one penetration rate),
     each rate and the delay with its 95 % interval (:data:`CELL_INTERVALS`)."""
-    pets = np.array([p for r in results for p in r.pet_s])
     delays = [r.mean_delay_s for r in results if r.cleared]
     jerk = np.array([r.cav_rms_jerk for r in results])  # NaN for a case with no CAV
     n = len(results)
     ok, hit = sum(r.success for r in results), sum(r.collided for r in results)
+    # the PET share pooled over the cell's events, its interval resampling whole cases
     low = [float(sum(p < 1.0 for p in r.pet_s)) for r in results]
+    pet_share, *pet_ci = bootstrap_ratio_ci(low, [float(len(r.pet_s)) for r in results])
     return {
         "penetration": results[0].penetration,
         "trials": n,
         "success": ok / n,
         "collision": hit / n,
         "delay_s": float(np.mean(delays)) if delays else float("nan"),
-        "high_risk_pet": float(np.mean(pets < 1.0)) if pets.size else float("nan"),
+        "high_risk_pet": pet_share,
         "cav_rms_jerk": float(np.nanmean(jerk)) if np.isfinite(jerk).any() else float("nan"),
         "success_ci": list(wilson(ok, n)),
         "collision_ci": list(wilson(hit, n)),
         "delay_ci_s": list(bootstrap_mean_ci(delays)[1:]),
-        "high_risk_pet_ci": list(
-            bootstrap_ratio_ci(low, [float(len(r.pet_s)) for r in results])[1:]
-        ),
+        "high_risk_pet_ci": pet_ci,
     }
 
 
@@ -226,19 +219,20 @@ def paired_table(layout: Layout, doc: Doc, reference: Key) -> list[str]:
                  if k == key and (rate, seed) in base]  # fmt: skip
         n = len(pairs)
         ok_ref, ok = sum(a.success for a, _ in pairs), sum(b.success for _, b in pairs)
-        only_ref = sum(a.success and not b.success for a, b in pairs)
-        only_row = sum(b.success and not a.success for a, b in pairs)
-        diffs = [b.mean_delay_s - a.mean_delay_s for a, b in pairs if a.success and b.success]
-        mean, low, high = paired_mean_ci(diffs)
+        test = paired_outcomes([a.success for a, _ in pairs], [b.success for _, b in pairs],
+                               [a.mean_delay_s for a, _ in pairs],
+                               [b.mean_delay_s for _, b in pairs])  # fmt: skip
+        mean, low, high = test["delay_change_s"]
         delay = "n/a" if np.isnan(mean) else f"{mean:+.2f}" + (
             "" if np.isnan(low) else f" [{low:+.2f}, {high:+.2f}]")  # fmt: skip
-        rows.append([layout.label(key), _count(ok_ref, n), _count(ok, n),
-                     f"{mcnemar_exact(only_ref, only_row):.3g}", delay,
-                     f"{wilcoxon_p(diffs):.3g}"])  # fmt: skip
+        rows.append([layout.label(key), count_ci(ok_ref, n), count_ci(ok, n),
+                     f"{test['mcnemar_p']:.3g}", delay,
+                     f"{test['delay_wilcoxon_p']:.3g}"])  # fmt: skip
     return table(head, 1, rows)
 
 
-def _count(k: int, n: int) -> str:
+def count_ci(k: int, n: int) -> str:
+    """``k/n [low, high]``: a count of successes and its Wilson 95 % interval in %."""
     low, high = wilson(k, n)
     return f"{k}/{n} [{100 * low:.1f}, {100 * high:.1f}]"
 

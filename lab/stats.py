@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 from scipy import stats
@@ -23,6 +24,7 @@ __all__ = [
     "bootstrap_ratio_ci",
     "mcnemar_exact",
     "paired_mean_ci",
+    "paired_outcomes",
     "wilcoxon_p",
     "wilson",
 ]
@@ -123,3 +125,27 @@ def bootstrap_ratio_ci(
     res = stats.bootstrap((num, den), ratio, paired=True, vectorized=True,
                           n_resamples=resamples, method="percentile", random_state=rng)  # fmt: skip
     return share, float(res.confidence_interval.low), float(res.confidence_interval.high)
+
+
+def paired_outcomes(
+    first_ok: Sequence[bool],
+    second_ok: Sequence[bool],
+    first_delay_s: Sequence[float],
+    second_delay_s: Sequence[float],
+) -> dict[str, Any]:
+    """Two configurations on the same cases (one entry per case, in one order): the
+    discordant successes and their exact McNemar p, and the paired change of delay
+    (second - first) over the cases both succeeded in, with its 95 % t interval and
+    the Wilcoxon signed-rank p."""
+    pairs = list(zip(first_ok, second_ok, first_delay_s, second_delay_s, strict=True))
+    only_first = sum(a and not b for a, b, _, _ in pairs)
+    only_second = sum(b and not a for a, b, _, _ in pairs)
+    diffs = [db - da for a, b, da, db in pairs if a and b]
+    return {
+        "only_first": only_first,
+        "only_second": only_second,
+        "mcnemar_p": mcnemar_exact(only_first, only_second),
+        "delay_pairs": len(diffs),
+        "delay_change_s": list(paired_mean_ci(diffs)),
+        "delay_wilcoxon_p": wilcoxon_p(diffs),
+    }

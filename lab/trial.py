@@ -148,15 +148,17 @@ class TrialResult:
         return min(self.pet_s, default=float("nan"))
 
 
-def replay(trial: Trial) -> Replay:
-    """Run ``trial`` in the closed loop and keep its traces."""
+def replay(trial: Trial, planner: Planner | None = None) -> Replay:
+    """Run ``trial`` in the closed loop and keep its traces; ``planner``: the trial's
+    own planner wrapped (a diagnostics recorder), default the trial's planner."""
     imap = default_map()
     humans = population(trial.humans)
     scenario = sample_scenario(imap, trial.case_seed, penetration=trial.penetration)
     scenario = humans.retype(scenario)
     drivers = drivers_for(scenario, trial.case_seed, human=trial.human, humans=humans,
                           cavs_guarded=trial.cavs == "guarded")  # fmt: skip
-    result = run_closed_loop(imap, scenario, trial.planner(imap), drivers,
+    planner = trial.planner(imap) if planner is None else planner
+    result = run_closed_loop(imap, scenario, planner, drivers,
                              sensing=sensing(trial.sensing))  # fmt: skip
     return Replay(imap, scenario, result, trial.method, trial.human)
 

@@ -47,22 +47,22 @@ def layout_of(header: Sequence[str]) -> Layout:
     raise ValueError(f"not an experiment's cases.csv: columns {', '.join(header)}")
 
 
-def _recorded(cases_csv: str | pathlib.Path, key: str) -> Any:
+def _recorded(cases_csv: str | pathlib.Path) -> dict[str, Any]:
+    """The ``results.json`` beside ``cases_csv`` (empty without one)."""
     doc = pathlib.Path(cases_csv).with_name("results.json")
-    return json.loads(doc.read_text()).get(key) if doc.exists() else None
+    return dict(json.loads(doc.read_text())) if doc.exists() else {}
 
 
 def recorded_reach_m(cases_csv: str | pathlib.Path) -> float:
     """The ``ticket_reach_m`` in the ``results.json`` beside ``cases_csv`` (inf: none)."""
-    reach = _recorded(cases_csv, "ticket_reach_m")
+    reach = _recorded(cases_csv).get("ticket_reach_m")
     return math.inf if reach is None else float(reach)
 
 
 def recorded_conditions(cases_csv: str | pathlib.Path) -> Conditions:
     """The conditions in the ``results.json`` beside ``cases_csv`` (the defaults, what
     every run before them drove, for what it does not name)."""
-    doc = pathlib.Path(cases_csv).with_name("results.json")
-    return Conditions.of(json.loads(doc.read_text()) if doc.exists() else {})
+    return Conditions.of(_recorded(cases_csv))
 
 
 def trials_of(layout: Layout, rows: Sequence[dict[str, str]], cases_csv: str | pathlib.Path,
