@@ -1,4 +1,4 @@
-"""``apg experiment ablation|compare|calibrate|replay|failures|verify|changes``: the
+"""``apg experiment ablation|compare|stress|calibrate|replay|failures|verify|changes``: the
 paper's experiments (lab/), every case run by the one trial runner
 (:func:`lab.trial.run_trial`)."""
 
@@ -29,21 +29,36 @@ REACH_HELP = (
 def add_parser(sub: Any) -> None:
     exp = sub.add_parser("experiment", help="the paper's experiments")
     exp_sub = exp.add_subparsers(dest="experiment", required=True)
-    for add in (_add_ablation, _add_compare, _add_calibrate, _add_diagnose, _add_replay,
-                _add_failures, _add_verify, _add_changes):  # fmt: skip
+    for add in (_add_ablation, _add_compare, _add_stress, _add_calibrate, _add_diagnose,
+                _add_replay, _add_failures, _add_verify, _add_changes):  # fmt: skip
         add(exp_sub)
 
 
-def _sweep_arguments(p: argparse.ArgumentParser, out: str) -> None:
-    """What the ablation and the comparison share: cases, seed, workers, output."""
-    p.add_argument("--trials", type=int, default=100, help="cases per cell")
+def _sweep_arguments(
+    p: argparse.ArgumentParser,
+    out: str,
+    *,
+    trials: int = 100,
+    per: str = "cell",
+    rates: list[float] | None = None,
+    by_rate: bool = True,
+    conditions: bool = True,
+) -> None:
+    """What every sweep of cases shares: --trials (``trials`` per ``per``), --seed, the
+    executor, --out, --json; with ``by_rate`` --rates (default ``rates``, None: the
+    six), and the conditions (not where a stress cell or a calibration row names its
+    own)."""
+    p.add_argument("--trials", type=int, default=trials, help=f"cases per {per}")
     p.add_argument("--seed", type=int, default=0)
     _executor_arguments(p)
     p.add_argument("--out", default=out, help="output directory")
-    p.add_argument(
-        "--rates", type=float_list, default=None, help="penetration rates (default the six)"
-    )
-    _conditions_arguments(p)
+    if by_rate:
+        shown = "the six" if rates is None else ",".join(f"{r:g}" for r in rates)
+        p.add_argument("--rates", type=float_list, default=rates,
+                       help=f"penetration rates (default {shown})")  # fmt: skip
+    if conditions:
+        _conditions_arguments(p)
+    p.add_argument("--json", action="store_true", help="print the JSON document on stdout")
 
 
 def _conditions_arguments(p: argparse.ArgumentParser) -> None:
@@ -53,12 +68,28 @@ def _conditions_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--cavs", choices=("guarded", "rsu-only"), default="guarded",
                    help="guarded (default): each CAV caps its advice by its own cruise "
                         "control; rsu-only: the RSU's advice alone")  # fmt: skip
+    p.add_argument("--demand", type=_demand, default="8", help=DEMAND_HELP)
 
 
 def _conditions(args: argparse.Namespace) -> Any:
     from lab.trial import Conditions
 
-    return Conditions(args.humans, args.sensing, args.cavs)
+    return Conditions(args.humans, args.sensing, args.cavs, args.demand)
+
+
+DEMAND_HELP = (
+    "traffic per case: vehicles there at once (8, the paper's, 12, 16, 24) or a Poisson flow "
+    "per approach, e.g. 600vph (over 120 s) or 600vph/180s"
+)
+
+
+def _demand(text: str) -> str:
+    from clients.scenario import demand
+
+    try:
+        return demand(text).name
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from exc
 
 
 SENSING_HELP = (
@@ -95,8 +126,25 @@ def _add_ablation(exp_sub: Any) -> None:
         ),
     )
     _sweep_arguments(abl, "results/ablation")
-    abl.add_argument("--json", action="store_true", help="print the JSON document on stdout")
     abl.set_defaults(run=_ablation)
+
+
+def _add_stress(exp_sub: Any) -> None:
+    from lab.stress import CELLS, DEFAULT_CELLS, STRESS_RATES
+
+    st = exp_sub.add_parser(
+        "stress",
+        help="the ablation in worlds that can make it fail (humans, sensing, density)",
+        description=(
+            "The four configurations of Table 1 on the same cases in each named cell of "
+            f"conditions ({', '.join(CELLS)}); writes one ablation report per cell and the "
+            "study's results.md and failures.png to --out."
+        ),
+    )
+    _sweep_arguments(st, "results/stress", rates=list(STRESS_RATES), conditions=False)
+    st.add_argument("--cells", default=",".join(DEFAULT_CELLS),
+                    help=f"comma-separated cells (default {','.join(DEFAULT_CELLS)})")  # fmt: skip
+    st.set_defaults(run=_stress)
 
 
 def _add_compare(exp_sub: Any) -> None:
@@ -113,7 +161,6 @@ def _add_compare(exp_sub: Any) -> None:
     cmp_.add_argument("--methods", default=None, help="comma-separated (default all eight)")
     cmp_.add_argument("--ticket-reach-m", type=float, default=None,
                       help=REACH_HELP + "the committed tables' model)")  # fmt: skip
-    cmp_.add_argument("--json", action="store_true", help="print the JSON document on stdout")
     cmp_.set_defaults(run=_compare)
 
 
@@ -123,7 +170,7 @@ def _add_calibrate(exp_sub: Any) -> None:
         help="the human populations on their own: all-human traffic, no RSU",
         description=(
             "Every population on the same seeded all-human cases with no RSU: collision, "
-            "stall, PET < 1 s and delay with 95 %% intervals, and what each is set "
+            "stall, PET < 1 s and delay with 95 % intervals, and what each is set "
             "against; writes results.md, results.csv, results.json, cases.csv and "
             "calibration.png to --out.  Run before any planner runs on a population."
         ),
@@ -131,11 +178,8 @@ def _add_calibrate(exp_sub: Any) -> None:
     cal.add_argument(
         "--humans", default="all", help="comma-separated populations or .json files (default all)"
     )
-    cal.add_argument("--trials", type=int, default=100, help="cases per population")
-    cal.add_argument("--seed", type=int, default=0)
-    _executor_arguments(cal)
-    cal.add_argument("--out", default="results/calibration", help="output directory")
-    cal.add_argument("--json", action="store_true", help="print the JSON document on stdout")
+    _sweep_arguments(cal, "results/calibration", per="population", by_rate=False,
+                     conditions=False)  # fmt: skip
     cal.set_defaults(run=_calibrate)
 
 
@@ -151,14 +195,8 @@ def _add_diagnose(exp_sub: Any) -> None:
             "results.md, results.json, estimates.png, prediction.png and phi.png to --out."
         ),
     )
-    diag.add_argument("--trials", type=int, default=50, help="cases per rate")
-    diag.add_argument("--seed", type=int, default=0)
-    diag.add_argument("--rates", type=float_list, default=[0.375, 0.625],
-                      help="penetration rates (default 0.375,0.625)")  # fmt: skip
-    _conditions_arguments(diag)
-    _executor_arguments(diag)
-    diag.add_argument("--out", default="results/diagnostics", help="output directory")
-    diag.add_argument("--json", action="store_true", help="print the JSON document on stdout")
+    _sweep_arguments(diag, "results/diagnostics", trials=50, per="rate",
+                     rates=[0.375, 0.625])  # fmt: skip
     diag.set_defaults(run=_diagnose)
 
 
@@ -249,9 +287,9 @@ def _add_changes(exp_sub: Any) -> None:
             "Pairs the cases of two cases.csv of one experiment (an old run and a new), or "
             "with --against ROW every row of one cases.csv with that row, and says per "
             "method or configuration how many came out identical, which outcomes "
-            "(success, stall, collision) moved, the success rates with Wilson 95 %% "
+            "(success, stall, collision) moved, the success rates with Wilson 95 % "
             "intervals and the exact McNemar test, and the paired change of mean delay "
-            "with its 95 %% interval and the Wilcoxon signed-rank test."
+            "with its 95 % interval and the Wilcoxon signed-rank test."
         ),
     )
     chg.add_argument("old", help="the earlier run's cases.csv (with --against: the run's)")
@@ -326,6 +364,36 @@ def _ablation(args: argparse.Namespace) -> int:
     _timed(doc, started, args.workers)
     write_report(ABLATION, doc, args.out)
     print(json.dumps(public(doc), indent=2) if args.json else ABLATION.markdown(doc))
+    return 0
+
+
+@_cluster_errors
+def _stress(args: argparse.Namespace) -> int:
+    from lab.ablation import CONFIGS
+    from lab.report import public
+    from lab.stress import CELLS, STRESS_RATES, stress, stress_markdown, write_stress
+
+    cells = [c.strip() for c in args.cells.split(",") if c.strip()]
+    unknown = [c for c in cells if c not in CELLS]
+    if unknown or not cells:
+        return _refuse(f"--cells: unknown {', '.join(unknown) or '(none given)'}; "
+                       f"known: {', '.join(CELLS)}")  # fmt: skip
+    if args.trials < 1 or args.workers < 1:
+        return _refuse("--trials and --workers must be at least 1")
+    rates = tuple(args.rates) if args.rates else STRESS_RATES
+    started = time.monotonic()
+    total = len(cells) * len(CONFIGS) * len(rates) * args.trials
+    with progress("stress cases", total) as advance:
+        doc = stress(cells, args.trials, args.seed, args.workers, rates, progress=advance,
+                     scheduler=args.scheduler)  # fmt: skip
+    _timed(doc, started, args.workers)
+    write_stress(doc, args.out)
+    if args.json:
+        summary = {k: v for k, v in doc.items() if k != "cells"}
+        summary["cells"] = {name: public(d) for name, d in doc["cells"].items()}
+        print(json.dumps(summary, indent=2))
+    else:
+        print(stress_markdown(doc))
     return 0
 
 

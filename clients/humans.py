@@ -20,6 +20,7 @@ set against is its :attr:`Population.set_against`.
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 import pathlib
@@ -273,11 +274,23 @@ def population(name_or_path: str) -> Population:
     if name_or_path in POPULATIONS:
         return POPULATIONS[name_or_path]
     if name_or_path.endswith(".json"):
-        return load_population(name_or_path)
+        file = pathlib.Path(name_or_path)
+        try:
+            stamp = file.stat().st_mtime_ns
+        except OSError as exc:
+            raise ValueError(f"population file {name_or_path}: {exc}") from exc
+        return _read_once(str(file.resolve()), stamp)  # every trial of a run names it
     raise ValueError(
         f"unknown human population {name_or_path!r}: "
         f"one of {', '.join(POPULATIONS)} or a .json file"
     )
+
+
+@functools.lru_cache(maxsize=32)
+def _read_once(path: str, stamp: int) -> Population:
+    """:func:`load_population` of ``path`` as it was at ``stamp`` (its mtime): read once
+    per process however many trials name it, again once the file changes."""
+    return load_population(path)
 
 
 def load_population(path: str | pathlib.Path) -> Population:

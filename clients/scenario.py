@@ -1,10 +1,14 @@
-"""Scenarios: seeded sampling with the paper's distributions (section 5.1), and
-scenario files (:func:`load_scenario`).
+"""Scenarios: seeded sampling with the paper's distributions (section 5.1), Poisson
+arrivals (:func:`sample_flow`), and scenario files (:func:`load_scenario`).
 
 Each vehicle starts 30-50 m upstream of its stop line at 6-10 m/s on a random route.
 Vehicles sharing an inbound lane are spawned with a physically valid gap: at least the
 minimum following gap plus the distance the follower needs to shed its speed excess
-over the leader at a comfortable deceleration.  Every case replays from its seed.
+over the leader at a comfortable deceleration.  More than 16 vehicles do not fit that
+20 m of eight lanes at such gaps: they are drawn over the whole approach, 30-70 m.
+A flow is vehicles arriving over time at the start of their approach (70 m before the
+stop line), each with its arrival time; the world lets it in when its lane has room
+(:class:`clients.world.World`).  Every case replays from its seed.
 """
 
 from __future__ import annotations
@@ -21,7 +25,19 @@ import numpy as np
 from clients.drivers import HDV_TYPES, TYPE_PRIOR
 from solver.geometry import IntersectionMap
 
-__all__ = ["Scenario", "ScenarioVehicle", "load_scenario", "sample_scenario"]
+__all__ = [
+    "DENSE_UPSTREAM_M",
+    "Demand",
+    "Scenario",
+    "ScenarioVehicle",
+    "demand",
+    "load_scenario",
+    "sample_flow",
+    "sample_scenario",
+]
+
+PAPER_UPSTREAM_M = (30.0, 50.0)  # [m] before the stop line: the paper's section 5.1
+DENSE_UPSTREAM_M = (30.0, 70.0)  # the whole approach, for more than 16 vehicles
 
 
 @dataclass(frozen=True)
@@ -35,6 +51,8 @@ class ScenarioVehicle:
     # a connected human's probability of following its advisories (ConnectedHdvDriver);
     # None: the runner's own (clients.world.drivers_for's compliance)
     compliance: float | None = None
+    # [s] when the vehicle arrives at ``s_m`` (a flow's); 0: there from the start
+    arrive_s: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -48,7 +66,7 @@ def sample_scenario(
     seed: int,
     n_vehicles: int = 8,
     *,
-    upstream_m: tuple[float, float] = (30.0, 50.0),
+    upstream_m: tuple[float, float] | None = None,
     speed_mps: tuple[float, float] = (6.0, 10.0),
     min_gap_m: float = 6.0,
     decel_mps2: float = 3.0,
@@ -61,8 +79,12 @@ def sample_scenario(
     With ``penetration`` (share of CAVs), ``round(penetration * n)`` vehicles drawn at
     random are CAVs and the rest human drivers whose types are drawn with
     ``clients.drivers.TYPE_PRIOR``, from a second stream of the same seed: the positions
-    and speeds of a seed are the same at every penetration rate.
+    and speeds of a seed are the same at every penetration rate.  ``upstream_m``: where
+    they start, before their stop lines (default the paper's 30-50 m, and
+    :data:`DENSE_UPSTREAM_M` for more than 16 vehicles).
     """
+    if upstream_m is None:
+        upstream_m = PAPER_UPSTREAM_M if n_vehicles <= 16 else DENSE_UPSTREAM_M
     rng = np.random.default_rng(seed)
     types: tuple[str, ...] = ("",) * n_vehicles
     if penetration is not None:
@@ -101,6 +123,97 @@ def sample_scenario(
         ScenarioVehicle(f"v{k}", kinds[k], r, s, v, types[k]) for k, (r, s, v) in enumerate(placed)
     )
     return Scenario(seed=seed, vehicles=vehicles)
+
+
+def sample_flow(
+    imap: IntersectionMap,
+    seed: int,
+    flow_vph: float,
+    duration_s: float = 120.0,
+    *,
+    penetration: float | None = None,
+    speed_mps: tuple[float, float] = (6.0, 10.0),
+) -> Scenario:
+    """Poisson arrivals: on each approach, vehicles at ``flow_vph`` [veh/h] for
+    ``duration_s``, each on a route of its approach drawn uniformly and at a speed drawn
+    from ``speed_mps``, arriving at the start of its path (its ``arrive_s``).  Kinds and
+    types as :func:`sample_scenario`'s, from their own stream of the seed; arrivals in
+    time order, named ``v0, v1, ...``."""
+    if not (flow_vph > 0 and duration_s > 0):
+        raise ValueError("a flow needs a positive rate and duration")
+    rng = np.random.default_rng([seed, 9])
+    paths = imap.paths
+    legs = sorted({p.entry for p in paths})
+    drawn: list[tuple[float, int, float]] = []  # (arrival, route, speed)
+    for leg in legs:
+        routes = [k for k, p in enumerate(paths) if p.entry == leg]
+        t = float(rng.exponential(3600.0 / flow_vph))
+        while t < duration_s:
+            route = routes[int(rng.integers(0, len(routes)))]
+            drawn.append((t, route, float(rng.uniform(*speed_mps))))
+            t += float(rng.exponential(3600.0 / flow_vph))
+    drawn.sort()
+    n = len(drawn)
+    kinds, types = ("cav",) * n, ("",) * n
+    if penetration is not None:
+        if not 0.0 <= penetration <= 1.0:
+            raise ValueError("a penetration rate is in [0, 1]")
+        kinds, types = _mixed(np.random.default_rng([seed, 1]), n, penetration)
+    vehicles = tuple(
+        ScenarioVehicle(f"v{k}", kinds[k], r, 0.0, v, types[k], arrive_s=t)
+        for k, (t, r, v) in enumerate(drawn)
+    )
+    return Scenario(seed=seed, vehicles=vehicles)
+
+
+@dataclass(frozen=True)
+class Demand:
+    """How much traffic a case has: ``vehicles`` there at once (the paper's 8 by
+    default), or a Poisson flow of ``flow_vph`` per approach for ``duration_s``."""
+
+    vehicles: int = 8
+    flow_vph: float = 0.0  # [veh/h] per approach; 0: the vehicles are there at once
+    duration_s: float = 120.0
+
+    def __post_init__(self) -> None:
+        if self.flow_vph < 0 or self.duration_s <= 0 or not 1 <= self.vehicles <= 64:
+            raise ValueError("a demand is 1-64 vehicles, or a positive flow and duration")
+
+    @property
+    def name(self) -> str:
+        """As :func:`demand` reads it: ``"8"``, ``"600vph"``, ``"600vph/180s"``."""
+        if not self.flow_vph:
+            return str(self.vehicles)
+        tail = "" if self.duration_s == 120.0 else f"/{self.duration_s:g}s"
+        return f"{self.flow_vph:g}vph{tail}"
+
+    @property
+    def time_limit_s(self) -> float:
+        """A run's limit: 40 s for vehicles there at once, a flow's duration plus 60 s."""
+        return self.duration_s + 60.0 if self.flow_vph else 40.0
+
+    def scenario(self, imap: IntersectionMap, seed: int, penetration: float | None) -> Scenario:
+        """Case ``seed`` of this demand at CAV share ``penetration``."""
+        if self.flow_vph:
+            return sample_flow(imap, seed, self.flow_vph, self.duration_s, penetration=penetration)
+        return sample_scenario(imap, seed, self.vehicles, penetration=penetration)
+
+
+def demand(text: str | int) -> Demand:
+    """A demand by name: ``"16"`` (vehicles at once), ``"600vph"`` (a flow per approach
+    over 120 s) or ``"600vph/180s"``; a ``ValueError`` that says so otherwise."""
+    word = str(text).strip().lower()
+    try:
+        if "vph" not in word:
+            return Demand(vehicles=int(word))
+        rate, _, rest = word.partition("vph")
+        duration = float(rest.removeprefix("/").removesuffix("s")) if rest else 120.0
+        return Demand(flow_vph=float(rate), duration_s=duration)
+    except ValueError as exc:
+        raise ValueError(
+            f"demand {text!r}: give a number of vehicles (8, 12, 16, 24) or a flow per "
+            f"approach such as 600vph or 600vph/180s ({exc})"
+        ) from exc
 
 
 def _mixed(

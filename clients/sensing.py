@@ -121,17 +121,24 @@ class Observer:
     _estimate: dict[int, tuple[_Heard, float]] = field(default_factory=dict, repr=False)
 
     def measure(
-        self, tick: int, s: np.ndarray, v: np.ndarray, a: np.ndarray, kinds: tuple[str, ...]
+        self,
+        tick: int,
+        s: np.ndarray,
+        v: np.ndarray,
+        a: np.ndarray,
+        kinds: tuple[str, ...],
+        present: np.ndarray | None = None,
     ) -> None:
         """This tick's states leave the vehicles (and the roadside sensors), noisy,
-        each lost with ``state_loss``; those whose latency is up arrive."""
+        each lost with ``state_loss``; those whose latency is up arrive.  ``present``:
+        which vehicles are on the map (default all; the others send nothing)."""
         p = self.profile
         n = s.shape[0]
         noise_s = np.asarray(self.rng.normal(0.0, 1.0, n)) * p.position_sd_m
         noise_v = np.asarray(self.rng.normal(0.0, 1.0, n)) * p.speed_sd_mps
         lost = np.asarray(self.rng.random(n)) < p.state_loss
         for k in range(n):
-            if lost[k]:
+            if lost[k] or (present is not None and not present[k]):
                 continue
             heard = _Heard(float(s[k] + noise_s[k]), max(float(v[k] + noise_v[k]), 0.0),
                            float(a[k]), tick)  # fmt: skip

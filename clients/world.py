@@ -18,6 +18,12 @@ the true footprints, and keeps the trajectories, from which a run's measures fol
   distance at the vehicle's desired speed.
 * **Success**: no collision, and every vehicle out of the junction box within the time
   limit (40 s); a run that stalls is a failure and says so.
+* **Arrivals**: a vehicle of a flow (its ``arrive_s`` > 0) waits off the map, standing
+  far behind every other (:data:`PARKED_M`, seen by no driver, no sensor and no
+  collision test) until its arrival time and until its lane has room for it at its
+  speed (the scenario sampler's gap); its delay counts from its arrival time, so the
+  time it waited to get in is delay too.  **Throughput**: vehicles out of the box per
+  hour of the run.
 
 The RSU of a closed-loop run (:meth:`World.advise`) is the daemon's tick without the
 network: the snapshot of the vehicles in the cooperation zone, the planner's plan of
@@ -33,7 +39,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from clients.drivers import CavDriver, ConnectedHdvDriver, Driver, DriverParams
+from clients.drivers import CavDriver, ConnectedHdvDriver, Driver, DriverParams, Traffic
 from clients.humans import POPULATIONS, Population
 from clients.scenario import Scenario
 from clients.sensing import Channel, Observer, Sensing
@@ -42,6 +48,7 @@ from solver.geometry import IntersectionMap
 from solver.planning import Planner, VehicleSnapshot
 
 __all__ = [
+    "PARKED_M",
     "PetEvent",
     "RunResult",
     "World",
@@ -102,6 +109,14 @@ def overlapping_pairs(corners: np.ndarray, tol_m: float = 1e-9) -> np.ndarray:
     apart = (pa.max(axis=1) <= pb.min(axis=1) + tol_m) | (pb.max(axis=1) <= pa.min(axis=1) + tol_m)
     hit = ~apart.any(axis=1)
     return np.stack([iu[hit], ju[hit]], axis=1)
+
+
+PARKED_M = -1000.0  # [m] where a vehicle of a flow waits to arrive: behind everyone, standing
+# and how the drivers see it meanwhile: long gone and driving on, so that no rule of
+# theirs (a leader, a conflict, an all-way-stop turn for a standing car) counts it
+GONE_M, GONE_MPS = 1e4, 10.0
+ENTRY_GAP_M = 6.0  # [m] the least centre gap a vehicle gets in at (the sampler's min_gap_m)
+ENTRY_DECEL_MPS2 = 3.0  # [m/s^2] and the braking its speed excess over its leader may need
 
 
 @dataclass(frozen=True)
@@ -173,10 +188,18 @@ class RunResult:
     rsu_ticks: int = 0  # ticks on which the RSU advised anyone
     fallback_ticks: int = 0  # of those, ticks whose plan the decision step refused
     overrun_ticks: int = 0  # ticks whose solve missed the sensing profile's deadline
+    # (N,) [s] when each vehicle got onto the map (NaN: never); 0 for a scenario's start
+    entered_s: np.ndarray | None = field(default=None, repr=False)
 
     @property
     def mean_delay_s(self) -> float:
         return float(np.mean(self.delay_s)) if self.cleared else float("nan")
+
+    @property
+    def throughput_vph(self) -> float:
+        """Vehicles out of the box per hour of the run (to the last exit, or the limit)."""
+        out = int(np.count_nonzero(~np.isnan(self.box_exit_s)))
+        return 3600.0 * out / self.time_s if self.time_s > 0 else float("nan")
 
     def high_risk_share(self, threshold_s: float = 1.0) -> float:
         """Share of PET events below ``threshold_s`` (NaN without events)."""
@@ -210,14 +233,25 @@ class World:
         self.ids = tuple(v.vehicle_id for v in veh)
         self.kinds = tuple(v.kind for v in veh)
         self.path_index = np.array([v.path_index for v in veh], dtype=np.intp)
-        self.s = np.array([v.s_m for v in veh], dtype=float)
-        self.v = np.array([v.v_mps for v in veh], dtype=float)
+        self.arrive_s = np.array([v.arrive_s for v in veh], dtype=float)
+        self._s0 = np.array([v.s_m for v in veh], dtype=float)  # where each gets on
+        self._v0 = np.array([v.v_mps for v in veh], dtype=float)
+        self.present = self.arrive_s <= 0.0  # on the map (a flow's vehicles arrive later)
+        self.entered_s = np.where(self.present, 0.0, np.nan)
+        self.s = np.where(self.present, self._s0, PARKED_M)
+        self.v = np.where(self.present, self._v0, 0.0)
         self.a = np.zeros(len(veh))
         self.t = 0.0
         self.box_exit_m = np.array([imap.paths[p].box_exit_s for p in self.path_index])
-        self.zone_exit_m = np.array([imap.cooperation_zone_m(int(p))[1] for p in self.path_index])
+        zones = [imap.cooperation_zone_m(int(p)) for p in self.path_index]
+        self.zone_entry_m = np.array([z[0] for z in zones], dtype=float).reshape(-1)
+        self.zone_exit_m = np.array([z[1] for z in zones], dtype=float).reshape(-1)
         self.v_desired = np.broadcast_to(np.asarray(v_desired_mps, dtype=float), self.s.shape)
-        self._s0 = self.s.copy()
+        paths = imap.paths
+        lanes = sorted({(p.entry, p.lane_in) for p in paths})
+        self._lane = np.array([lanes.index((paths[p].entry, paths[p].lane_in))
+                               for p in self.path_index], dtype=np.intp)  # fmt: skip
+        self._admit()
         self._times = [0.0]
         self._s, self._v, self._a = [self.s.copy()], [self.v.copy()], [self.a.copy()]
         self._collisions: dict[tuple[int, int], float] = {}
@@ -238,6 +272,44 @@ class World:
     def all_out_of_zone(self) -> bool:
         return bool(np.all(self.s >= self.zone_exit_m))
 
+    def on_map(self) -> np.ndarray:
+        """Indices of the vehicles on the map and not yet out of the cooperation zone."""
+        return np.flatnonzero(self.present & (self.s < self.zone_exit_m))
+
+    def inside(self) -> np.ndarray:
+        """Indices of the vehicles inside the cooperation zone (what an RSU covers)."""
+        return np.flatnonzero(
+            self.present & (self.s >= self.zone_entry_m - 1e-6) & (self.s < self.zone_exit_m)
+        )
+
+    def traffic(self) -> Traffic:
+        """What the drivers perceive (:class:`clients.drivers.Traffic`): the ground truth,
+        with every vehicle still to arrive out of everyone's way."""
+        if self.present.all():
+            return self
+        return _Seen(self.imap, self.path_index, np.where(self.present, self.s, GONE_M),
+                     np.where(self.present, self.v, GONE_MPS), self.kinds)  # fmt: skip
+
+    def _admit(self) -> None:
+        """Let in, lane by lane, the first vehicle due whose lane has room for it."""
+        due = np.flatnonzero(~self.present & (self.arrive_s <= self.t + 1e-9))
+        if due.size == 0:
+            return
+        done: set[int] = set()
+        for k in due[np.argsort(self.arrive_s[due], kind="stable")]:
+            lane = int(self._lane[k])
+            if lane in done:
+                continue
+            done.add(lane)  # first come, first in: the rest of the lane waits behind it
+            ahead = np.flatnonzero(self.present & (self._lane == lane) & (self.s >= self._s0[k]))
+            v_f = self._v0[k]
+            shed = np.maximum(v_f**2 - self.v[ahead] ** 2, 0.0) / (2 * ENTRY_DECEL_MPS2)
+            need = ENTRY_GAP_M + shed
+            if np.all(self.s[ahead] - self._s0[k] >= need):
+                self.present[k] = True
+                self.entered_s[k] = self.t
+                self.s[k], self.v[k] = self._s0[k], v_f
+
     def done(self) -> bool:
         """Every vehicle has left the cooperation zone, or the time limit is reached."""
         return self.all_out_of_zone() or self.t >= self.time_limit_s - 1e-9
@@ -249,6 +321,7 @@ class World:
         if accel.shape != self.s.shape or not np.all(np.isfinite(accel)):
             raise ValueError(f"accel must be {self.s.shape[0]} finite values")
         dt = self.dt_s
+        accel = np.where(self.present, accel, 0.0)  # a vehicle still to arrive stands
         # a vehicle that would reverse stops within the step
         t_stop = np.where(accel < 0, np.minimum(-self.v / np.minimum(accel, -1e-12), dt), dt)
         ds = self.v * t_stop + 0.5 * accel * t_stop**2
@@ -256,6 +329,7 @@ class World:
         self.v = np.maximum(self.v + accel * t_stop, 0.0)
         self.a = accel
         self.t += dt
+        self._admit()
         self._times.append(self.t)
         self._s.append(self.s.copy())
         self._v.append(self.v.copy())
@@ -265,7 +339,7 @@ class World:
     def _check_collisions(self) -> list[tuple[int, int]]:
         """Among the vehicles still inside the cooperation zone (a vehicle that has left
         it is gone from the simulated area: its path ends soon after)."""
-        here = np.flatnonzero(self.s < self.zone_exit_m)
+        here = self.on_map()
         pairs = overlapping_pairs(footprints(self.imap, self.path_index[here], self.s[here]))
         new = []
         for a, b in pairs:
@@ -278,7 +352,7 @@ class World:
     def snapshot(self) -> tuple[np.ndarray, list[VehicleSnapshot]]:
         """What an RSU sees now: the indices of the vehicles inside the cooperation zone
         and their snapshot (path, arc length, speed, executed acceleration, kind)."""
-        inside = np.flatnonzero(self.s < self.zone_exit_m)
+        inside = self.inside()
         snap = [
             VehicleSnapshot(
                 self.ids[k],
@@ -331,7 +405,7 @@ class World:
         rest = np.maximum(self.zone_exit_m - self.s, 0.0) / self.v_desired
         zone_exit = np.where(np.isnan(zone_exit) & ~np.isnan(box_exit), self.t + rest, zone_exit)
         free = (self.zone_exit_m - self._s0) / self.v_desired
-        delay = zone_exit - free
+        delay = zone_exit - self.arrive_s - free
         cleared = bool(not np.isnan(box_exit).any() and np.nanmax(box_exit) <= self.time_limit_s)
         collided = bool(self._collisions)
         return RunResult(
@@ -347,7 +421,19 @@ class World:
             s_m=s_traj,
             v_mps=np.array(self._v),
             a_mps2=np.array(self._a),
+            entered_s=self.entered_s.copy(),
         )
+
+
+@dataclass
+class _Seen:
+    """The drivers' view of a world whose flow has vehicles still to arrive."""
+
+    imap: IntersectionMap
+    path_index: np.ndarray
+    s: np.ndarray
+    v: np.ndarray
+    kinds: tuple[str, ...]
 
 
 def drivers_for(
@@ -426,12 +512,12 @@ def run_closed_loop(
     while not world.done():
         advice: dict[int, float] = {}
         if observer is not None:
-            observer.measure(tick, world.s, world.v, world.a, world.kinds)
+            observer.measure(tick, world.s, world.v, world.a, world.kinds, world.present)
         if planner is not None:
             seen = None
             if observer is not None:
-                inside = np.flatnonzero(world.s < world.zone_exit_m)
-                seen = observer.snapshot(tick, inside, world.ids, world.kinds, world.path_index)
+                seen = observer.snapshot(tick, world.inside(), world.ids, world.kinds,
+                                         world.path_index)  # fmt: skip
             rows, decision = world.advise(planner, advice_config, seen=seen,
                                           deadline_s=deadline_s)  # fmt: skip
             advice = {int(rows[r]): a for r, a in decision.accel_by_row().items()}
@@ -441,7 +527,10 @@ def run_closed_loop(
         if channel is not None:
             channel.send(tick, advice)
             advice = channel.receive(tick)
-        accel = np.array([drv.act(k, world, advice.get(k), tick) for k, drv in enumerate(drivers)])
+        seen_by_drivers = world.traffic()
+        accel = np.array([drv.act(k, seen_by_drivers, advice.get(k), tick)
+                          if world.present[k] else 0.0
+                          for k, drv in enumerate(drivers)])  # fmt: skip
         world.step(accel)
         tick += 1
     return replace(world.result(), rsu_ticks=rsu_ticks, fallback_ticks=fallback_ticks,

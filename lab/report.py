@@ -55,7 +55,7 @@ Key = tuple[Any, ...]  # a row of a table: (use_shapley, use_bp) or (method,)
 Doc = dict[str, Any]
 
 CELL_KEYS = ("penetration", "trials", "success", "collision", "delay_s", "high_risk_pet",
-             "cav_rms_jerk")  # fmt: skip
+             "cav_rms_jerk", "throughput_vph")  # fmt: skip
 # each figure's 95 % interval: Wilson for the rates, a bootstrap over the cases for the
 # mean delay (of the cleared cases) and for the PET share pooled over a cell's events
 CELL_INTERVALS = ("success_ci", "collision_ci", "delay_ci_s", "high_risk_pet_ci")
@@ -85,6 +85,7 @@ def cell(results: Sequence[TrialResult]) -> dict[str, Any]:
     each rate and the delay with its 95 % interval (:data:`CELL_INTERVALS`)."""
     delays = [r.mean_delay_s for r in results if r.cleared]
     jerk = np.array([r.cav_rms_jerk for r in results])  # NaN for a case with no CAV
+    flow = np.array([r.throughput_vph for r in results])  # NaN in a result from before it
     n = len(results)
     ok, hit = sum(r.success for r in results), sum(r.collided for r in results)
     # the PET share pooled over the cell's events, its interval resampling whole cases
@@ -98,6 +99,7 @@ def cell(results: Sequence[TrialResult]) -> dict[str, Any]:
         "delay_s": float(np.mean(delays)) if delays else float("nan"),
         "high_risk_pet": pet_share,
         "cav_rms_jerk": float(np.nanmean(jerk)) if np.isfinite(jerk).any() else float("nan"),
+        "throughput_vph": float(np.nanmean(flow)) if np.isfinite(flow).any() else float("nan"),
         "success_ci": list(wilson(ok, n)),
         "collision_ci": list(wilson(hit, n)),
         "delay_ci_s": list(bootstrap_mean_ci(delays)[1:]),
@@ -147,6 +149,8 @@ def world(doc: Doc) -> str:
         out += f" Sensing: {doc['sensing']} (--sensing)."
     if doc.get("cavs", "guarded") != "guarded":
         out += " CAVs without their own safety layer: the RSU's advice alone (--cavs)."
+    if str(doc.get("demand", "8")) != "8":
+        out += f" Demand: {doc['demand']} (--demand)."
     return out
 
 
@@ -273,7 +277,7 @@ def write_report(layout: Layout, doc: Doc, out_dir: str | pathlib.Path) -> list[
     written = [out / "results.md", out / "results.csv", out / "results.json"]
     written[0].write_text(layout.markdown(doc))
     bounds = [f"{k}_{end}" for k in CELL_INTERVALS for end in ("low", "high")]
-    cells = ([*(row[f] for f in layout.fields), *(c[k] for k in CELL_KEYS),
+    cells = ([*(row[f] for f in layout.fields), *(c.get(k, np.nan) for k in CELL_KEYS),
               *(x for k in CELL_INTERVALS for x in c.get(k, (np.nan, np.nan)))]
              for row in doc[layout.rows_key] for c in row["rates"])  # fmt: skip
     _write_csv(written[1], [*layout.columns, *CELL_KEYS, *bounds], cells)

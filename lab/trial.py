@@ -20,7 +20,8 @@ import numpy as np
 
 from clients.drivers import DriverParams
 from clients.humans import population
-from clients.scenario import Scenario, sample_scenario
+from clients.scenario import Scenario
+from clients.scenario import demand as parse_demand
 from clients.sensing import sensing
 from clients.world import RunResult, drivers_for, run_closed_loop
 from solver.geometry import IntersectionMap, default_map
@@ -51,30 +52,37 @@ CAV_LAYERS = ("guarded", "rsu-only")  # a CAV's own safety layer, or the RSU's a
 class Conditions:
     """The world a table runs in, beside its method and cases: who the humans are
     (:mod:`clients.humans`), what the RSU sees and how its advice travels
-    (:mod:`clients.sensing`), and whether CAVs keep their own safety layer
-    (:data:`CAV_LAYERS`).  The defaults are what every committed table ran."""
+    (:mod:`clients.sensing`), whether CAVs keep their own safety layer
+    (:data:`CAV_LAYERS`) and how much traffic there is (:func:`clients.scenario.demand`).
+    The defaults are what every committed table ran."""
 
     humans: str = "lawful"
     sensing: str = "perfect"
     cavs: str = "guarded"
+    demand: str = "8"
 
     def __post_init__(self) -> None:
         population(self.humans)  # fails here, not in a worker, on an unknown name
         sensing(self.sensing)
         if self.cavs not in CAV_LAYERS:
             raise ValueError(f"cavs must be one of {', '.join(CAV_LAYERS)}, not {self.cavs!r}")
+        object.__setattr__(self, "demand", parse_demand(self.demand).name)  # one spelling
 
     @classmethod
     def of(cls, doc: dict[str, Any]) -> Conditions:
         """The conditions a results document (or its JSON) records; defaults for what
         it does not name (a run from before they existed)."""
-        return cls(**{k: str(doc[k]) for k in ("humans", "sensing", "cavs") if doc.get(k)})
+        return cls(**{k: str(doc[k]) for k in FIELDS if doc.get(k)})
 
     def header(self) -> dict[str, str]:
-        return {"humans": self.humans, "sensing": self.sensing, "cavs": self.cavs}
+        return {k: getattr(self, k) for k in FIELDS}
 
     def apply(self, trial: Trial) -> Trial:
-        return replace(trial, humans=self.humans, sensing=self.sensing, cavs=self.cavs)
+        return replace(trial, humans=self.humans, sensing=self.sensing, cavs=self.cavs,
+                       demand=self.demand)  # fmt: skip
+
+
+FIELDS = ("humans", "sensing", "cavs", "demand")  # Conditions' and Trial's, by name
 
 
 @dataclass(frozen=True)
@@ -94,11 +102,13 @@ class Trial:
     humans: str = "lawful"  # the human population (clients.humans), a name or a .json file
     sensing: str = "perfect"  # what the RSU sees and how advice travels (clients.sensing)
     cavs: str = "guarded"  # "guarded": CAVs cap advice by their own ACC; "rsu-only": none
+    demand: str = "8"  # vehicles at once, or a flow (clients.scenario.demand)
 
     def __post_init__(self) -> None:
         if self.method not in (*METHODS, NO_RSU):
             raise ValueError(f"method must be one of {', '.join(METHODS)} or {NO_RSU!r}")
-        Conditions(self.humans, self.sensing, self.cavs)  # checks them
+        checked = Conditions(self.humans, self.sensing, self.cavs, self.demand)
+        object.__setattr__(self, "demand", checked.demand)
         object.__setattr__(self, "options", tuple(sorted(self.options)))
 
     def option(self, name: str) -> Any:
@@ -138,6 +148,7 @@ class TrialResult:
     rsu_ticks: int = 0  # ticks the RSU advised anyone
     fallback_ticks: int = 0  # of those, ticks of braking fallback (refused, or no plan)
     overrun_ticks: int = 0  # ticks whose solve missed the sensing profile's deadline
+    throughput_vph: float = float("nan")  # vehicles out of the box per hour of the run
 
     @property
     def penetration(self) -> float:
@@ -153,13 +164,13 @@ def replay(trial: Trial, planner: Planner | None = None) -> Replay:
     own planner wrapped (a diagnostics recorder), default the trial's planner."""
     imap = default_map()
     humans = population(trial.humans)
-    scenario = sample_scenario(imap, trial.case_seed, penetration=trial.penetration)
-    scenario = humans.retype(scenario)
+    wanted = parse_demand(trial.demand)
+    scenario = humans.retype(wanted.scenario(imap, trial.case_seed, trial.penetration))
     drivers = drivers_for(scenario, trial.case_seed, human=trial.human, humans=humans,
                           cavs_guarded=trial.cavs == "guarded")  # fmt: skip
     planner = trial.planner(imap) if planner is None else planner
-    result = run_closed_loop(imap, scenario, planner, drivers,
-                             sensing=sensing(trial.sensing))  # fmt: skip
+    result = run_closed_loop(imap, scenario, planner, drivers, sensing=sensing(trial.sensing),
+                             time_limit_s=wanted.time_limit_s)  # fmt: skip
     return Replay(imap, scenario, result, trial.method, trial.human)
 
 
@@ -176,7 +187,7 @@ def run_trial(trial: Trial) -> TrialResult:
     res = run.result
     return TrialResult(trial, res.success, res.collided, res.cleared, res.mean_delay_s,
                        tuple(e.pet_s for e in res.pet), _cav_rms_jerk(run), res.rsu_ticks,
-                       res.fallback_ticks, res.overrun_ticks)  # fmt: skip
+                       res.fallback_ticks, res.overrun_ticks, res.throughput_vph)  # fmt: skip
 
 
 def map_cases(

@@ -82,7 +82,7 @@ def trials_of(layout: Layout, rows: Sequence[dict[str, str]], cases_csv: str | p
 def _trial_doc(trial: Trial) -> dict[str, Any]:
     return {"method": trial.method, "options": dict(trial.options),
             "penetration": trial.penetration, "case_seed": trial.case_seed,
-            **Conditions(trial.humans, trial.sensing, trial.cavs).header()}  # fmt: skip
+            **Conditions.of(vars(trial)).header()}  # fmt: skip
 
 
 def _check(layout: Layout, line: int, row: dict[str, str], result: TrialResult) -> dict[str, Any]:

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 from types import SimpleNamespace
 
 import numpy as np
@@ -178,6 +179,12 @@ def test_a_population_file_reads_and_a_bad_one_says_why(tmp_path) -> None:  # ty
     assert pop == load_population(good)
     assert pop.rule == "game" and pop.mix == (("aggressive", 1.0),) and pop.spread == Spread()
     assert pop.switch == Switch(0.2, (1.0, 2.0))
+    assert population(str(good)) is pop  # read once however many trials name it
+    good.write_text(json.dumps({"name": "mine2"}))
+    os.utime(good, ns=(1, 2_000_000_000))  # a mtime of its own, whatever the clock's grain
+    assert population(str(good)).name == "mine2"  # and again once it changed
+    with pytest.raises(ValueError, match="population file"):
+        population(str(tmp_path / "missing.json"))
     for bad, why in (({"name": "x", "rule": "anarchy"}, "rule"),
                      ({"name": "x", "violators": 2}, "violators"),
                      ({"name": "x", "mix": {"reckless": 1}}, "mix"),

@@ -146,3 +146,51 @@ def test_speed_never_goes_below_zero() -> None:
     assert w.v[0] == 0.0 and w.s[0] == pytest.approx(40.0 + 0.5**2 / 12.0)
     with pytest.raises(ValueError):
         w.step(np.array([np.nan]))
+
+
+def arriving(*vehicles: tuple[str, float, float, float]) -> Scenario:
+    """Vehicles (route, s, v, arrival time) of a flow."""
+    return Scenario(0, tuple(
+        ScenarioVehicle(f"v{k}", "cav", MAP.route_index(r[0], r[2]), s, v, arrive_s=t)
+        for k, (r, s, v, t) in enumerate(vehicles)
+    ))  # fmt: skip
+
+
+def test_a_vehicle_of_a_flow_is_nowhere_until_it_arrives() -> None:
+    w = World(MAP, arriving(("S-N", 0.0, 8.0, 1.0)))
+    assert not w.present[0] and w.inside().size == 0 and w.snapshot()[1] == []
+    for _ in range(9):
+        w.step(np.array([2.0]))  # an absent vehicle's acceleration is not applied
+    assert not w.present[0] and w.v[0] == 0.0
+    w.step(np.array([2.0]))  # t = 1.0: it gets on at its own place and speed
+    assert w.present[0] and w.s[0] == 0.0 and w.v[0] == 8.0
+    assert w.entered_s[0] == pytest.approx(1.0)
+    while w.s[0] < w.zone_entry_m[0]:
+        assert w.inside().size == 0  # on the map, not yet in the RSU's zone
+        w.step(np.zeros(1))
+    assert list(w.inside()) == [0]
+
+
+def test_an_arrival_waits_for_room_in_its_lane_and_its_delay_counts_the_wait() -> None:
+    # a vehicle stands 3 m past the lane's start: the arrival at 0.5 s cannot get in
+    w = World(MAP, arriving(("S-N", 3.0, 0.0, 0.0), ("S-N", 0.0, 10.0, 0.5)), v_desired_mps=10.0)
+    for _ in range(20):
+        w.step(np.zeros(2))
+    assert not w.present[1] and w.n_collisions == 0
+    while not w.present[1]:
+        w.step(np.array([3.0, 0.0]))  # the leader drives off
+    gap = w.s[0] - w.s[1]
+    assert gap >= 6.0 + (10.0**2 - w.v[0] ** 2) / 6.0 - 1e-9  # the sampler's safe gap
+    while not w.done():
+        w.step(np.array([3.0 if w.v[0] < 10 else 0.0, 0.0]))
+    res = w.result()
+    assert res.success and res.entered_s[1] > 2.0
+    # at its desired speed from its arrival, all of its delay is the wait to get in
+    assert res.delay_s[1] == pytest.approx(res.entered_s[1] - 0.5, abs=1e-6)
+    assert res.throughput_vph == pytest.approx(3600 * 2 / res.time_s)
+
+
+def test_a_scenario_without_arrivals_is_there_from_the_start() -> None:
+    w = World(MAP, scenario(("S-N", 40.0, 5.0), ("E-W", 45.0, 10.0)))
+    assert w.present.all() and np.array_equal(w.entered_s, [0.0, 0.0])
+    assert sorted(w.inside()) == [0, 1]

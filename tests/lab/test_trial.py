@@ -5,10 +5,11 @@ from __future__ import annotations
 import dataclasses
 import pickle
 
+import numpy as np
 import pytest
 
 from clients.drivers import DriverParams
-from lab.trial import NO_RSU, Conditions, Trial, map_cases, run_trial
+from lab.trial import NO_RSU, Conditions, Trial, map_cases, replay, run_trial
 
 
 def test_a_trial_is_a_value_whatever_the_order_of_its_options() -> None:
@@ -39,13 +40,33 @@ def test_a_trial_gives_the_same_result_in_any_process() -> None:
 
 
 def test_conditions_are_checked_recorded_and_applied() -> None:
-    cond = Conditions("paper", "field", "rsu-only")
+    cond = Conditions("paper", "field", "rsu-only", "600VPH/120s")
+    assert cond.demand == "600vph"  # one spelling
     assert Conditions.of(cond.header()) == cond
     assert Conditions.of({"trials": 100}) == Conditions()  # a run from before them
     trial = cond.apply(Trial("apg", 0.5, 3))
-    assert (trial.humans, trial.sensing, trial.cavs) == ("paper", "field", "rsu-only")
-    for bad in ({"humans": "reckless"}, {"sensing": "telepathy"}, {"cavs": "armoured"}):
+    assert (trial.humans, trial.sensing, trial.cavs, trial.demand) == (
+        "paper", "field", "rsu-only", "600vph")  # fmt: skip
+    for bad in ({"humans": "reckless"}, {"sensing": "telepathy"}, {"cavs": "armoured"},
+                {"demand": "a crowd"}):  # fmt: skip
         with pytest.raises(ValueError):
             Conditions(**bad)
         with pytest.raises(ValueError):
             Trial("apg", 0.5, 3, **bad)
+
+
+def test_a_trial_runs_its_demand() -> None:
+    """A denser batch puts its vehicles on the map; a flow's run lasts its duration plus
+    a minute, and every vehicle that arrived is counted in the throughput."""
+    dense = replay(Trial(NO_RSU, 0.0, 2, demand="16"))
+    assert dense.result.s_m.shape[1] == 16 and len(dense.scenario.vehicles) == 16
+    flow = replay(Trial(NO_RSU, 0.0, 1, demand="300vph/30s"))
+    res = flow.result
+    arrived = np.array([v.arrive_s for v in flow.scenario.vehicles])
+    assert res.entered_s is not None
+    got_on = ~np.isnan(res.entered_s)
+    assert got_on.any() and np.all(res.entered_s[got_on] >= arrived[got_on] - 1e-9)
+    assert res.times[-1] <= 90.0 + 1e-9
+    out = int(np.count_nonzero(~np.isnan(res.box_exit_s)))
+    r = run_trial(Trial(NO_RSU, 0.0, 1, demand="300vph/30s"))
+    assert r.throughput_vph == pytest.approx(3600 * out / res.time_s)
