@@ -13,6 +13,7 @@ import time
 from typing import Any
 
 from apg.console import progress
+from apg.options import humans
 
 __all__ = ["add_parser"]
 
@@ -56,6 +57,10 @@ def add_parser(sub: Any) -> None:
         default=None,
         help="compliances swept for a scenario with a chdv (default 0,0.25,0.5,0.75,1)",
     )
+    fld.add_argument("--humans", type=humans, default="lawful",
+                     help="the population whose rules the humans drive by (lawful, the "
+                          "default; paper, violators, ... or a .json file); the file's "
+                          "driver types are kept")  # fmt: skip
     fld.add_argument("--workers", type=int, default=1, help="worker processes (default 1)")
     fld.add_argument("--out", required=True, help="output directory")
     fld.add_argument("--json", action="store_true", help="print field.json on stdout")
@@ -73,6 +78,8 @@ def _command(args: argparse.Namespace, planners: list[str], compliances: list[fl
              "--seeds", str(args.seeds)]  # fmt: skip
     if args.compliance is not None:
         words += ["--compliance", ",".join(f"{p:g}" for p in compliances)]
+    if args.humans != "lawful":
+        words += ["--humans", args.humans]
     return shlex.join([*words, "--out", args.out])
 
 
@@ -101,7 +108,7 @@ def run(args: argparse.Namespace) -> int:
         with progress("field runs", len(planners) * (1 + points * args.seeds)) as advance:
             doc, runs = field(
                 scenario, planners, seeds=args.seeds, compliances=compliances,
-                workers=args.workers, progress=advance,
+                workers=args.workers, progress=advance, humans=args.humans,
                 name=pathlib.Path(args.scenario).name, scenario_file=args.scenario,
                 description=description, command=_command(args, planners, compliances),
             )  # fmt: skip

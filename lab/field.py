@@ -27,6 +27,7 @@ from typing import Any
 import numpy as np
 
 from clients.drivers import ConnectedHdvDriver
+from clients.humans import population
 from clients.scenario import Scenario
 from clients.world import crossing_time, drivers_for, run_closed_loop
 from lab.replay import draw_roads
@@ -61,16 +62,20 @@ LINE = {"cav": "-", "hdv": "--", "chdv": "-."}  # line style per kind of vehicle
 class FieldCase:
     """One run: the scenario (on the default map), the planner (one of
     ``solver.planning.METHODS``, or ``"none"``: no RSU), the seed of the drivers' noise,
-    and every connected human's compliance (None: each one's in the file, else 0.7)."""
+    every connected human's compliance (None: each one's in the file, else 0.7), and the
+    human population whose rules the humans drive by (:mod:`clients.humans`; the file's
+    types are kept: a population's type mix is not applied to a hand-made scenario)."""
 
     scenario: Scenario
     planner: str
     seed: int
     compliance: float | None = None
+    humans: str = "lawful"
 
     def __post_init__(self) -> None:
         if self.planner not in PLANNERS:
             raise ValueError(f"planner must be one of {', '.join(PLANNERS)}")
+        population(self.humans)  # an unknown name fails here, not in a worker
 
 
 @dataclass(frozen=True)
@@ -101,7 +106,8 @@ def run_case(case: FieldCase) -> FieldRun:
     """Run ``case`` in the closed loop (:func:`clients.world.run_closed_loop`)."""
     imap = default_map()
     scenario = with_compliance(case.scenario, case.compliance)
-    drivers = drivers_for(scenario, case.seed, compliance_per_run=True)
+    drivers = drivers_for(scenario, case.seed, compliance_per_run=True,
+                          humans=population(case.humans))  # fmt: skip
     planner = None if case.planner == NO_RSU else make_planner(case.planner, imap)
     result = run_closed_loop(imap, scenario, planner, drivers)
     pairs = zip(scenario.vehicles, drivers, strict=True)
@@ -219,6 +225,7 @@ def field(
     compliances: Sequence[float] = COMPLIANCES,
     workers: int = 1,
     progress: Callable[[], None] | None = None,
+    humans: str = "lawful",
     **header: Any,
 ) -> tuple[dict[str, Any], list[FieldRun]]:
     """The document ``field.json`` holds (``header`` first) and the one run of the file
@@ -234,14 +241,15 @@ def field(
         raise ValueError("compliances lie in [0, 1]")
     runs = []
     for planner in planners:
-        runs.append(run_case(FieldCase(scenario, planner, scenario.seed)))
+        runs.append(run_case(FieldCase(scenario, planner, scenario.seed, humans=humans)))
         if progress is not None:
             progress()
-    cases = [FieldCase(scenario, planner, scenario.seed + i, p)
+    cases = [FieldCase(scenario, planner, scenario.seed + i, p, humans)
              for planner in planners for p in sweep for i in range(seeds)]  # fmt: skip
     outcomes = map_cases(_outcome_of, cases, workers, progress)
     doc = {
         **header,
+        "humans": humans,
         "planners": list(planners),
         "seeds": list(range(scenario.seed, scenario.seed + seeds)),
         "compliances": None if sweep == [None] else list(sweep),
@@ -275,6 +283,8 @@ def field_markdown(doc: dict[str, Any]) -> str:
         lines += [paragraph, ""]
     if doc.get("command"):
         lines += [f"Written by `{doc['command']}`.", ""]
+    if doc.get("humans", "lawful") != "lawful":
+        lines += [f"Human population: {doc['humans']} (its rules; the file's driver types).", ""]
     lines += [f"One run of the file as written (drivers' seed {doc['seeds'][0]}): "
               "order of entry into the junction box, last vehicle out of the box, mean "
               "delay, smallest PET; figures `<planner>.png`.", ""]  # fmt: skip

@@ -117,3 +117,19 @@ def test_unknown_planners_and_bad_sweeps_are_refused() -> None:
         field(sc, ["apg"], seeds=0)
     with pytest.raises(ValueError, match="compliances"):
         field(sc, ["apg"], seeds=1, compliances=[1.5])
+
+
+def test_the_humans_drive_by_the_population_asked_for_with_the_files_types() -> None:
+    """--humans paper: the same file, its humans playing the game alone (no right-of-way
+    layer); their types stay the file's."""
+    scenario = load_scenario(MAP, MIXED)
+    doc, runs = field(scenario, ["none"], seeds=1, compliances=[1.0], humans="paper")
+    assert doc["humans"] == "paper" and runs[0].case.humans == "paper"
+    lawful = run_case(FieldCase(scenario, "none", 0))
+    paper = runs[0]
+    assert [v.driver_type for v in paper.replay.scenario.vehicles] == [
+        v.driver_type for v in scenario.vehicles]  # fmt: skip
+    # the rules differ, so the humans' trajectories do
+    assert not np.array_equal(paper.replay.result.s_m, lawful.replay.result.s_m)
+    with pytest.raises(ValueError, match="unknown human population"):
+        FieldCase(scenario, "none", 0, humans="reckless")
