@@ -32,10 +32,13 @@ __all__ = [
     "ScenarioVehicle",
     "demand",
     "load_scenario",
+    "safe_gap_m",
     "sample_flow",
     "sample_scenario",
 ]
 
+MIN_GAP_M = 6.0  # [m] the least centre gap between two vehicles of a lane
+SHED_DECEL_MPS2 = 3.0  # [m/s^2] the comfortable braking a follower's speed excess may need
 PAPER_UPSTREAM_M = (30.0, 50.0)  # [m] before the stop line: the paper's section 5.1
 DENSE_UPSTREAM_M = (30.0, 70.0)  # the whole approach, for more than 16 vehicles
 
@@ -68,8 +71,8 @@ def sample_scenario(
     *,
     upstream_m: tuple[float, float] | None = None,
     speed_mps: tuple[float, float] = (6.0, 10.0),
-    min_gap_m: float = 6.0,
-    decel_mps2: float = 3.0,
+    min_gap_m: float = MIN_GAP_M,
+    decel_mps2: float = SHED_DECEL_MPS2,
     kinds: tuple[str, ...] | None = None,
     penetration: float | None = None,
     max_tries: int = 10_000,
@@ -103,8 +106,7 @@ def sample_scenario(
             if lanes[r2] != lanes[route]:
                 continue
             (s_l, v_l), (s_f, v_f) = ((s, v), (s2, v2)) if s >= s2 else ((s2, v2), (s, v))
-            need = min_gap_m + max(v_f**2 - v_l**2, 0.0) / (2 * decel_mps2)
-            if s_l - s_f < need:
+            if s_l - s_f < safe_gap_m(v_f, v_l, min_gap_m, decel_mps2):
                 return False
         return True
 
@@ -123,6 +125,19 @@ def sample_scenario(
         ScenarioVehicle(f"v{k}", kinds[k], r, s, v, types[k]) for k, (r, s, v) in enumerate(placed)
     )
     return Scenario(seed=seed, vehicles=vehicles)
+
+
+def safe_gap_m(
+    v_follower: Any,
+    v_leader: Any,
+    min_gap_m: float = MIN_GAP_M,
+    decel_mps2: float = SHED_DECEL_MPS2,
+) -> Any:
+    """The centre gap [m] a follower at ``v_follower`` needs behind a leader at
+    ``v_leader`` [m/s] (scalars or arrays): ``min_gap_m`` plus the distance it takes to
+    shed its speed excess at ``decel_mps2``.  Where the sampler places vehicles of a
+    lane, and where the world lets a flow's arrival in."""
+    return min_gap_m + np.maximum(v_follower**2 - v_leader**2, 0.0) / (2 * decel_mps2)
 
 
 def sample_flow(

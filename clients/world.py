@@ -41,7 +41,7 @@ import numpy as np
 
 from clients.drivers import CavDriver, ConnectedHdvDriver, Driver, DriverParams, Traffic
 from clients.humans import POPULATIONS, Population
-from clients.scenario import Scenario
+from clients.scenario import Scenario, safe_gap_m
 from clients.sensing import Channel, Observer, Sensing
 from solver.advice import AdviceConfig, Decision, decide
 from solver.geometry import IntersectionMap
@@ -115,8 +115,6 @@ PARKED_M = -1000.0  # [m] where a vehicle of a flow waits to arrive: behind ever
 # and how the drivers see it meanwhile: long gone and driving on, so that no rule of
 # theirs (a leader, a conflict, an all-way-stop turn for a standing car) counts it
 GONE_M, GONE_MPS = 1e4, 10.0
-ENTRY_GAP_M = 6.0  # [m] the least centre gap a vehicle gets in at (the sampler's min_gap_m)
-ENTRY_DECEL_MPS2 = 3.0  # [m/s^2] and the braking its speed excess over its leader may need
 
 
 @dataclass(frozen=True)
@@ -244,8 +242,8 @@ class World:
         self.t = 0.0
         self.box_exit_m = np.array([imap.paths[p].box_exit_s for p in self.path_index])
         zones = [imap.cooperation_zone_m(int(p)) for p in self.path_index]
-        self.zone_entry_m = np.array([z[0] for z in zones], dtype=float).reshape(-1)
-        self.zone_exit_m = np.array([z[1] for z in zones], dtype=float).reshape(-1)
+        self.zone_entry_m = np.array([z[0] for z in zones], dtype=float)
+        self.zone_exit_m = np.array([z[1] for z in zones], dtype=float)
         self.v_desired = np.broadcast_to(np.asarray(v_desired_mps, dtype=float), self.s.shape)
         paths = imap.paths
         lanes = sorted({(p.entry, p.lane_in) for p in paths})
@@ -302,13 +300,10 @@ class World:
                 continue
             done.add(lane)  # first come, first in: the rest of the lane waits behind it
             ahead = np.flatnonzero(self.present & (self._lane == lane) & (self.s >= self._s0[k]))
-            v_f = self._v0[k]
-            shed = np.maximum(v_f**2 - self.v[ahead] ** 2, 0.0) / (2 * ENTRY_DECEL_MPS2)
-            need = ENTRY_GAP_M + shed
-            if np.all(self.s[ahead] - self._s0[k] >= need):
+            if np.all(self.s[ahead] - self._s0[k] >= safe_gap_m(self._v0[k], self.v[ahead])):
                 self.present[k] = True
                 self.entered_s[k] = self.t
-                self.s[k], self.v[k] = self._s0[k], v_f
+                self.s[k], self.v[k] = self._s0[k], self._v0[k]
 
     def done(self) -> bool:
         """Every vehicle has left the cooperation zone, or the time limit is reached."""

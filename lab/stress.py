@@ -76,21 +76,36 @@ def stress(
     return {"trials": trials, "seed": seed, "rates": list(rates), "cells": docs}
 
 
-def _failures(results: Sequence[TrialResult]) -> str:
+Group = dict[tuple[float, tuple[Any, ...]], list[TrialResult]]
+
+
+def _groups(cases: Sequence[TrialResult]) -> Group:
+    """A cell's cases by (rate, configuration), each group in case order, so that two
+    groups of a rate pair case by case."""
+    out: Group = {}
+    for r in sorted(cases, key=lambda r: r.trial.case_seed):
+        out.setdefault((r.penetration, ABLATION.key(r.trial)), []).append(r)
+    return out
+
+
+def _failure_pct(results: Sequence[TrialResult]) -> tuple[float, float, float]:
+    """The failure rate [%] of ``results`` and its Wilson 95 % bounds."""
     k, n = sum(not r.success for r in results), len(results)
     low, high = wilson(k, n)
-    return f"{100 * k / n:.1f} [{100 * low:.1f}, {100 * high:.1f}]"
+    return 100 * k / n, 100 * low, 100 * high
+
+
+def _failures(results: Sequence[TrialResult]) -> str:
+    return "{:.1f} [{:.1f}, {:.1f}]".format(*_failure_pct(results))
 
 
 def _summary_rows(name: str, doc: dict[str, Any]) -> list[list[str]]:
-    """One row per rate of a cell: each configuration's failure rate (%), the paired
-    tests of the most-failing ablated configuration against the full APG, throughput."""
+    """One row per rate of a cell: each configuration's failure rate (%), the exact
+    McNemar p of each ablated configuration against the full APG, throughput."""
     rows = []
-    cases: list[TrialResult] = doc["cases"]
-    for rate in sorted({r.penetration for r in cases}):
-        at = {cfg: sorted((r for r in cases if r.penetration == rate
-                           and ABLATION.key(r.trial) == cfg),
-                          key=lambda r: r.trial.case_seed) for cfg in CONFIGS}  # fmt: skip
+    groups = _groups(doc["cases"])
+    for rate in sorted({rate for rate, _ in groups}):
+        at = {cfg: groups.get((rate, cfg), []) for cfg in CONFIGS}
         ps = []
         for cfg in CONFIGS:
             if cfg == FULL:
@@ -137,15 +152,10 @@ def _failure_plot(doc: dict[str, Any], out: pathlib.Path) -> pathlib.Path:
     fig, axes = plt.subplots(1, len(rates), figsize=(4 * len(rates), 0.5 * len(names) + 2),
                              sharey=True, squeeze=False)  # fmt: skip
     y = np.arange(len(names))
+    groups = {name: _groups(doc["cells"][name]["cases"]) for name in names}
     for ax, rate in zip(axes[0], rates, strict=True):
         for j, cfg in enumerate(CONFIGS):
-            got = []
-            for name in names:
-                mine = [r for r in doc["cells"][name]["cases"]
-                        if r.penetration == rate and ABLATION.key(r.trial) == cfg]  # fmt: skip
-                k, n = sum(not r.success for r in mine), len(mine)
-                low, high = wilson(k, n)
-                got.append((100 * k / n, 100 * low, 100 * high))
+            got = [_failure_pct(groups[name][(rate, cfg)]) for name in names]
             mid = np.array([g[0] for g in got])
             err = np.array([[g[0] - g[1] for g in got], [g[2] - g[0] for g in got]])
             ax.errorbar(mid, y + (j - 1.5) * 0.18, xerr=err, fmt="o", ms=4, capsize=2,
