@@ -37,7 +37,7 @@ from typing import Protocol
 
 import numpy as np
 
-from solver.fallback import stop_before_next_zone
+from solver.fallback import leader_gap, stop_before_next_zone
 from solver.geometry import IntersectionMap
 from solver.idm import IdmParams
 
@@ -306,22 +306,7 @@ def _inside_a_zone(k: int, traffic: Traffic) -> bool:
 
 def _leader_gap(k: int, traffic: Traffic) -> tuple[float, float] | None:
     """(bumper gap [m], leader speed) to the nearest vehicle ahead in a shared lane."""
-    imap = traffic.imap
-    ct = imap.conflicts
-    s, v, path = traffic.s, traffic.v, traffic.path_index
-    best: tuple[float, float] | None = None
-    for o in range(s.shape[0]):
-        if o == k:
-            continue
-        for r in ct.follows_for(int(path[k]), int(path[o])):
-            c_me = s[k] - ct.follow_a_off[r]
-            c_other = s[o] - ct.follow_b_off[r]
-            if c_other <= c_me or not (ct.follow_lo[r] <= c_other <= ct.follow_hi[r]):
-                continue
-            gap = c_other - c_me - imap.vehicle_length_m
-            if best is None or gap < best[0]:
-                best = (float(gap), float(v[o]))
-    return best
+    return leader_gap(traffic.imap, traffic.path_index, traffic.s, traffic.v, k)
 
 
 def idm_accel(v: float, v0: float, leader: tuple[float, float] | None, prm: DriverParams) -> float:

@@ -1,11 +1,23 @@
-"""The safe command when there is no good plan: stop before the next conflict zone.
+"""The safe command when there is no good plan: stop before the next conflict zone, and
+never stand in the box for nothing.
 
 Used by the RSU when a solve overruns its budget or returns an infeasible plan, and by
-a vehicle that has no fresh advisory.  A vehicle already inside one of its zones, or
-too close and too fast to stop before the next one with ``a_min_mps2``, is committed:
-it keeps its speed and clears the zone (braking there would leave it standing in the
-others' way).  Everyone else brakes at the constant deceleration that stops it
-``margin_m`` before the next zone, and holds still once stopped.
+a vehicle that has no fresh advisory.  Per vehicle, among the zones it shares with the
+others and that neither has passed:
+
+* **Free to stop** (outside every zone, and able to stop before the next one with
+  ``a_min_mps2``): it brakes at the constant deceleration that stops it ``margin_m``
+  before that zone, and holds still once stopped.
+* **Committed** (inside a zone, or too close and too fast to stop before the next one):
+  it clears the box.  It drives on to at least ``clear_speed_mps`` (from a standstill
+  too: a committed vehicle left standing in a zone blocks everyone whose path crosses
+  it, who all wait for it: the mutual wait of the stalled cases), unless a zone ahead
+  of it is **occupied** (another vehicle stands or drives inside its own side of that
+  zone): then it stops before that zone if it still can, and brakes at ``a_min_mps2``
+  if it cannot.
+* Everyone keeps behind the vehicle ahead in its lane (:func:`leader_gap`): the command
+  is at most the car-following law ``follow`` (the one IDM, a CAV's numbers) behind it.
+  Without that cap the fallback was only as safe as each vehicle's own cruise control.
 """
 
 from __future__ import annotations
@@ -16,8 +28,14 @@ from dataclasses import dataclass
 import numpy as np
 
 from solver.geometry import IntersectionMap
+from solver.idm import IdmParams
 
-__all__ = ["Fallback", "stop_before_next_zone"]
+__all__ = ["CAV_FOLLOW", "CLEAR_SPEED_MPS", "Fallback", "leader_gap", "stop_before_next_zone"]
+
+# a connected automated car's following: 0.6 s headway, 1 m at a standstill, 3 m/s^2
+# comfortable braking (clients.drivers.CavDriver's own cruise control)
+CLEAR_SPEED_MPS = 4.0  # a committed vehicle clears the box at this speed at least [m/s]
+CAV_FOLLOW = IdmParams(b_mps2=3.0, s0_m=1.0, headway_s=0.6, min_gap_m=0.0, gap_floor="desired")
 
 
 @dataclass(frozen=True)
@@ -30,6 +48,31 @@ class Fallback:
     stop_at_m: np.ndarray
 
 
+def leader_gap(
+    imap: IntersectionMap,
+    path_index: Sequence[int] | np.ndarray,
+    s_m: Sequence[float] | np.ndarray,
+    v_mps: Sequence[float] | np.ndarray,
+    k: int,
+) -> tuple[float, float] | None:
+    """(bumper gap [m], speed [m/s]) of the nearest vehicle ahead of ``k`` in a lane it
+    shares (the conflict table's follow rows), or None."""
+    ct = imap.conflicts
+    best: tuple[float, float] | None = None
+    for o in range(len(s_m)):
+        if o == k:
+            continue
+        for r in ct.follows_for(int(path_index[k]), int(path_index[o])):
+            c_me = s_m[k] - ct.follow_a_off[r]
+            c_other = s_m[o] - ct.follow_b_off[r]
+            if c_other <= c_me or not (ct.follow_lo[r] <= c_other <= ct.follow_hi[r]):
+                continue
+            gap = c_other - c_me - imap.vehicle_length_m
+            if best is None or gap < best[0]:
+                best = (float(gap), float(v_mps[o]))
+    return best
+
+
 def stop_before_next_zone(
     imap: IntersectionMap,
     path_index: Sequence[int] | np.ndarray,
@@ -38,8 +81,10 @@ def stop_before_next_zone(
     *,
     margin_m: float = 0.5,
     a_min_mps2: float = -6.0,
+    clear_speed_mps: float = CLEAR_SPEED_MPS,
+    follow: IdmParams = CAV_FOLLOW,
 ) -> Fallback:
-    """The fallback command of each vehicle among these (zones shared with the others).
+    """The fallback command of each vehicle among these (see the module's text).
 
     ``path_index``, ``s_m`` [m] and ``v_mps`` [m/s] are per vehicle; only zones a
     vehicle shares with another one of the list, and that neither has passed, count.
@@ -50,6 +95,7 @@ def stop_before_next_zone(
     n = s.shape[0]
     ct = imap.conflicts
     next_in = np.full(n, np.inf)
+    occupied_in = np.full(n, np.inf)  # entry of the nearest zone ahead someone is inside
     inside = np.zeros(n, dtype=bool)
     for i in range(n):
         for j in range(n):
@@ -64,11 +110,28 @@ def stop_before_next_zone(
             ahead = open_ & (s[i] < a_in)
             if ahead.any():
                 next_in[i] = min(next_in[i], float(a_in[ahead].min()))
+            taken = ahead & (s[j] >= ct.zone_b_in[rows])
+            if taken.any():
+                occupied_in[i] = min(occupied_in[i], float(a_in[taken].min()))
     to_zone = next_in - s  # > 0 where there is a zone ahead
-    committed = inside | (np.isfinite(next_in) & (v * v > 2.0 * -a_min_mps2 * to_zone))
-    room = to_zone - margin_m
+    can_stop = v * v <= 2.0 * -a_min_mps2 * to_zone
+    committed = inside | (np.isfinite(next_in) & ~can_stop)
+    stop_at = np.where(committed, occupied_in, next_in)  # where each one would stop
+    room = stop_at - s - margin_m
     with np.errstate(invalid="ignore", divide="ignore"):
         # at the stop point (within 5 cm, or past it): stop now, hold still
         need = np.where(room > 0.05, np.maximum(-(v * v) / (2.0 * room), a_min_mps2), a_min_mps2)
-    accel = np.where(np.isfinite(next_in) & ~committed & (v > 0.0), need, 0.0)
-    return Fallback(accel=accel, committed=committed, stop_at_m=next_in - margin_m)
+        reachable = v * v <= 2.0 * -a_min_mps2 * np.maximum(stop_at - s, 0.0)
+    go = follow.free_accel(v, np.maximum(v, clear_speed_mps))  # clear the box
+    blocked = committed & np.isfinite(occupied_in)
+    accel = np.where(committed, go, np.where(np.isfinite(next_in) & (v > 0.0), need, 0.0))
+    accel = np.where(blocked, np.where(reachable, np.where(v > 0.0, need, 0.0), a_min_mps2), accel)
+    for k in range(n):  # behind the vehicle ahead in its lane
+        lead = leader_gap(imap, path, s, v, k)
+        if lead is not None:
+            gap, v_lead = lead
+            v0 = max(float(v[k]), clear_speed_mps, 0.1)
+            cap = float(follow.follow(float(v[k]), v_lead, gap, v0)) if gap > 0.0 else a_min_mps2
+            accel[k] = min(accel[k], cap)
+    accel = np.maximum(accel, a_min_mps2)
+    return Fallback(accel=accel, committed=committed, stop_at_m=stop_at - margin_m)

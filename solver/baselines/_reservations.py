@@ -19,7 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from solver.baselines import conflict_view
-from solver.fallback import stop_before_next_zone
+from solver.fallback import CLEAR_SPEED_MPS, stop_before_next_zone
 from solver.geometry import IntersectionMap
 from solver.model import Horizon
 from solver.planning import VehicleSnapshot
@@ -128,9 +128,9 @@ def stop_track(
     hold_m: float = np.inf,
 ) -> Profiles:
     """The track of a CAV left without a grant: the RSU's fallback, brake to stop before
-    the next zone or, committed to it, keep the speed
-    (:func:`solver.fallback.stop_before_next_zone`), but stop by ``hold_m`` [m] when
-    its lane's leader leaves it less room than that."""
+    the next zone or, committed to it, clear it (up to ``CLEAR_SPEED_MPS``, then at that
+    speed: :func:`solver.fallback.stop_before_next_zone`), but stop by ``hold_m`` [m]
+    when its lane's leader leaves it less room than that."""
     fb = stop_before_next_zone(
         imap,
         [v.path_index for v in vehicles],
@@ -143,7 +143,7 @@ def stop_track(
     if hold_m < float(fb.stop_at_m[row]):  # the leader stands before the zone's stop point
         room = hold_m - s0
         a = max(-(v0 * v0) / (2.0 * room), a_min_mps2) if room > 0.05 else a_min_mps2
-    dur = v0 / -a if a < 0 else 0.0
+    dur = v0 / -a if a < 0 else max(CLEAR_SPEED_MPS - v0, 0.0) / a if a > 0 else 0.0
     return Profiles(s0, v0, np.array([[a]]), np.array([[dur]]))
 
 
