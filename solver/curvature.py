@@ -120,7 +120,7 @@ def hessian_reference(problem: Problem, a: np.ndarray, convex: bool = False) -> 
                 rows[2 * z : 2 * z + f] - problem.f_off_i_col,
                 rows[2 * z + f :] - problem.f_off_j_col,
             )
-            short = np.maximum(p.follow_gap_m - np.abs(delta), 0.0)
+            short = np.maximum(problem.f_gap_col - np.abs(delta), 0.0)
             act_f = gate * short > problem.f_slack_col
             sg = np.sign(delta) * (short > 0)
             d_lead = short * dgate

@@ -102,7 +102,7 @@ def _objective_kernel(  # the problem's arrays, flat for the compiler (``shared`
     n, t = a.shape
     k_sub = ms_sub.shape[0]
     cap, pass_gate, v_max, reverse_weight = prm[2], prm[3], prm[4], prm[5]
-    inv_gate, follow_gap = prm[6], prm[7]
+    inv_gate = prm[6]
     s, v = _rollout(a, base_sub, ms_sub, base_v, mv_end)
     g = np.zeros((n, t))
     gs = np.zeros((n, k_sub))  # d F / d s on the sub-grid
@@ -156,14 +156,14 @@ def _objective_kernel(  # the problem's arrays, flat for the compiler (``shared`
             gs[j, k] += dx_j + gate_i * wcap * gate_j * (1.0 - gate_j) / pass_gate
             gv[i, p] += dx_i * d_i * v_i / (den_i * den_i)
             gv[j, p] += dx_j * d_j * v_j / (den_j * den_j)
-    # follow rows (offset i, offset j, window lo, hi, slack): the gap in the shared
+    # follow rows (offset i, offset j, window lo, hi, slack, gap): the gap in the shared
     # coordinate while the leader is inside the window
     for r in range(fi.shape[0]):
         i, j = fi[r], fj[r]
         for k in range(k_sub):
             c_i, c_j = s[i, k] - follow[r, 0], s[j, k] - follow[r, 1]
             gate, dgate, delta, short = _follow_window(
-                c_i, c_j, follow[r, 2], follow[r, 3], inv_gate, follow_gap
+                c_i, c_j, follow[r, 2], follow[r, 3], inv_gate, follow[r, 5]
             )
             res = gate * short - follow[r, 4]
             if res > 0.0:
@@ -319,7 +319,7 @@ def _hessian_kernel(  # the problem's arrays, flat for the compiler (``shared``:
     k_sub = ms_sub.shape[0]
     v_eps2, abs_delta, cap, pass_gate = prm[0], prm[1], prm[2], prm[3]
     v_max, reverse_weight, two_rho = prm[4], prm[5], 2.0 * rho
-    inv_gate, follow_gap = prm[6], prm[7]
+    inv_gate = prm[6]
     s, v = _rollout(a, base_sub, ms_sub, base_v, mv_end)
     h = np.zeros((n * t, n * t))
     # self terms (exact, constant) and speed residuals (exact)
@@ -405,7 +405,7 @@ def _hessian_kernel(  # the problem's arrays, flat for the compiler (``shared``:
         for k in range(k_sub):
             c_i, c_j = s[i, k] - follow[r, 0], s[j, k] - follow[r, 1]
             gate, dgate, delta, short = _follow_window(
-                c_i, c_j, follow[r, 2], follow[r, 3], inv_gate, follow_gap
+                c_i, c_j, follow[r, 2], follow[r, 3], inv_gate, follow[r, 5]
             )
             if gate * short > follow[r, 4]:
                 sign = 1.0 if delta > 0.0 else (-1.0 if delta < 0.0 else 0.0)

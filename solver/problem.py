@@ -34,7 +34,16 @@ from solver.conflicts import ConflictTable
 from solver.geometry import IntersectionMap
 from solver.model import Horizon, reach_m
 
-__all__ = ["Params", "Problem", "build_problem", "pair_table", "zone_clearance", "zone_depth"]
+__all__ = [
+    "RSS_FOLLOW",
+    "Params",
+    "Problem",
+    "build_problem",
+    "follow_gap",
+    "pair_table",
+    "zone_clearance",
+    "zone_depth",
+]
 
 _BIG = 1e9  # stands for an infinite window bound in follow rows [m]
 
@@ -60,7 +69,16 @@ class Params:
     # ... times this for a speed below zero: a plan that reverses a stopped vehicle out
     # of a zone to let another through cannot be driven (speeding 0.1 m/s can)
     reverse_weight: float = 100.0
-    follow_gap_m: float = 6.0  # car length + 2 m
+    # the follow rows' gap [m] (front to front in the shared coordinate): at least
+    # ``follow_gap_m`` (car length + 2 m), and as much as the follower needs to stop
+    # behind a leader braking as hard as it can, responding after ``follow_response_s``
+    # (an advisory's latency): d0 + v_f rho + v_f^2 / 2 b_f - v_l^2 / 2 b_l (RSS-style,
+    # :func:`follow_gap`; docs/solver.md, "The follow distance").  Off by default (the
+    # fixed gap: rho = 0, b_f = inf); :data:`RSS_FOLLOW` switches it on.
+    follow_gap_m: float = 6.0
+    follow_response_s: float = 0.0  # before the follower responds [s]
+    follow_brake_mps2: float = float("inf")  # the braking the plan counts on for the follower
+    lead_brake_mps2: float = 6.0  # the leader's hardest braking (any driver's bound)
     gate_width_m: float = 0.5  # softness of the follow windows
 
     def __post_init__(self) -> None:
@@ -69,10 +87,29 @@ class Params:
         for name in ("v_max_mps", "v_eps_mps", "abs_delta_s", "ttcp_cap_s", "pass_gate_m"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be positive")
+        if not (self.follow_response_s >= 0 and self.follow_brake_mps2 > 0
+                and self.lead_brake_mps2 > 0 and self.follow_gap_m >= 0):  # fmt: skip
+            raise ValueError("need follow_response_s, follow_gap_m >= 0 and positive brakes")
         if self.penalty <= 0 or self.jerk_weight < 0 or self.reverse_weight <= 0:
             raise ValueError(
                 "penalty and reverse_weight must be positive, jerk_weight non-negative"
             )
+
+
+# the RSS-style follow distance's numbers: the field profile's state and advisory latency
+# and the tick an advisory is held; the plan's own braking bound for the follower
+RSS_FOLLOW = {"follow_response_s": 0.3, "follow_brake_mps2": 4.0}
+
+
+def follow_gap(params: Params, v_follower: np.ndarray, v_leader: np.ndarray) -> np.ndarray:
+    """The gap [m] a follow row asks for at these speeds [m/s]: ``follow_gap_m`` plus
+    the follower's travel while it responds and the difference of the two braking
+    distances, never less than ``follow_gap_m`` (docs/solver.md, "The follow distance")."""
+    vf = np.maximum(np.asarray(v_follower, dtype=float), 0.0)
+    vl = np.maximum(np.asarray(v_leader, dtype=float), 0.0)
+    extra = (vf * params.follow_response_s + vf * vf / (2.0 * params.follow_brake_mps2)
+             - vl * vl / (2.0 * params.lead_brake_mps2))  # fmt: skip
+    return params.follow_gap_m + np.maximum(extra, 0.0)
 
 
 def _frozen(*arrays: np.ndarray) -> None:
@@ -115,6 +152,7 @@ class Problem:
     f_lo: np.ndarray
     f_hi: np.ndarray
     f_slack: np.ndarray  # [m] gap deficit already present at the current state
+    f_gap: np.ndarray  # [m] the gap the row asks for (:func:`follow_gap` at the tick's speeds)
     w_self: np.ndarray = field(init=False, repr=False)
     w_jerk: np.ndarray = field(init=False, repr=False)
     w_pair: np.ndarray = field(init=False, repr=False)
@@ -143,6 +181,7 @@ class Problem:
     f_lo_col: np.ndarray = field(init=False, repr=False)
     f_hi_col: np.ndarray = field(init=False, repr=False)
     f_slack_col: np.ndarray = field(init=False, repr=False)
+    f_gap_col: np.ndarray = field(init=False, repr=False)
     inv_gate: float = field(init=False, repr=False)
     groups: tuple[np.ndarray, ...] = field(init=False, repr=False)
     singles: np.ndarray = field(init=False, repr=False)
@@ -225,16 +264,17 @@ class Problem:
         set_(self, "f_lo_col", self.f_lo[:, None])
         set_(self, "f_hi_col", self.f_hi[:, None])
         set_(self, "f_slack_col", self.f_slack[:, None])
+        set_(self, "f_gap_col", self.f_gap[:, None])
         set_(self, "inv_gate", 1.0 / p.gate_width_m)
         # packed for the compiled kernels (solver.kernels): per zone row (in, out on i's
         # path, in, out on j's, slack, cp_i, cp_j), per follow row (offset i, offset j,
-        # window lo, hi, slack), and the scalars the kernels read
+        # window lo, hi, slack, gap), and the scalars the kernels read
         zone = (self.z_in_i, self.z_out_i, self.z_in_j, self.z_out_j, self.z_slack)
         set_(self, "k_zone", np.stack([*zone, self.z_cp_i, self.z_cp_j], axis=1))
-        follow = (self.f_off_i, self.f_off_j, self.f_lo, self.f_hi, self.f_slack)
-        set_(self, "k_follow", np.stack(follow, axis=1))
+        follow = (self.f_off_i, self.f_off_j, self.f_lo, self.f_hi, self.f_slack, self.f_gap)
+        set_(self, "k_follow", np.stack(follow, axis=1).reshape(-1, 6))
         kp = [p.v_eps_mps**2, p.abs_delta_s, p.ttcp_cap_s, p.pass_gate_m, p.v_max_mps]
-        set_(self, "k_params", np.array([*kp, p.reverse_weight, self.inv_gate, p.follow_gap_m]))
+        set_(self, "k_params", np.array([*kp, p.reverse_weight, self.inv_gate]))
         # vehicles coupled through pair rows: the Hessian is block-diagonal over groups
         pairs_i = np.concatenate([self.zi, self.fi]).astype(np.intp)
         pairs_j = np.concatenate([self.zj, self.fj]).astype(np.intp)
@@ -451,16 +491,21 @@ def build_problem(
     ci, cj = s0[fi] - off_i, s0[fj] - off_j
     lead = np.maximum(ci, cj)
     gap = np.abs(ci - cj)
+    # the gap each row asks for, at the tick's speeds of whoever follows and leads
+    i_leads = ci >= cj
+    need = follow_gap(params, np.where(i_leads, v0[fj], v0[fi]), np.where(i_leads, v0[fi], v0[fj]))
     fkeep = np.ones(fi.shape[0], dtype=bool)
     if prune:
         r = np.maximum(reach[fi], reach[fj])
-        fkeep = (lead <= hi) & (lead + r >= lo) & (gap - r < params.follow_gap_m)
+        fkeep = (lead <= hi) & (lead + r >= lo) & (gap - r < need)
         fkeep &= ~_screened(dt.lane_key, path_index, s0, fi, fj, lo)
     fi, fj = fi[fkeep], fj[fkeep]
-    off_i, off_j, lo, hi, lead, gap = (x[fkeep] for x in (off_i, off_j, lo, hi, lead, gap))
+    off_i, off_j, lo, hi, lead, gap, need = (
+        x[fkeep] for x in (off_i, off_j, lo, hi, lead, gap, need)
+    )
     w = params.gate_width_m
     gate0 = expit((lead - lo) / w) * expit((hi - lead) / w)
-    deficit0 = gate0 * np.maximum(params.follow_gap_m - gap, 0.0)
+    deficit0 = gate0 * np.maximum(need - gap, 0.0)
 
     return Problem(
         horizon=horizon,
@@ -488,4 +533,5 @@ def build_problem(
         f_lo=lo,
         f_hi=hi,
         f_slack=deficit0,
+        f_gap=need,
     )

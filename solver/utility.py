@@ -247,12 +247,11 @@ def _follow_terms(
 ) -> tuple[float, float]:
     """Follow rows: gap residuals in the shared coordinate while the leader is inside
     the window; writes d F / d s of the rows ``[2Z:]`` into ``g_rows``."""
-    p = problem.params
     z, f = problem.n_zone_rows, problem.n_follow_rows
     ci = rows[2 * z : 2 * z + f] - problem.f_off_i_col
     cj = rows[2 * z + f :] - problem.f_off_j_col
     delta, gate, dgate, lead_i = follow_window(problem, ci, cj)
-    short = np.maximum(p.follow_gap_m - np.abs(delta), 0.0)
+    short = np.maximum(problem.f_gap_col - np.abs(delta), 0.0)
     fres = np.maximum(gate * short - problem.f_slack_col, 0.0)
     sq = float(np.vdot(fres, fres))
     fmax = float(fres.max()) if want_max else -1.0
@@ -357,7 +356,7 @@ def constraint_jacobian(problem: Problem, a: np.ndarray) -> tuple[np.ndarray, np
             s_sub[problem.fi] - problem.f_off_i_col,
             s_sub[problem.fj] - problem.f_off_j_col,
         )
-        margin = p.follow_gap_m - np.abs(delta)
+        margin = problem.f_gap_col - np.abs(delta)
         blocks.append((problem.f_slack_col - gate * margin).ravel())
         sg = np.sign(delta)
         d_lead = margin * dgate

@@ -9,7 +9,7 @@ import numpy as np
 
 from solver.geometry import IntersectionMap
 from solver.planning import Plan, VehicleSnapshot
-from solver.problem import Problem, build_problem
+from solver.problem import Params, Problem, build_problem
 
 
 def random_problem(
@@ -20,6 +20,7 @@ def random_problem(
     near: bool = True,
     equal_weights: bool = True,
     prune: bool = False,
+    params: Params | None = None,
 ) -> Problem:
     """N vehicles on random routes; with ``near`` they start close enough to the box
     that conflict and follow rows exist."""
@@ -34,7 +35,8 @@ def random_problem(
             "alpha": rng.uniform(0.5, 3.0, (n, 3)) * [1.0, 1.0, 0.05],
             "beta": rng.uniform(3.0, 20.0, n),
         }
-    return build_problem(imap, paths, s0, v0, rng.uniform(-2.0, 2.0, n), prune=prune, **kw)
+    a_prev = rng.uniform(-2.0, 2.0, n)
+    return build_problem(imap, paths, s0, v0, a_prev, prune=prune, params=params, **kw)
 
 
 def random_case(

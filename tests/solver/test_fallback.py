@@ -56,11 +56,11 @@ def test_the_fallback_keeps_behind_the_car_ahead_in_the_lane() -> None:
     assert fb.accel[0] == max(min(behind, -64.0 / (2 * (fb.stop_at_m[0] - s_follow))), -6.0)
 
 
+VEHICLE = st.tuples(st.sampled_from([S_N, W_E, N_S]), st.floats(0.0, 120.0), st.floats(0.0, 12.0))
+
+
 @settings(max_examples=200, deadline=None)
-@given(
-    st.lists(st.tuples(st.sampled_from([S_N, W_E, N_S]), st.floats(0.0, 120.0),
-                       st.floats(0.0, 12.0)), min_size=1, max_size=6),  # fmt: skip
-)
+@given(st.lists(VEHICLE, min_size=1, max_size=6))
 def test_fallback_commands_are_bounded_and_only_committed_vehicles_speed_up(
     vehicles: list[tuple[int, float, float]],
 ) -> None:

@@ -9,10 +9,12 @@ from hypothesis import strategies as st
 from solver.curvature import hessian, hessian_reference
 from solver.geometry import default_map
 from solver.kernels import objective_and_gradient
+from solver.problem import RSS_FOLLOW, Params
 from solver.utility import _core
 from tests.helpers import random_problem
 
 MAP = default_map()
+RSS = Params(**RSS_FOLLOW)  # a gap per follow row, from the vehicles' speeds
 
 
 @settings(max_examples=60)
@@ -22,15 +24,16 @@ MAP = default_map()
     st.booleans(),
     st.booleans(),
     st.floats(-6.0, 3.0),
+    st.booleans(),
 )
 def test_kernel_equals_the_numpy_reference(
-    seed: int, n: int, equal: bool, constraints: bool, a_low: float
+    seed: int, n: int, equal: bool, constraints: bool, a_low: float, rss: bool
 ) -> None:
     """Value and gradient agree to rounding on random problems near the box (zone and
     follow rows active, speeds driven below zero and above the limit by the range of
     accelerations), with and without the penalty."""
     rng = np.random.default_rng(seed)
-    pr = random_problem(MAP, rng, n, equal_weights=equal)
+    pr = random_problem(MAP, rng, n, equal_weights=equal, params=RSS if rss else None)
     a = rng.uniform(a_low, a_low + 3.0, (n, pr.horizon.steps))
     ref, g_ref, *_ = _core(pr, a, True, constraints)
     assert g_ref is not None
@@ -63,14 +66,14 @@ def test_kernel_agrees_where_every_term_is_active() -> None:
 
 
 @settings(max_examples=40)
-@given(st.integers(0, 2**31 - 1), st.integers(1, 10), st.booleans(), st.booleans())
+@given(st.integers(0, 2**31 - 1), st.integers(1, 10), st.booleans(), st.booleans(), st.booleans())
 def test_hessian_kernel_equals_the_numpy_reference(
-    seed: int, n: int, equal: bool, convex: bool
+    seed: int, n: int, equal: bool, convex: bool, rss: bool
 ) -> None:
     """The compiled Hessian (its 4 x 4 clipping by Jacobi rotations instead of LAPACK's
     eigh) against the vectorised reference, both the exact and the convexified form."""
     rng = np.random.default_rng(seed)
-    pr = random_problem(MAP, rng, n, equal_weights=equal)
+    pr = random_problem(MAP, rng, n, equal_weights=equal, params=RSS if rss else None)
     a = rng.uniform(-4.0, 2.0, (n, pr.horizon.steps))
     ref = hessian_reference(pr, a, convex=convex)
     got = hessian(pr, a, convex=convex)
