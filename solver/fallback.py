@@ -12,9 +12,12 @@ others and that neither has passed:
   it clears the box.  It drives on to at least ``clear_speed_mps`` (from a standstill
   too: a committed vehicle left standing in a zone blocks everyone whose path crosses
   it, who all wait for it: the mutual wait of the stalled cases), unless a zone ahead
-  of it is **occupied** (another vehicle stands or drives inside its own side of that
-  zone): then it stops before that zone if it still can, and brakes at ``a_min_mps2``
-  if it cannot.
+  of it is **occupied** (another vehicle stands, slower than ``standing_mps``, inside
+  its own side of that zone): then it stops before that zone if it still can, and
+  brakes at ``a_min_mps2`` if it cannot.  A vehicle driving through a zone ahead does
+  not count: it will be gone, and braking hard for it in the middle of the box, as a
+  first version of this rule did, turned 3 of 45 cases per configuration of the stress
+  cell ``paper`` from success into a collision (docs/results.md).
 * Everyone keeps behind the vehicle ahead in its lane (:func:`leader_gap`): the command
   is at most the car-following law ``follow`` (the one IDM, a CAV's numbers) behind it.
   Without that cap the fallback was only as safe as each vehicle's own cruise control.
@@ -82,6 +85,7 @@ def stop_before_next_zone(
     margin_m: float = 0.5,
     a_min_mps2: float = -6.0,
     clear_speed_mps: float = CLEAR_SPEED_MPS,
+    standing_mps: float = 1.0,
     follow: IdmParams = CAV_FOLLOW,
 ) -> Fallback:
     """The fallback command of each vehicle among these (see the module's text).
@@ -110,7 +114,7 @@ def stop_before_next_zone(
             ahead = open_ & (s[i] < a_in)
             if ahead.any():
                 next_in[i] = min(next_in[i], float(a_in[ahead].min()))
-            taken = ahead & (s[j] >= ct.zone_b_in[rows])
+            taken = ahead & (s[j] >= ct.zone_b_in[rows]) & (v[j] < standing_mps)
             if taken.any():
                 occupied_in[i] = min(occupied_in[i], float(a_in[taken].min()))
     to_zone = next_in - s  # > 0 where there is a zone ahead
