@@ -341,10 +341,12 @@ def _refuse(why: str) -> int:
 
 def _timed(doc: dict[str, Any], started: float, workers: int) -> dict[str, Any]:
     from lab.numerics import in_effect
+    from lab.report import source
 
     doc["elapsed_s"] = round(time.monotonic() - started, 1)
     doc["workers"] = workers
     doc["numerics"] = in_effect()
+    doc["source"] = source()
     return doc
 
 

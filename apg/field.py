@@ -87,6 +87,7 @@ def run(args: argparse.Namespace) -> int:
     from clients.scenario import load_scenario
     from lab.field import COMPLIANCES, field, has_connected, write_field
     from lab.numerics import in_effect
+    from lab.report import source
     from solver.geometry import default_map
 
     planners = [p.strip() for p in args.planner.split(",") if p.strip()]
@@ -116,6 +117,7 @@ def run(args: argparse.Namespace) -> int:
         return _refuse(str(exc))
     doc["elapsed_s"] = round(time.monotonic() - started, 1)
     doc["numerics"] = in_effect()
+    doc["source"] = source()
     written = write_field(doc, runs, args.out)
     if args.json:
         print(json.dumps(doc, indent=2))

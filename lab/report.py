@@ -16,6 +16,7 @@ import csv
 import io
 import json
 import pathlib
+import subprocess
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -154,11 +155,33 @@ def world(doc: Doc) -> str:
     return out
 
 
+def source() -> dict[str, Any] | None:
+    """The commit of the tree this code runs from and whether that tree has uncommitted
+    changes (None outside a git checkout, or without git): a committed table names the
+    code that made it, so that it can be replayed after the code has moved on."""
+    root = pathlib.Path(__file__).resolve().parent.parent
+    try:
+        head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=root, capture_output=True,
+                              text=True, timeout=10, check=True).stdout.strip()  # fmt: skip
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"],
+                               cwd=root, capture_output=True, text=True, timeout=10,
+                               check=True).stdout.strip()  # fmt: skip
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return {"commit": head, "dirty": bool(dirty)}
+
+
 def took(doc: Doc) -> str:
-    """The sentence saying how long the run took, when the command timed it."""
+    """The sentence saying how long the run took, when the command timed it, and from
+    which commit."""
     if "elapsed_s" not in doc:
         return ""
-    return f" Took {doc['elapsed_s'] / 60:.1f} min on {doc['workers']} worker processes."
+    out = f" Took {doc['elapsed_s'] / 60:.1f} min on {doc['workers']} worker processes"
+    src = doc.get("source")
+    if src:
+        out += f", from commit {src['commit'][:10]}"
+        out += " with uncommitted changes" if src["dirty"] else ""
+    return out + "."
 
 
 def table(head: Sequence[str], left: int, rows: Iterable[Sequence[str]]) -> list[str]:

@@ -179,7 +179,7 @@ def write_stress(doc: dict[str, Any], out_dir: str | pathlib.Path) -> list[pathl
     out.mkdir(parents=True, exist_ok=True)
     written = []
     for name, d in doc["cells"].items():
-        for key in ("elapsed_s", "workers", "numerics"):
+        for key in ("elapsed_s", "workers", "numerics", "source"):
             if key in doc:
                 d.setdefault(key, doc[key])
         written += report.write_report(ABLATION, d, out / name)

@@ -7,6 +7,7 @@ import pathlib
 
 import numpy as np
 
+from lab import report
 from lab.compare import COMPARISON
 from lab.report import cell, document, paired_table, write_report
 from lab.stats import mcnemar_exact, wilson
@@ -58,3 +59,12 @@ def test_the_paired_table_tests_each_row_against_the_reference(tmp_path: pathlib
     assert "Each method against the APG on the same cases" in text
     assert "70.0% [48.1, 85.5]" in text  # FCFS's success with its Wilson interval
     assert np.isclose(wilson(14, 20)[0], 0.481, atol=5e-4)
+
+
+def test_a_report_names_the_commit_it_was_run_from(tmp_path: pathlib.Path) -> None:
+    src = report.source()
+    assert src is not None, "the tests run from a git checkout"
+    assert len(src["commit"]) == 40 and int(src["commit"], 16) >= 0
+    said = report.took({"elapsed_s": 90.0, "workers": 2, "source": src})
+    assert f"from commit {src['commit'][:10]}" in said and said.startswith(" Took 1.5 min")
+    assert report.took({"elapsed_s": 90.0, "workers": 2}) == " Took 1.5 min on 2 worker processes."
