@@ -54,7 +54,7 @@ class Failure:
     method: str
     penetration: float
     case_seed: int
-    mode: str  # "collision" or "stall"
+    mode: str  # "collision", "stall", or "success on replay" (a deadline's timing)
     pattern: str  # a stall's (PATTERNS); a collision's pair, e.g. "cav x hdv (aggressive)"
     stuck_cavs: int  # vehicles still in when the run ended, by kind
     stuck_humans: int
@@ -93,6 +93,9 @@ def explain(trial: Trial) -> Failure:
         )
         return Failure(method, rate, seed, "collision", " x ".join(pair), n_cav,
                        len(stuck) - n_cav, in_box, standing, hit)  # fmt: skip
+    if doc["success"]:  # a run with a deadline (field sensing) depends on the wall clock
+        why = "cleared when replayed: the run's outcome depended on its timing"
+        return Failure(method, rate, seed, "success on replay", "", 0, 0, 0, 0, why)
     pattern = PATTERNS[0] if n_cav == len(stuck) else PATTERNS[1] if n_cav == 0 else PATTERNS[2]
     return Failure(method, rate, seed, "stall", pattern, n_cav, len(stuck) - n_cav, in_box,
                    standing, left)  # fmt: skip
@@ -194,12 +197,13 @@ def failures_markdown(
     found: Sequence[Failure], paired: Sequence[dict[str, float | str | int]] = ()
 ) -> str:
     """Per method: the failed cases, collisions by the pair's kinds, stalls by pattern
-    (with how many left a vehicle inside the box); then, given ``paired``
+    (with how many left a vehicle inside the box), those that cleared when replayed (a
+    deadline's run depends on its timing); then, given ``paired``
     (:func:`paired_delays`), the delays against the APG's on the same cases."""
     lines = [
         "| method | failed | collisions | stalls: cavs only | humans only | cavs and humans "
-        "| stalls with a vehicle in the box | collision pairs |",
-        "|---|---:|---:|---:|---:|---:|---:|---|",
+        "| stalls with a vehicle in the box | cleared on replay | collision pairs |",
+        "|---|---:|---:|---:|---:|---:|---:|---:|---|",
     ]
     methods = list(dict.fromkeys(f.method for f in found))
     for m in methods:
@@ -210,7 +214,8 @@ def failures_markdown(
         lines.append(
             f"| {NAMES.get(m, m)} | {len(mine)} | {sum(pairs.values())} | "
             + " | ".join(str(by[p]) for p in PATTERNS)
-            + f" | {sum(f.in_box > 0 for f in stalls)} | "
+            + f" | {sum(f.in_box > 0 for f in stalls)}"
+            + f" | {sum(f.mode == 'success on replay' for f in mine)} | "
             + (", ".join(f"{p}: {n}" for p, n in pairs.most_common()) or "-")
             + " |"
         )

@@ -93,6 +93,9 @@ def test_failures_replays_each_failed_case_and_names_its_shape(tmp_path: pathlib
     assert "| PIDM | 1 | 0 |" in table
     assert "| PIDM | 4.00 (3.00) [1] |" in table  # the delays on the one case both cleared
     assert read_failures(out / "failures.csv") == [f]
+    # a case that clears when replayed says so (with a deadline, a run's timing decides)
+    ok = explain(Trial("apg", 1.0, 0))
+    assert ok.mode == "success on replay" and ok.stuck_cavs + ok.stuck_humans == 0
     assert main(["experiment", "failures", "--cases", str(tmp_path / "none.csv")]) == 2
     assert main(["experiment", "failures", "--cases", str(cases), "--ticket-reach-m", "-1"]) == 2
     # replayed with the human model the comparison ran with
