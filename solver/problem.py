@@ -101,7 +101,9 @@ class Params:
 RSS_FOLLOW = {"follow_response_s": 0.3, "follow_brake_mps2": 4.0}
 
 
-def follow_gap(params: Params, v_follower: np.ndarray, v_leader: np.ndarray) -> np.ndarray:
+def follow_gap(
+    params: Params, v_follower: np.ndarray | float, v_leader: np.ndarray | float
+) -> np.ndarray:
     """The gap [m] a follow row asks for at these speeds [m/s]: ``follow_gap_m`` plus
     the follower's travel while it responds and the difference of the two braking
     distances, never less than ``follow_gap_m`` (docs/solver.md, "The follow distance")."""
