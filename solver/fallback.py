@@ -35,9 +35,10 @@ from solver.idm import IdmParams
 
 __all__ = ["CAV_FOLLOW", "CLEAR_SPEED_MPS", "Fallback", "leader_gap", "stop_before_next_zone"]
 
-# a connected automated car's following: 0.6 s headway, 1 m at a standstill, 3 m/s^2
-# comfortable braking (clients.drivers.CavDriver's own cruise control)
 CLEAR_SPEED_MPS = 4.0  # a committed vehicle clears the box at this speed at least [m/s]
+# a connected automated car's following: 0.6 s headway, 1 m at a standstill, 3 m/s^2
+# comfortable braking (clients.drivers.CavDriver's own cruise control; a test holds the
+# two equal)
 CAV_FOLLOW = IdmParams(b_mps2=3.0, s0_m=1.0, headway_s=0.6, min_gap_m=0.0, gap_floor="desired")
 
 
@@ -128,8 +129,9 @@ def stop_before_next_zone(
         reachable = v * v <= 2.0 * -a_min_mps2 * np.maximum(stop_at - s, 0.0)
     go = follow.free_accel(v, np.maximum(v, clear_speed_mps))  # clear the box
     blocked = committed & np.isfinite(occupied_in)
-    accel = np.where(committed, go, np.where(np.isfinite(next_in) & (v > 0.0), need, 0.0))
-    accel = np.where(blocked, np.where(reachable, np.where(v > 0.0, need, 0.0), a_min_mps2), accel)
+    brake = np.where(v > 0.0, need, 0.0)  # to the stop point; held still once there
+    accel = np.where(committed, go, np.where(np.isfinite(next_in), brake, 0.0))
+    accel = np.where(blocked, np.where(reachable, brake, a_min_mps2), accel)
     for k in range(n):  # behind the vehicle ahead in its lane
         lead = leader_gap(imap, path, s, v, k)
         if lead is not None:

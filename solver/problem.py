@@ -274,7 +274,7 @@ class Problem:
         zone = (self.z_in_i, self.z_out_i, self.z_in_j, self.z_out_j, self.z_slack)
         set_(self, "k_zone", np.stack([*zone, self.z_cp_i, self.z_cp_j], axis=1))
         follow = (self.f_off_i, self.f_off_j, self.f_lo, self.f_hi, self.f_slack, self.f_gap)
-        set_(self, "k_follow", np.stack(follow, axis=1).reshape(-1, 6))
+        set_(self, "k_follow", np.stack(follow, axis=1))
         kp = [p.v_eps_mps**2, p.abs_delta_s, p.ttcp_cap_s, p.pass_gate_m, p.v_max_mps]
         set_(self, "k_params", np.array([*kp, p.reverse_weight, self.inv_gate]))
         # vehicles coupled through pair rows: the Hessian is block-diagonal over groups

@@ -8,6 +8,7 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from clients.drivers import CavDriver
 from solver.fallback import CAV_FOLLOW, CLEAR_SPEED_MPS, leader_gap, stop_before_next_zone
 from solver.geometry import default_map
 
@@ -73,3 +74,7 @@ def test_fallback_commands_are_bounded_and_only_committed_vehicles_speed_up(
     # nobody below the clearing speed is told to speed up past it
     fast = v >= CLEAR_SPEED_MPS
     assert np.all(fb.accel[fast & fb.committed] <= 1e-12)
+
+
+def test_the_fallbacks_car_following_is_the_cavs_own_cruise_control() -> None:
+    assert CavDriver().params.idm == CAV_FOLLOW
