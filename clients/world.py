@@ -43,7 +43,7 @@ from clients.drivers import CavDriver, ConnectedHdvDriver, Driver, DriverParams,
 from clients.humans import POPULATIONS, Population
 from clients.scenario import Scenario, safe_gap_m
 from clients.sensing import Channel, Observer, Sensing
-from solver.advice import AdviceConfig, Decision, decide
+from solver.advice import AdviceConfig, Decision, WaitWatch, decide
 from solver.geometry import IntersectionMap
 from solver.planning import Planner, VehicleSnapshot
 
@@ -368,14 +368,16 @@ class World:
         *,
         seen: tuple[np.ndarray, list[VehicleSnapshot]] | None = None,
         deadline_s: float | None = None,
+        watch: WaitWatch | None = None,
     ) -> tuple[np.ndarray, Decision]:
         """One RSU tick: the snapshot (the ground truth's, or ``seen``: what a sensing
         profile let the RSU see, :class:`clients.sensing.Observer`), the planner's plan of
         it and the advice the RSU's decision step makes of it.  With no ``deadline_s``
         the planner stops on its own caps and a run replays from its seed; a solve longer
         than ``deadline_s`` of wall time is dropped for the fallback (cause
-        ``overrun``), as ``apg rsu`` drops it.  Returns the snapshot's vehicle indices
-        and the decision."""
+        ``overrun``), as ``apg rsu`` drops it.  ``watch``: the RSU's memory of who has
+        crawled how long (:class:`solver.advice.WaitWatch`; None: no mutual wait is
+        looked for).  Returns the snapshot's vehicle indices and the decision."""
         inside, snap = self.snapshot() if seen is None else seen
         plan, cause = None, ""
         if snap:
@@ -384,7 +386,11 @@ class World:
             plan = planner.plan(snap, self.t, deadline)
             if deadline_s is not None and time.perf_counter() - started > deadline_s:
                 plan, cause = None, "overrun"
-        return inside, decide(self.imap, snap, plan, config=config, cause=cause)
+        waits = None if watch is None else watch.waits(self.t, snap)
+        decision = decide(self.imap, snap, plan, config=config, cause=cause, waits=waits)
+        if watch is not None:
+            watch.record(decision)
+        return inside, decision
 
     def result(self) -> RunResult:
         times = np.array(self._times)
@@ -503,6 +509,7 @@ def run_closed_loop(
         deadline_s = sensing.deadline_s
     if planner is not None:
         planner.reset()
+    watch = WaitWatch(advice_config)
     tick = rsu_ticks = fallback_ticks = overrun_ticks = 0
     while not world.done():
         advice: dict[int, float] = {}
@@ -514,7 +521,7 @@ def run_closed_loop(
                 seen = observer.snapshot(tick, world.inside(), world.ids, world.kinds,
                                          world.path_index)  # fmt: skip
             rows, decision = world.advise(planner, advice_config, seen=seen,
-                                          deadline_s=deadline_s)  # fmt: skip
+                                          deadline_s=deadline_s, watch=watch)  # fmt: skip
             advice = {int(rows[r]): a for r, a in decision.accel_by_row().items()}
             rsu_ticks += bool(decision.advice)
             fallback_ticks += bool(decision.advice) and decision.mode == "fallback"

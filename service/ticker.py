@@ -47,7 +47,7 @@ from service.bus import Sink
 from service.metrics import KINDS, Metrics
 from service.registry import Registry
 from service.worker import Solver
-from solver.advice import AdviceConfig, Decision, decide
+from solver.advice import AdviceConfig, Decision, WaitWatch, decide
 from solver.geometry import IntersectionMap
 from solver.planning import Plan
 
@@ -98,6 +98,9 @@ class Ticker:
         self.budget_s = budget_s
         self.advisory_valid_s = advisory_valid_s
         self.advice = AdviceConfig(max_violation=max_violation)
+        self.watch = WaitWatch(
+            self.advice
+        )  # who has crawled how long: the mutual-wait test's memory
         if return_margin_s is None:
             return_margin_s = min(max(0.2 * budget_s, _MARGIN_FLOOR_S), _MARGIN_CAP * budget_s)
         self.return_margin_s = return_margin_s
@@ -168,7 +171,9 @@ class Ticker:
                 cause = "error"
         if cause in ("overrun", "busy"):
             m.overruns += 1
-        decision = decide(self.imap, snap, plan, config=self.advice, cause=cause)
+        waits = self.watch.waits(t0, snap)
+        decision = decide(self.imap, snap, plan, config=self.advice, cause=cause, waits=waits)
+        self.watch.record(decision)
         message = plan_message(
             self.rsu_id, self.tick_no, decision, now_wall, valid_s=self.advisory_valid_s
         )

@@ -15,6 +15,30 @@ experiments measure what a vehicle is actually told:
   unless committed to it), held constant over ``fallback_steps`` steps of
   ``fallback_dt_s``, mode ``fallback``.
 
+A feasible plan is also overridden when it holds the box in a **mutual wait** (cause
+``mutual_wait``): a connected vehicle past its stop line and not yet out of the
+junction box has been slower than ``crawl_mps`` for ``wait_s`` or more, and nobody it
+shares a conflict zone with drives through that zone or towards it (due within
+``wait_s``): it waits on vehicles that wait too.  An optimal plan can settle there.
+The stalls left after the box-clearing fallback were of this kind: four CAVs crawling
+in the box from 10 s to the end, each held by its constraints with another that
+crawls (case 18 of the stress cell ``paper`` at 87.5 %), and a CAV crawling from its
+stop line towards a human who stands before their shared zone waiting for it (case 97
+at 87.5 %, with generic BLAS kernels).
+
+The break lets the waiting go one set at a time: the one nearest to leaving the box,
+then each other that shares no open zone with those already let go (releasing all
+four of case 18 at once drove them into each other).  Every connected vehicle gets the
+fallback (:func:`solver.fallback.stop_before_next_zone`): the released ones
+**clearing** (they drive out, unless a vehicle stands in a zone ahead of them), the
+other crawlers past their stop lines **held** where they are, everyone else stopping
+before their next zone.  A waiting vehicle with a vehicle standing in a zone ahead is
+not let go: a gridlock of vehicles each standing in another's way stays one.  The
+released (:attr:`Decision.released`) keep clearing until they are out of the box, so
+that the plan does not stop them again half-way; the caller keeps that state, and how
+long each vehicle has crawled, in a :class:`WaitWatch` (the ticker and the simulator's
+loop each hold one).
+
 Every advice carries its own time step ``dt_s``: an optimal one's steps are the plan's
 (0.5 s by default), a fallback's are 0.1 s.  Human drivers get none (the plan's rows for
 them are the APG's estimate of what they will do, not a command).
@@ -24,15 +48,26 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 
-from solver.fallback import stop_before_next_zone
+from solver.conflicts import ConflictTable
+from solver.fallback import Fallback, stop_before_next_zone
 from solver.geometry import IntersectionMap
 from solver.planning import Plan, VehicleSnapshot
 
-__all__ = ["Advice", "AdviceConfig", "Decision", "Mode", "constant_accel", "decide", "feasible"]
+__all__ = [
+    "Advice",
+    "AdviceConfig",
+    "Decision",
+    "Mode",
+    "WaitWatch",
+    "Waits",
+    "constant_accel",
+    "decide",
+    "feasible",
+]
 
 Mode = Literal["optimal", "fallback"]
 
@@ -40,15 +75,20 @@ Mode = Literal["optimal", "fallback"]
 @dataclass(frozen=True)
 class AdviceConfig:
     """How a plan becomes advice: the largest constraint residual a plan may carry and
-    still be sent, and the fallback's time base (``fallback_steps`` of ``fallback_dt_s``
-    [s])."""
+    still be sent, the fallback's time base (``fallback_steps`` of ``fallback_dt_s``
+    [s]), and the mutual-wait test's: how long [s] a connected vehicle may crawl in the
+    box under a plan (``wait_s``; inf: never broken), and below what speed [m/s] it
+    crawls (``crawl_mps``, the fallback's standing speed)."""
 
     max_violation: float = 0.25
     fallback_dt_s: float = 0.1
     fallback_steps: int = 8
+    wait_s: float = 3.0
+    crawl_mps: float = 1.0  # slower than this [m/s] is crawling (the fallback's standing)
 
     def __post_init__(self) -> None:
-        if not (self.max_violation >= 0 and self.fallback_dt_s > 0 and self.fallback_steps >= 1):
+        if not (self.max_violation >= 0 and self.fallback_dt_s > 0 and self.fallback_steps >= 1
+                and self.wait_s > 0 and self.crawl_mps > 0):  # fmt: skip
             raise ValueError(f"invalid advice config: {self}")
 
 
@@ -77,12 +117,14 @@ class Advice:
 class Decision:
     """One tick's advice.  ``plan`` is the plan it came from (None: fallback, or nobody
     to advise); ``cause`` says why it is a fallback ("" when it is not): the caller's
-    ("overrun", "busy", "error") or ``infeasible``."""
+    ("overrun", "busy", "error"), ``infeasible`` or ``mutual_wait``.  ``released``: the
+    vehicles a mutual wait has released and that are still committed to the box."""
 
     advice: tuple[Advice, ...]
     plan: Plan | None
     mode: Mode
     cause: str
+    released: frozenset[str] = frozenset()
 
     def accel_by_row(self) -> dict[int, float]:
         """The command of each advised vehicle, by snapshot row."""
@@ -95,6 +137,41 @@ def feasible(plan: Plan, max_violation: float) -> bool:
     return finite and plan.result.max_violation <= max_violation
 
 
+@dataclass(frozen=True)
+class Waits:
+    """What a :class:`WaitWatch` knows at a tick: per snapshot row, how long [s] the
+    vehicle has been crawling (0: it is not), and the vehicles a mutual wait released
+    on the tick before."""
+
+    crawling_s: tuple[float, ...]
+    released: frozenset[str] = frozenset()
+
+
+class WaitWatch:
+    """The decision step's memory between ticks: since when each vehicle has been
+    slower than ``config.crawl_mps``, and whom the last decision released.
+    :meth:`waits` before :func:`decide`, :meth:`record` after."""
+
+    def __init__(self, config: AdviceConfig | None = None) -> None:
+        self.crawl_mps = (config or AdviceConfig()).crawl_mps
+        self._since: dict[str, float] = {}
+        self._released: frozenset[str] = frozenset()
+
+    def waits(self, t_s: float, snapshot: Sequence[VehicleSnapshot]) -> Waits:
+        """The waits at time ``t_s`` [s] of this snapshot's vehicles (a vehicle not in
+        it is forgotten)."""
+        since = {v.vehicle_id: self._since.get(v.vehicle_id, t_s)
+                 for v in snapshot if v.v_mps < self.crawl_mps}  # fmt: skip
+        self._since = since
+        crawling = tuple(t_s - since[v.vehicle_id] if v.vehicle_id in since else 0.0
+                         for v in snapshot)  # fmt: skip
+        return Waits(crawling, self._released & {v.vehicle_id for v in snapshot})
+
+    def record(self, decision: Decision) -> None:
+        """Keep whom ``decision`` released."""
+        self._released = decision.released
+
+
 def decide(
     imap: IntersectionMap,
     snapshot: Sequence[VehicleSnapshot],
@@ -102,21 +179,103 @@ def decide(
     *,
     config: AdviceConfig | None = None,
     cause: str = "",
+    waits: Waits | None = None,
 ) -> Decision:
     """The advice for the connected vehicles of ``snapshot`` (see the module's text).
 
     ``plan`` must be the plan of this very snapshot (rows in its order), or None, with
-    ``cause`` saying why there is none."""
+    ``cause`` saying why there is none.  ``waits`` (rows in the snapshot's order): how
+    long each vehicle has crawled; None: no mutual wait is looked for."""
     cfg = config or AdviceConfig()
-    if plan is not None:
-        if plan.vehicle_ids != tuple(v.vehicle_id for v in snapshot):
-            raise ValueError("the plan's vehicles are not the snapshot's")
-        if feasible(plan, cfg.max_violation):
-            return Decision(_optimal(snapshot, plan), plan, "optimal", "")
+    if plan is not None and plan.vehicle_ids != tuple(v.vehicle_id for v in snapshot):
+        raise ValueError("the plan's vehicles are not the snapshot's")
+    if waits is not None and len(waits.crawling_s) != len(snapshot):
+        raise ValueError("the waits' vehicles are not the snapshot's")
+    good = plan if plan is not None and feasible(plan, cfg.max_violation) else None
+    if plan is not None and good is None:
         cause = "infeasible"
+    granted, holding = _mutual_wait(imap, snapshot, waits, cfg)
+    if good is not None and not granted.any():
+        return Decision(_optimal(snapshot, good), good, "optimal", "")
     if not snapshot:
         return Decision((), None, "optimal", cause)
-    return Decision(_fallback(imap, snapshot, cfg), None, "fallback", cause or "none")
+    if good is not None:
+        cause = "mutual_wait"
+    fb = _stop_before(imap, snapshot, clearing=granted, holding=holding)
+    released = frozenset(v.vehicle_id for v, g in zip(snapshot, granted, strict=True) if g)
+    return Decision(_fallback(snapshot, fb, cfg), None, "fallback", cause or "none", released)
+
+
+def _stop_before(
+    imap: IntersectionMap, snapshot: Sequence[VehicleSnapshot], **options: Any
+) -> Fallback:
+    path = [v.path_index for v in snapshot]
+    return stop_before_next_zone(imap, path, [v.s_m for v in snapshot],
+                                 [v.v_mps for v in snapshot], **options)  # fmt: skip
+
+
+def _mutual_wait(
+    imap: IntersectionMap,
+    snapshot: Sequence[VehicleSnapshot],
+    waits: Waits | None,
+    cfg: AdviceConfig,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Per row: is it granted the box by a mutual wait's break (clearing), and is it
+    held still while those clear?  See the module's text."""
+    n = len(snapshot)
+    granted = np.zeros(n, dtype=bool)
+    holding = np.zeros(n, dtype=bool)
+    if waits is None:
+        return granted, holding
+    ct = imap.conflicts
+
+    def in_region(v: VehicleSnapshot) -> bool:  # past the stop line, not out of the box
+        lane = imap.paths[v.path_index]
+        return v.kind != "hdv" and lane.stop_line_s <= v.s_m < lane.box_exit_s
+
+    def on_waiters(i: int) -> bool:  # nobody it shares a zone with drives through it
+        me = snapshot[i]
+        return not any(_drives_through(me, other, int(r), ct, cfg)
+                       for j, other in enumerate(snapshot) if j != i
+                       for r in ct.zones_for(me.path_index, other.path_index))  # fmt: skip
+
+    region = np.array([in_region(v) for v in snapshot], dtype=bool)
+    granted[:] = region & np.array([v.vehicle_id in waits.released for v in snapshot], dtype=bool)
+    waiting = [int(i) for i in np.flatnonzero(region & ~granted)
+               if waits.crawling_s[i] >= cfg.wait_s and on_waiters(int(i))]  # fmt: skip
+    if waiting:
+        fb = _stop_before(imap, snapshot, clearing=granted | np.isin(np.arange(n), waiting))
+        free = [i for i in waiting if not np.isfinite(fb.stop_at_m[i])]  # none stands ahead
+        # the one nearest to leaving the box first, then each that crosses none of those
+        # already let go (a gridlock of vehicles each standing in another's way stays)
+        free.sort(key=lambda i: imap.paths[snapshot[i].path_index].box_exit_s - snapshot[i].s_m)
+        for i in free:
+            if not any(
+                _crosses(snapshot[i], snapshot[int(g)], ct) for g in np.flatnonzero(granted)
+            ):
+                granted[i] = True
+    if granted.any():
+        speed = np.array([v.v_mps for v in snapshot])
+        holding[:] = region & (speed < cfg.crawl_mps) & ~granted
+    return granted, holding
+
+
+def _crosses(me: VehicleSnapshot, other: VehicleSnapshot, ct: ConflictTable) -> bool:
+    """Do the two share a conflict zone that neither has left?"""
+    return any(me.s_m < ct.zone_a_out[r] and other.s_m < ct.zone_b_out[r]
+               for r in ct.zones_for(me.path_index, other.path_index))  # fmt: skip
+
+
+def _drives_through(
+    me: VehicleSnapshot, other: VehicleSnapshot, r: int, ct: ConflictTable, cfg: AdviceConfig
+) -> bool:
+    """Does ``other`` drive through zone row ``r`` (me: side a) that neither has left,
+    inside it or due within ``cfg.wait_s``?"""
+    if me.s_m >= ct.zone_a_out[r] or other.s_m >= ct.zone_b_out[r]:
+        return False
+    if other.v_mps < cfg.crawl_mps:
+        return False
+    return bool(ct.zone_b_in[r] - other.s_m <= other.v_mps * cfg.wait_s)
 
 
 def _optimal(snapshot: Sequence[VehicleSnapshot], plan: Plan) -> tuple[Advice, ...]:
@@ -133,12 +292,8 @@ def _optimal(snapshot: Sequence[VehicleSnapshot], plan: Plan) -> tuple[Advice, .
 
 
 def _fallback(
-    imap: IntersectionMap, snapshot: Sequence[VehicleSnapshot], cfg: AdviceConfig
+    snapshot: Sequence[VehicleSnapshot], fb: Fallback, cfg: AdviceConfig
 ) -> tuple[Advice, ...]:
-    fb = stop_before_next_zone(
-        imap, [v.path_index for v in snapshot], [v.s_m for v in snapshot],
-        [v.v_mps for v in snapshot],
-    )  # fmt: skip
     out = []
     for row, veh in enumerate(snapshot):
         if veh.kind == "hdv":

@@ -18,6 +18,10 @@ others and that neither has passed:
   not count: it will be gone, and braking hard for it in the middle of the box, as a
   first version of this rule did, turned 3 of 45 cases per configuration of the stress
   cell ``paper`` from success into a collision (docs/results.md).
+* **Clearing** and **holding** (the decision step's break of a mutual wait,
+  :func:`solver.advice.decide`): a vehicle named in ``clearing`` counts as committed
+  wherever it is; one named in ``holding`` stops where it is (braking at -2v/``hold_s``,
+  to a standstill within about ``hold_s``).
 * Everyone keeps behind the vehicle ahead in its lane (:func:`leader_gap`): the command
   is at most the car-following law ``follow`` (the one IDM, a CAV's numbers) behind it.
   Without that cap the fallback was only as safe as each vehicle's own cruise control.
@@ -88,11 +92,16 @@ def stop_before_next_zone(
     clear_speed_mps: float = CLEAR_SPEED_MPS,
     standing_mps: float = 1.0,
     follow: IdmParams = CAV_FOLLOW,
+    clearing: Sequence[bool] | np.ndarray | None = None,
+    holding: Sequence[bool] | np.ndarray | None = None,
+    hold_s: float = 0.5,
 ) -> Fallback:
     """The fallback command of each vehicle among these (see the module's text).
 
-    ``path_index``, ``s_m`` [m] and ``v_mps`` [m/s] are per vehicle; only zones a
-    vehicle shares with another one of the list, and that neither has passed, count.
+    ``path_index``, ``s_m`` [m] and ``v_mps`` [m/s] (``clearing``, ``holding``) are per
+    vehicle;
+    only zones a vehicle shares with another one of the list, and that neither has
+    passed, count.
     """
     path = np.asarray(path_index, dtype=np.intp)
     s = np.asarray(s_m, dtype=float)
@@ -121,6 +130,8 @@ def stop_before_next_zone(
     to_zone = next_in - s  # > 0 where there is a zone ahead
     can_stop = v * v <= 2.0 * -a_min_mps2 * to_zone
     committed = inside | (np.isfinite(next_in) & ~can_stop)
+    if clearing is not None:
+        committed |= np.asarray(clearing, dtype=bool)
     stop_at = np.where(committed, occupied_in, next_in)  # where each one would stop
     room = stop_at - s - margin_m
     with np.errstate(invalid="ignore", divide="ignore"):
@@ -132,6 +143,8 @@ def stop_before_next_zone(
     brake = np.where(v > 0.0, need, 0.0)  # to the stop point; held still once there
     accel = np.where(committed, go, np.where(np.isfinite(next_in), brake, 0.0))
     accel = np.where(blocked, np.where(reachable, brake, a_min_mps2), accel)
+    if holding is not None:
+        accel = np.where(np.asarray(holding, dtype=bool), -2.0 * v / hold_s, accel)
     for k in range(n):  # behind the vehicle ahead in its lane
         lead = leader_gap(imap, path, s, v, k)
         if lead is not None:

@@ -19,16 +19,20 @@ RUN = """
 import json, sys
 from lab.trial import Trial, run_trial
 out = []
-for method, rate, seed, options in json.loads(sys.argv[1]):
-    r = run_trial(Trial(method, rate, seed, tuple(map(tuple, options))))
+for method, rate, seed, options, humans in json.loads(sys.argv[1]):
+    r = run_trial(Trial(method, rate, seed, tuple(map(tuple, options)), humans=humans))
     out.append({"success": r.success, "collided": r.collided, "cleared": r.cleared})
 print(json.dumps(out))
 """
 
 
-def _outcomes(*trials: tuple[str, float, int, dict[str, bool]]) -> list[dict[str, Any]]:
-    args = json.dumps([[m, p, s, sorted(o.items())] for m, p, s, o in trials])
-    done = subprocess.run([sys.executable, "-c", RUN, args], env=reference_env(),
+def _outcomes(
+    *trials: tuple[str, float, int, dict[str, bool]],
+    humans: str = "lawful",
+    env: dict[str, str] | None = None,
+) -> list[dict[str, Any]]:
+    args = json.dumps([[m, p, s, sorted(o.items()), humans] for m, p, s, o in trials])
+    done = subprocess.run([sys.executable, "-c", RUN, args], env=env or reference_env(),
                           capture_output=True, text=True, timeout=600, check=True)  # fmt: skip
     out: list[dict[str, Any]] = json.loads(done.stdout)
     return out
@@ -42,15 +46,21 @@ def test_case_71_collides_without_the_preference_update_and_clears_with_it() -> 
 
 
 @pytest.mark.skipif(is_reference({}), reason="no reference numerics on this CPU")
-def test_case_97_clears_in_the_reference_and_stalls_with_generic_blas_kernels() -> None:
+def test_case_97_clears_in_the_reference_and_with_generic_blas_kernels() -> None:
     """The case docs/results.md names for why the numerics are pinned: the full APG's
-    case 97 at 87.5 % clears in the reference (the comparison's 600 of 600), and stalls
-    when OpenBLAS's generic kernels do the same arithmetic in another order."""
+    case 97 at 87.5 % clears in the reference (the comparison's 600 of 600); when
+    OpenBLAS's generic kernels do the same arithmetic in another order it stalled (a
+    CAV crawling from its stop line towards a human who stood waiting for it) until
+    the decision step learnt to break a mutual wait (solver.advice)."""
     (ref,) = _outcomes(("apg", 0.875, 97, {}))
-    assert ref["success"]
-    env = {**reference_env(), "OPENBLAS_CORETYPE": "Prescott"}
-    args = json.dumps([["apg", 0.875, 97, []]])
-    done = subprocess.run([sys.executable, "-c", RUN, args], env=env, capture_output=True,
-                          text=True, timeout=600, check=True)  # fmt: skip
-    (generic,) = json.loads(done.stdout)
-    assert not generic["collided"] and not generic["cleared"]
+    (generic,) = _outcomes(("apg", 0.875, 97, {}),
+                           env={**reference_env(), "OPENBLAS_CORETYPE": "Prescott"})  # fmt: skip
+    assert ref["success"] and generic["success"]
+
+
+def test_four_cavs_crawling_in_the_box_are_let_go() -> None:
+    """Case 18 of the stress cell ``paper`` at 87.5 %: four CAVs crawled in the box
+    from 10 s to the end under feasible plans (results/stress at 617e28d); the
+    mutual-wait break lets them out one crossing-free set at a time."""
+    (case,) = _outcomes(("apg", 0.875, 18, {}), humans="paper")
+    assert case["success"] and not case["collided"]

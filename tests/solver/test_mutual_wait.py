@@ -1,0 +1,154 @@
+"""The decision step breaks a mutual wait: connected vehicles crawling in the box under a
+feasible plan, each waiting on vehicles that wait too, are let go one crossing-free set
+at a time, the rest held still; a vehicle that waits for one driving through is left
+to its plan."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from solver.advice import AdviceConfig, Waits, WaitWatch, decide
+from solver.apg import APGPlanner
+from solver.fallback import stop_before_next_zone
+from solver.geometry import default_map
+from solver.planning import VehicleSnapshot
+
+MAP = default_map()
+CT = MAP.conflicts
+# case 18 of the stress cell `paper` at 87.5 %, 9 s in: four CAVs crawl in the box, each
+# held by its constraints with another (W->E twice, S->W left, E->S left)
+STALL = [("v0", MAP.route_index("W", "E", 1), 91.18, 0.20),
+         ("v3", MAP.route_index("S", "W"), 71.01, 0.19),
+         ("v4", MAP.route_index("W", "E", 0), 81.16, 0.42),
+         ("v5", MAP.route_index("E", "S"), 87.79, 0.60)]  # fmt: skip
+
+
+def _snap(rows: list[tuple[str, int, float, float]], kind: str = "cav") -> list[VehicleSnapshot]:
+    return [VehicleSnapshot(vid, kind, p, s, v, 0.0) for vid, p, s, v in rows]
+
+
+def _crosses(a: VehicleSnapshot, b: VehicleSnapshot) -> bool:
+    return any(a.s_m < CT.zone_a_out[r] and b.s_m < CT.zone_b_out[r]
+               for r in CT.zones_for(a.path_index, b.path_index))  # fmt: skip
+
+
+@pytest.fixture(scope="module")
+def stall() -> tuple[list[VehicleSnapshot], object]:
+    snap = _snap(STALL)
+    plan = APGPlanner(MAP).plan(snap, 0.0)
+    return snap, plan
+
+
+def test_the_stall_is_a_real_one() -> None:
+    """The four routes are the case's and all are past their stop lines."""
+    for _, p, s, _ in STALL:
+        assert MAP.paths[p].stop_line_s <= s < MAP.paths[p].box_exit_s
+    snap = _snap(STALL)
+    assert sum(_crosses(a, b) for a in snap for b in snap if a is not b) >= 6
+
+
+def test_a_long_crawl_in_the_box_breaks_the_plan(stall: tuple) -> None:
+    snap, plan = stall
+    assert decide(MAP, snap, plan).mode == "optimal"  # no waits given: nothing looked for
+    short = decide(MAP, snap, plan, waits=Waits((1.0,) * 4))
+    assert short.mode == "optimal" and not short.released
+    d = decide(MAP, snap, plan, waits=Waits((5.0,) * 4))
+    assert (d.mode, d.cause) == ("fallback", "mutual_wait")
+    assert d.released, "someone is let go"
+    let_go = [v for v in snap if v.vehicle_id in d.released]
+    assert not any(_crosses(a, b) for a in let_go for b in let_go if a is not b)
+    accel = {a.vehicle_id: a.accel_mps2 for a in d.advice}
+    for v in snap:
+        if v.vehicle_id in d.released:
+            assert accel[v.vehicle_id] > 0.5  # drives out of the box
+        else:
+            assert accel[v.vehicle_id] <= 0.0  # held where it is
+    # the one let go is the one nearest to leaving the box
+    left = {v.vehicle_id: MAP.paths[v.path_index].box_exit_s - v.s_m for v in snap}
+    assert min(left, key=left.__getitem__) in d.released
+
+
+def test_the_released_keep_clearing_until_out_of_the_box(stall: tuple) -> None:
+    snap, plan = stall
+    first = decide(MAP, snap, plan, waits=Waits((5.0,) * 4))
+    # a tick later they drive (no crawl any more), the others still crawl
+    moved = [VehicleSnapshot(v.vehicle_id, v.kind, v.path_index, v.s_m + 0.3, 3.0, 2.0)
+             if v.vehicle_id in first.released else v for v in snap]  # fmt: skip
+    crawl = tuple(0.0 if v.vehicle_id in first.released else 5.1 for v in snap)
+    again = decide(MAP, moved, plan, waits=Waits(crawl, first.released))
+    assert again.cause == "mutual_wait" and first.released <= again.released
+    # out of the box: forgotten, the plan is back
+    out_s = [MAP.paths[v.path_index].box_exit_s + 5.0 for v in snap]
+    gone = [VehicleSnapshot(v.vehicle_id, v.kind, v.path_index, s, 9.0, 0.0)
+            for v, s in zip(snap, out_s, strict=True)]  # fmt: skip
+    plan_gone = APGPlanner(MAP).plan(gone, 0.0)
+    back = decide(MAP, gone, plan_gone, waits=Waits((0.0,) * 4, first.released))
+    assert back.mode == "optimal" and not back.released
+
+
+def test_waiting_for_a_car_driving_through_is_no_mutual_wait() -> None:
+    """A CAV crawling in the box while a crossing car drives towards their zone waits
+    for something that will pass: its plan stands."""
+    s_n, w_e = MAP.route_index("S", "N"), MAP.route_index("W", "E")
+    z = int(CT.zones_for(s_n, w_e)[0])
+    snap = _snap([("c", s_n, CT.zone_a_in[z] - 2.0, 0.3), ("h", w_e, CT.zone_b_in[z] - 12.0, 9.0)])
+    snap[1] = VehicleSnapshot("h", "hdv", w_e, CT.zone_b_in[z] - 12.0, 9.0, 0.0)
+    assert MAP.paths[s_n].stop_line_s <= snap[0].s_m
+    plan = APGPlanner(MAP).plan(snap, 0.0)
+    d = decide(MAP, snap, plan, waits=Waits((10.0, 0.0)))
+    assert d.cause != "mutual_wait" and not d.released
+    # the same car standing before the zone, waiting for the CAV: that is one
+    standing = [snap[0], VehicleSnapshot("h", "hdv", w_e, CT.zone_b_in[z] - 1.0, 0.0, 0.0)]
+    plan = APGPlanner(MAP).plan(standing, 0.0)
+    d = decide(MAP, standing, plan, waits=Waits((10.0, 10.0)))
+    assert d.cause == "mutual_wait" and d.released == {"c"}
+
+
+def test_humans_are_never_released_and_wait_s_inf_switches_it_off(stall: tuple) -> None:
+    snap, plan = stall
+    humans = [VehicleSnapshot(v.vehicle_id, "hdv", v.path_index, v.s_m, v.v_mps, 0.0) for v in snap]
+    d = decide(MAP, humans, APGPlanner(MAP).plan(humans, 0.0), waits=Waits((9.0,) * 4))
+    assert d.mode == "optimal" and not d.released
+    off = decide(MAP, snap, plan, config=AdviceConfig(wait_s=math.inf), waits=Waits((1e9,) * 4))
+    assert off.mode == "optimal"
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.lists(st.tuples(st.floats(0.0, 3.0), st.booleans()), min_size=1, max_size=30))
+def test_the_watch_counts_each_vehicles_crawl(steps: list[tuple[float, bool]]) -> None:
+    """Time since the vehicle last drove at crawl_mps or faster; 0 while it does; a
+    vehicle absent from a snapshot is forgotten."""
+    watch = WaitWatch()
+    t, since = 0.0, None
+    for v, present in steps:
+        t += 0.1
+        snap = _snap([("a", 0, 50.0, v)]) if present else []
+        w = watch.waits(t, snap)
+        if not present:
+            since = None
+            assert w.crawling_s == ()
+            continue
+        if v < watch.crawl_mps:
+            since = t if since is None else since
+            assert w.crawling_s[0] == pytest.approx(t - since)
+        else:
+            since = None
+            assert w.crawling_s[0] == 0.0
+
+
+def test_holding_stops_a_vehicle_and_clearing_commits_it() -> None:
+    s_n, w_e = MAP.route_index("S", "N"), MAP.route_index("W", "E")
+    z = int(CT.zones_for(s_n, w_e)[0])
+    path, s, v = [s_n, w_e], [CT.zone_a_in[z] - 3.0, CT.zone_b_in[z] - 3.0], [0.5, 0.5]
+    plain = stop_before_next_zone(MAP, path, s, v)
+    assert not plain.committed.any()  # both free to stop before the zone
+    fb = stop_before_next_zone(MAP, path, s, v, clearing=[True, False], holding=[False, True])
+    assert fb.committed[0] and fb.accel[0] > 0.5
+    assert fb.accel[1] == pytest.approx(-2.0 * 0.5 / 0.5)
+    still = stop_before_next_zone(MAP, path, s, [0.5, 0.0], holding=[False, True])
+    assert still.accel[1] == 0.0 and np.isfinite(still.accel).all()
