@@ -248,7 +248,10 @@ class Plan(_Message):
     hdv_actions: dict[Identifier, float] = Field(
         description="Estimated acceleration of each human-driven vehicle [m/s^2], by id."
     )
-    mode: Mode = Field(description="optimal: the game was solved in time; fallback: not.")
+    mode: Mode = Field(
+        description="optimal: the game was solved in time and its plan sent; fallback: "
+        "not solved in time, refused as infeasible, or overridden to break a mutual wait."
+    )
 
     @field_validator("advisories")
     @classmethod

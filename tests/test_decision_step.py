@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import asyncio
 import dataclasses
+import time
 from collections.abc import Sequence
 
 import numpy as np
@@ -179,3 +180,35 @@ def test_a_run_counts_the_ticks_whose_plan_the_decision_step_refused() -> None:
     assert 0 < apg.rsu_ticks and apg.fallback_ticks < apg.rsu_ticks / 10
     alone = run_closed_loop(MAP, sc, None, drivers_for(sc, 3))
     assert (alone.rsu_ticks, alone.fallback_ticks) == (0, 0)
+
+
+def test_the_ticker_breaks_a_mutual_wait_it_has_watched_for_3_s() -> None:
+    """The ticker keeps the crawl times between ticks: four CAVs crawling in the box
+    (tests/solver/test_mutual_wait.py's stall) get their plan until they have crawled
+    3 s, then the break, counted by cause."""
+    snap = [VehicleSnapshot("v0", "cav", MAP.route_index("W", "E", 1), 91.18, 0.20),
+            VehicleSnapshot("v3", "cav", MAP.route_index("S", "W"), 71.01, 0.19),
+            VehicleSnapshot("v4", "cav", MAP.route_index("W", "E", 0), 81.16, 0.42),
+            VehicleSnapshot("v5", "cav", MAP.route_index("E", "S"), 87.79, 0.60)]  # fmt: skip
+    skew = [0.0]  # the ticker's clock runs 1 s a tick ahead of the planner's
+
+    async def ticks() -> tuple[list[str], Metrics]:
+        bus = MemoryBus(MemoryHub(), "rsu1")
+        await bus.start(lambda _: None)
+        metrics = Metrics()
+        ticker = Ticker(rsu_id="rsu1", imap=MAP, registry=Snapshot(snap),  # type: ignore[arg-type]
+                        solver=ThreadSolver(Fixed()), bus=bus, metrics=metrics, budget_s=30.0,
+                        clock=lambda: time.monotonic() + skew[0])  # fmt: skip
+        modes = []
+        try:
+            for _ in range(5):
+                modes.append((await ticker.tick()).mode)
+                skew[0] += 1.0
+        finally:
+            ticker.close()
+        return modes, metrics
+
+    modes, metrics = asyncio.run(ticks())
+    assert modes[:3] == ["optimal"] * 3  # 0, 1, 2 s of crawling
+    assert modes[3:] == ["fallback"] * 2
+    assert metrics.fallback_causes == {"mutual_wait": 2}
