@@ -69,12 +69,15 @@ def _conditions_arguments(p: argparse.ArgumentParser) -> None:
                    help="guarded (default): each CAV caps its advice by its own cruise "
                         "control; rsu-only: the RSU's advice alone")  # fmt: skip
     p.add_argument("--demand", type=_demand, default="8", help=DEMAND_HELP)
+    p.add_argument("--follow", choices=("fixed", "rss"), default="fixed",
+                   help="the APG's follow distance: fixed (default; car length + 2 m) "
+                        "or rss, against the leader's hardest braking (docs/solver.md)")  # fmt: skip
 
 
 def _conditions(args: argparse.Namespace) -> Any:
     from lab.trial import Conditions
 
-    return Conditions(args.humans, args.sensing, args.cavs, args.demand)
+    return Conditions(args.humans, args.sensing, args.cavs, args.demand, args.follow)
 
 
 DEMAND_HELP = (

@@ -152,6 +152,8 @@ def world(doc: Doc) -> str:
         out += " CAVs without their own safety layer: the RSU's advice alone (--cavs)."
     if str(doc.get("demand", "8")) != "8":
         out += f" Demand: {doc['demand']} (--demand)."
+    if doc.get("follow", "fixed") != "fixed":
+        out += f" The APG keeps the {doc['follow']} follow distance (--follow)."
     return out
 
 

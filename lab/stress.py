@@ -35,6 +35,7 @@ CELLS: dict[str, Conditions] = {
     "paper": Conditions("paper"),
     "paper-field": Conditions("paper", "field"),
     "paper-field-rsu-only": Conditions("paper", "field", "rsu-only"),
+    "paper-field-rsu-only-rss": Conditions("paper", "field", "rsu-only", follow="rss"),
     "violators-field": Conditions("violators", "field"),
     "heterogeneous-field": Conditions("heterogeneous", "field"),
     "aggressive-100-field": Conditions("aggressive-100", "field"),

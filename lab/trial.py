@@ -24,6 +24,7 @@ from clients.scenario import Scenario
 from clients.scenario import demand as parse_demand
 from clients.sensing import sensing
 from clients.world import RunResult, drivers_for, run_closed_loop
+from solver.apg import FOLLOWS
 from solver.geometry import IntersectionMap, default_map
 from solver.planning import METHODS, Planner, make_planner
 
@@ -53,19 +54,24 @@ class Conditions:
     """The world a table runs in, beside its method and cases: who the humans are
     (:mod:`clients.humans`), what the RSU sees and how its advice travels
     (:mod:`clients.sensing`), whether CAVs keep their own safety layer
-    (:data:`CAV_LAYERS`) and how much traffic there is (:func:`clients.scenario.demand`).
-    The defaults are what every committed table ran."""
+    (:data:`CAV_LAYERS`), how much traffic there is (:func:`clients.scenario.demand`),
+    and which follow distance the APG's plans keep (``fixed`` or ``rss``,
+    :data:`solver.apg.FOLLOWS`; the baselines keep their own).  The defaults are what
+    every committed table ran."""
 
     humans: str = "lawful"
     sensing: str = "perfect"
     cavs: str = "guarded"
     demand: str = "8"
+    follow: str = "fixed"
 
     def __post_init__(self) -> None:
         population(self.humans)  # fails here, not in a worker, on an unknown name
         sensing(self.sensing)
         if self.cavs not in CAV_LAYERS:
             raise ValueError(f"cavs must be one of {', '.join(CAV_LAYERS)}, not {self.cavs!r}")
+        if self.follow not in FOLLOWS:
+            raise ValueError(f"follow must be one of {', '.join(FOLLOWS)}, not {self.follow!r}")
         object.__setattr__(self, "demand", parse_demand(self.demand).name)  # one spelling
 
     @classmethod
@@ -79,10 +85,10 @@ class Conditions:
 
     def apply(self, trial: Trial) -> Trial:
         return replace(trial, humans=self.humans, sensing=self.sensing, cavs=self.cavs,
-                       demand=self.demand)  # fmt: skip
+                       demand=self.demand, follow=self.follow)  # fmt: skip
 
 
-FIELDS = ("humans", "sensing", "cavs", "demand")  # Conditions' and Trial's, by name
+FIELDS = ("humans", "sensing", "cavs", "demand", "follow")  # Conditions' and Trial's, by name
 
 
 @dataclass(frozen=True)
@@ -103,11 +109,12 @@ class Trial:
     sensing: str = "perfect"  # what the RSU sees and how advice travels (clients.sensing)
     cavs: str = "guarded"  # "guarded": CAVs cap advice by their own ACC; "rsu-only": none
     demand: str = "8"  # vehicles at once, or a flow (clients.scenario.demand)
+    follow: str = "fixed"  # the APG's follow distance (solver.apg.FOLLOWS)
 
     def __post_init__(self) -> None:
         if self.method not in (*METHODS, NO_RSU):
             raise ValueError(f"method must be one of {', '.join(METHODS)} or {NO_RSU!r}")
-        checked = Conditions(self.humans, self.sensing, self.cavs, self.demand)
+        checked = Conditions(self.humans, self.sensing, self.cavs, self.demand, self.follow)
         object.__setattr__(self, "demand", checked.demand)
         object.__setattr__(self, "options", tuple(sorted(self.options)))
 
@@ -119,7 +126,8 @@ class Trial:
         """The trial's planner on ``imap`` (None: no RSU)."""
         if self.method == NO_RSU:
             return None
-        return make_planner(self.method, imap, **dict(self.options))
+        follow = {"follow": self.follow} if self.method == "apg" and self.follow != "fixed" else {}
+        return make_planner(self.method, imap, **dict(self.options), **follow)
 
 
 @dataclass(frozen=True)

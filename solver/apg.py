@@ -25,7 +25,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -35,11 +35,13 @@ from solver.model import Horizon, free_flow_plan, rollout, shift_plan
 from solver.optimize import solve_multistart
 from solver.planning import Plan, VehicleSnapshot, snapshot_ids
 from solver.preferences import PreferenceConfig, observed_features, update_preferences
-from solver.problem import Params, Problem, build_problem
+from solver.problem import RSS_FOLLOW, Params, Problem, build_problem
 from solver.shapley import pairwise_shapley, weights_from_shapley
 from solver.utility import pair_group_rewards
 
-__all__ = ["APGPlanner", "PlannerConfig"]
+__all__ = ["FOLLOWS", "APGPlanner", "PlannerConfig"]
+
+FOLLOWS = ("fixed", "rss")  # the follow distances a plan can keep
 
 
 @dataclass(frozen=True)
@@ -87,9 +89,18 @@ class APGPlanner:
         *,
         use_shapley: bool = True,
         use_bp: bool = True,
+        follow: str = "fixed",
     ) -> None:
+        """``follow``: the follow distance the plan keeps, ``fixed`` (the config's) or
+        ``rss`` (:data:`solver.problem.RSS_FOLLOW` over the config's params; docs/solver.md,
+        "The follow distance")."""
+        if follow not in FOLLOWS:
+            raise ValueError(f"follow must be one of {', '.join(FOLLOWS)}, not {follow!r}")
         self.map = imap
         self.config = config or PlannerConfig()
+        if follow == "rss":
+            rss = replace(self.config.params, **RSS_FOLLOW)
+            self.config = replace(self.config, params=rss)
         self.use_shapley = use_shapley
         self.use_bp = use_bp
         self._mem: _Memory | None = None

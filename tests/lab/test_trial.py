@@ -40,19 +40,31 @@ def test_a_trial_gives_the_same_result_in_any_process() -> None:
 
 
 def test_conditions_are_checked_recorded_and_applied() -> None:
-    cond = Conditions("paper", "field", "rsu-only", "600VPH/120s")
+    cond = Conditions("paper", "field", "rsu-only", "600VPH/120s", "rss")
     assert cond.demand == "600vph"  # one spelling
     assert Conditions.of(cond.header()) == cond
     assert Conditions.of({"trials": 100}) == Conditions()  # a run from before them
     trial = cond.apply(Trial("apg", 0.5, 3))
-    assert (trial.humans, trial.sensing, trial.cavs, trial.demand) == (
-        "paper", "field", "rsu-only", "600vph")  # fmt: skip
+    assert (trial.humans, trial.sensing, trial.cavs, trial.demand, trial.follow) == (
+        "paper", "field", "rsu-only", "600vph", "rss")  # fmt: skip
     for bad in ({"humans": "reckless"}, {"sensing": "telepathy"}, {"cavs": "armoured"},
-                {"demand": "a crowd"}):  # fmt: skip
+                {"demand": "a crowd"}, {"follow": "close"}):  # fmt: skip
         with pytest.raises(ValueError):
             Conditions(**bad)
         with pytest.raises(ValueError):
             Trial("apg", 0.5, 3, **bad)
+
+
+def test_the_follow_condition_reaches_the_apg_and_only_it() -> None:
+    from solver.geometry import default_map
+    from solver.problem import RSS_FOLLOW
+
+    imap = default_map()
+    rss = Trial("apg", 0.5, 3, follow="rss").planner(imap)
+    fixed = Trial("apg", 0.5, 3).planner(imap)
+    assert {k: getattr(rss.config.params, k) for k in RSS_FOLLOW} == RSS_FOLLOW  # type: ignore[union-attr]
+    assert fixed.config.params.follow_response_s == 0.0  # type: ignore[union-attr]
+    assert Trial("fcfs", 0.5, 3, follow="rss").planner(imap) is not None  # keeps its own gap
 
 
 def test_a_trial_runs_its_demand() -> None:
