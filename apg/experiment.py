@@ -71,7 +71,7 @@ def _conditions_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--demand", type=_demand, default="8", help=DEMAND_HELP)
     p.add_argument("--follow", choices=("fixed", "rss"), default="fixed",
                    help="the APG's follow distance: fixed (default; car length + 2 m) "
-                        "or rss, against the leader's hardest braking (docs/solver.md)")  # fmt: skip
+                        "or rss, against the leader braking hard (docs/solver.md)")  # fmt: skip
 
 
 def _conditions(args: argparse.Namespace) -> Any:
