@@ -267,6 +267,12 @@ class TickSettings(_Section):
         description="Largest constraint residual a plan may carry and still be sent; "
         "a worse plan is infeasible and fallbacks go out [m or m/s].",
     )
+    mutual_wait_s: float = Field(
+        default=3.0,
+        ge=0.0,
+        description="How long a CAV past its stop line may crawl (under 1 m/s) under the "
+        "plan, waiting on vehicles that wait too, before the RSU lets it go; 0: never [s].",
+    )
     warmup_timeout_s: float = Field(
         default=300.0,
         gt=0.0,

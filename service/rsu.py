@@ -83,6 +83,7 @@ class Rsu:
             plan_history=settings.plan_history,
             advisory_valid_s=tick.advisory_valid_s,
             max_violation=tick.max_violation,
+            mutual_wait_s=tick.mutual_wait_s,
             return_margin_s=None if margin is None else margin / 1e3,
         )
         self._warned: dict[tuple[str, str], float] = {}

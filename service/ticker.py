@@ -81,13 +81,16 @@ class Ticker:
         plan_history: int = 600,
         advisory_valid_s: float = 0.5,
         max_violation: float = 0.25,
+        mutual_wait_s: float = 3.0,
         return_margin_s: float | None = None,
         clock: Callable[[], float] = time.monotonic,
         wall: Callable[[], float] = time.time,
     ) -> None:
         """``budget_s`` [s] is how long a tick waits for its plan; ``advisory_valid_s``
         [s] how long an advisory stays valid; ``max_violation`` the largest residual a
-        plan may carry and be sent; ``return_margin_s`` [s] the least deadline margin."""
+        plan may carry and be sent; ``mutual_wait_s`` [s] how long a CAV may crawl in a
+        mutual wait before it is let go (0: never); ``return_margin_s`` [s] the least
+        deadline margin."""
         self.rsu_id = rsu_id
         self.imap = imap
         self.registry = registry
@@ -97,7 +100,8 @@ class Ticker:
         self.period_s = period_s
         self.budget_s = budget_s
         self.advisory_valid_s = advisory_valid_s
-        self.advice = AdviceConfig(max_violation=max_violation)
+        wait_s = mutual_wait_s if mutual_wait_s > 0 else math.inf
+        self.advice = AdviceConfig(max_violation=max_violation, wait_s=wait_s)
         self.watch = WaitWatch(
             self.advice
         )  # who has crawled how long: the mutual-wait test's memory
