@@ -566,14 +566,30 @@ class CavDriver:
     def fallback(self, k: int, traffic: Traffic) -> float:
         """Stop before the next conflict zone not yet entered, unless committed to it
         (the RSU's own fallback rule, :func:`solver.fallback.stop_before_next_zone`)."""
-        fb = stop_before_next_zone(
-            traffic.imap,
-            traffic.path_index,
-            traffic.s,
-            traffic.v,
-            a_min_mps2=self.params.a_min_mps2,
-        )
-        return float(fb.accel[k])
+        return float(_fleet_fallback(traffic, self.params.a_min_mps2)[k])
+
+
+# the last fleet fallback computed, by its inputs: every CAV without fresh advice in a
+# tick asks for the same one (it is a pure function of them), and it is O(N^2)
+_FALLBACK_MEMO: dict[str, tuple[tuple[object, ...], np.ndarray]] = {}
+
+
+def _fleet_fallback(traffic: Traffic, a_min_mps2: float) -> np.ndarray:
+    path = np.asarray(traffic.path_index)
+    s, v = np.asarray(traffic.s, dtype=float), np.asarray(traffic.v, dtype=float)
+    key = (
+        traffic.imap,
+        path.tobytes(),
+        s.tobytes(),
+        v.tobytes(),
+        a_min_mps2,
+    )  # the map: by identity
+    last = _FALLBACK_MEMO.get("last")
+    if last is not None and last[0] == key:
+        return last[1]
+    accel = stop_before_next_zone(traffic.imap, path, s, v, a_min_mps2=a_min_mps2).accel
+    _FALLBACK_MEMO["last"] = (key, accel)
+    return accel
 
 
 @dataclass

@@ -4,9 +4,12 @@ the mixed-traffic sampler."""
 from __future__ import annotations
 
 import math
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from clients.drivers import (
     ACTIONS,
@@ -254,3 +257,27 @@ def test_car_following_computes_the_floats_it_computed_before() -> None:
             leader = None if rng.random() < 0.1 else (gap, float(rng.uniform(0.0, 40.0)))
             new, old = idm_accel(v, v0, leader, prm), _old_idm_accel(v, v0, leader, prm)
             assert new == old and type(new) is float, (v, v0, leader)
+
+
+@settings(max_examples=30, deadline=None)
+@given(st.lists(st.tuples(st.integers(0, 15), st.floats(0.0, 150.0), st.floats(0.0, 10.0)),
+                min_size=2, max_size=8),
+       st.floats(-8.0, -3.0))  # fmt: skip
+def test_a_cav_without_advice_gets_the_fleet_fallback_of_this_very_traffic(
+    fleet: list[tuple[int, float, float]], a_min: float
+) -> None:
+    """The fleet's fallback is computed once per tick for every CAV without advice: each
+    gets what the RSU's rule gives on the traffic it sees now, never a stale one."""
+    from solver.fallback import stop_before_next_zone
+
+    imap = MAP
+    path = np.array([p for p, _, _ in fleet])
+    s = np.array([x for _, x, _ in fleet])
+    v = np.array([x for _, _, x in fleet])
+    cav = CavDriver(params=DriverParams(headway_s=0.6, standstill_m=1.0, a_min_mps2=a_min))
+    for shift in (0.0, 0.0, 0.7):  # the same tick twice, then the next
+        kinds = ("cav",) * len(fleet)
+        seen = SimpleNamespace(imap=imap, path_index=path, s=s + shift, v=v, kinds=kinds)
+        want = stop_before_next_zone(imap, path, s + shift, v, a_min_mps2=a_min).accel
+        got = [cav.fallback(k, seen) for k in range(len(fleet))]  # type: ignore[arg-type]
+        assert got == [float(x) for x in want]
