@@ -159,13 +159,16 @@ def world(doc: Doc) -> str:
 
 def source() -> dict[str, Any] | None:
     """The commit of the tree this code runs from and whether that tree has uncommitted
-    changes (None outside a git checkout, or without git): a committed table names the
-    code that made it, so that it can be replayed after the code has moved on."""
+    changes outside ``results/`` (None outside a git checkout, or without git): a
+    committed table names the code that made it, so that it can be replayed after the
+    code has moved on.  The results of an earlier command of the same study, written
+    into the same tree, are not a change of the code."""
     root = pathlib.Path(__file__).resolve().parent.parent
     try:
         head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=root, capture_output=True,
                               text=True, timeout=10, check=True).stdout.strip()  # fmt: skip
-        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"],
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no",
+                                "--", ".", ":(exclude)results"],
                                cwd=root, capture_output=True, text=True, timeout=10,
                                check=True).stdout.strip()  # fmt: skip
     except (OSError, subprocess.SubprocessError):
