@@ -569,27 +569,22 @@ class CavDriver:
         return float(_fleet_fallback(traffic, self.params.a_min_mps2)[k])
 
 
-# the last fleet fallback computed, by its inputs: every CAV without fresh advice in a
-# tick asks for the same one (it is a pure function of them), and it is O(N^2)
-_FALLBACK_MEMO: dict[str, tuple[tuple[object, ...], np.ndarray]] = {}
-
-
 def _fleet_fallback(traffic: Traffic, a_min_mps2: float) -> np.ndarray:
-    path = np.asarray(traffic.path_index)
-    s, v = np.asarray(traffic.s, dtype=float), np.asarray(traffic.v, dtype=float)
-    key = (
-        traffic.imap,
-        path.tobytes(),
-        s.tobytes(),
-        v.tobytes(),
-        a_min_mps2,
-    )  # the map: by identity
-    last = _FALLBACK_MEMO.get("last")
-    if last is not None and last[0] == key:
-        return last[1]
-    accel = stop_before_next_zone(traffic.imap, path, s, v, a_min_mps2=a_min_mps2).accel
-    _FALLBACK_MEMO["last"] = (key, accel)
-    return accel
+    """The fleet's fallback commands on ``traffic``: every CAV without fresh advice in a
+    tick asks for the same one, and it is O(N^2), so the last one is kept by its inputs
+    (the map by identity, the states by value)."""
+    path = np.ascontiguousarray(traffic.path_index, dtype=np.intp)
+    s = np.ascontiguousarray(traffic.s, dtype=float)
+    v = np.ascontiguousarray(traffic.v, dtype=float)
+    return _fallback_of(traffic.imap, path.tobytes(), s.tobytes(), v.tobytes(), a_min_mps2)
+
+
+@functools.lru_cache(maxsize=1)
+def _fallback_of(
+    imap: IntersectionMap, path: bytes, s: bytes, v: bytes, a_min_mps2: float
+) -> np.ndarray:
+    return stop_before_next_zone(imap, np.frombuffer(path, dtype=np.intp), np.frombuffer(s),
+                                 np.frombuffer(v), a_min_mps2=a_min_mps2).accel  # fmt: skip
 
 
 @dataclass
