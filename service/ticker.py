@@ -102,9 +102,8 @@ class Ticker:
         self.advisory_valid_s = advisory_valid_s
         wait_s = mutual_wait_s if mutual_wait_s > 0 else math.inf
         self.advice = AdviceConfig(max_violation=max_violation, wait_s=wait_s)
-        self.watch = WaitWatch(
-            self.advice
-        )  # who has crawled how long: the mutual-wait test's memory
+        # who has crawled how long: the mutual-wait test's memory between ticks
+        self.watch = WaitWatch(self.advice)
         if return_margin_s is None:
             return_margin_s = min(max(0.2 * budget_s, _MARGIN_FLOOR_S), _MARGIN_CAP * budget_s)
         self.return_margin_s = return_margin_s

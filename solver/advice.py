@@ -260,10 +260,14 @@ def _mutual_wait(
     return granted, holding
 
 
+def _open(me: VehicleSnapshot, other: VehicleSnapshot, r: int, ct: ConflictTable) -> bool:
+    """Has neither left zone row ``r`` (me: side a)?"""
+    return bool(me.s_m < ct.zone_a_out[r] and other.s_m < ct.zone_b_out[r])
+
+
 def _crosses(me: VehicleSnapshot, other: VehicleSnapshot, ct: ConflictTable) -> bool:
     """Do the two share a conflict zone that neither has left?"""
-    return any(me.s_m < ct.zone_a_out[r] and other.s_m < ct.zone_b_out[r]
-               for r in ct.zones_for(me.path_index, other.path_index))  # fmt: skip
+    return any(_open(me, other, int(r), ct) for r in ct.zones_for(me.path_index, other.path_index))
 
 
 def _drives_through(
@@ -271,9 +275,7 @@ def _drives_through(
 ) -> bool:
     """Does ``other`` drive through zone row ``r`` (me: side a) that neither has left,
     inside it or due within ``cfg.wait_s``?"""
-    if me.s_m >= ct.zone_a_out[r] or other.s_m >= ct.zone_b_out[r]:
-        return False
-    if other.v_mps < cfg.crawl_mps:
+    if not _open(me, other, r, ct) or other.v_mps < cfg.crawl_mps:
         return False
     return bool(ct.zone_b_in[r] - other.s_m <= other.v_mps * cfg.wait_s)
 

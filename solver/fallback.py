@@ -99,9 +99,8 @@ def stop_before_next_zone(
     """The fallback command of each vehicle among these (see the module's text).
 
     ``path_index``, ``s_m`` [m] and ``v_mps`` [m/s] (``clearing``, ``holding``) are per
-    vehicle;
-    only zones a vehicle shares with another one of the list, and that neither has
-    passed, count.
+    vehicle; only zones a vehicle shares with another one of the list, and that neither
+    has passed, count.
     """
     path = np.asarray(path_index, dtype=np.intp)
     s = np.asarray(s_m, dtype=float)
