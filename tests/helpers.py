@@ -107,3 +107,13 @@ class LatePlanner:
 
     def reset(self) -> None:
         self.inner.reset()
+
+
+def case_18_stall(imap: IntersectionMap) -> list[VehicleSnapshot]:
+    """Case 18 of the stress cell ``paper`` at 87.5 %, 9 s in: four CAVs crawl in the
+    box, each held by its constraints with another (W->E twice, S->W left, E->S left)."""
+    rows = [("v0", imap.route_index("W", "E", 1), 91.18, 0.20),
+            ("v3", imap.route_index("S", "W"), 71.01, 0.19),
+            ("v4", imap.route_index("W", "E", 0), 81.16, 0.42),
+            ("v5", imap.route_index("E", "S"), 87.79, 0.60)]  # fmt: skip
+    return [VehicleSnapshot(vid, "cav", p, s, v, 0.0) for vid, p, s, v in rows]

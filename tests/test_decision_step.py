@@ -24,6 +24,7 @@ from solver.advice import AdviceConfig, constant_accel, decide, feasible
 from solver.apg import APGPlanner
 from solver.geometry import default_map
 from solver.planning import Plan, VehicleSnapshot
+from tests.helpers import case_18_stall
 
 MAP = default_map()
 
@@ -184,12 +185,9 @@ def test_a_run_counts_the_ticks_whose_plan_the_decision_step_refused() -> None:
 
 def test_the_ticker_breaks_a_mutual_wait_it_has_watched_for_3_s() -> None:
     """The ticker keeps the crawl times between ticks: four CAVs crawling in the box
-    (tests/solver/test_mutual_wait.py's stall) get their plan until they have crawled
+    (tests.helpers.case_18_stall) get their plan until they have crawled
     3 s, then the break, counted by cause."""
-    snap = [VehicleSnapshot("v0", "cav", MAP.route_index("W", "E", 1), 91.18, 0.20),
-            VehicleSnapshot("v3", "cav", MAP.route_index("S", "W"), 71.01, 0.19),
-            VehicleSnapshot("v4", "cav", MAP.route_index("W", "E", 0), 81.16, 0.42),
-            VehicleSnapshot("v5", "cav", MAP.route_index("E", "S"), 87.79, 0.60)]  # fmt: skip
+    snap = case_18_stall(MAP)
     skew = [0.0]  # the ticker's clock runs 1 s a tick ahead of the planner's
 
     async def ticks() -> tuple[list[str], Metrics]:

@@ -17,15 +17,10 @@ from solver.apg import APGPlanner
 from solver.fallback import stop_before_next_zone
 from solver.geometry import default_map
 from solver.planning import VehicleSnapshot
+from tests.helpers import case_18_stall
 
 MAP = default_map()
 CT = MAP.conflicts
-# case 18 of the stress cell `paper` at 87.5 %, 9 s in: four CAVs crawl in the box, each
-# held by its constraints with another (W->E twice, S->W left, E->S left)
-STALL = [("v0", MAP.route_index("W", "E", 1), 91.18, 0.20),
-         ("v3", MAP.route_index("S", "W"), 71.01, 0.19),
-         ("v4", MAP.route_index("W", "E", 0), 81.16, 0.42),
-         ("v5", MAP.route_index("E", "S"), 87.79, 0.60)]  # fmt: skip
 
 
 def _snap(rows: list[tuple[str, int, float, float]], kind: str = "cav") -> list[VehicleSnapshot]:
@@ -39,16 +34,16 @@ def _crosses(a: VehicleSnapshot, b: VehicleSnapshot) -> bool:
 
 @pytest.fixture(scope="module")
 def stall() -> tuple[list[VehicleSnapshot], object]:
-    snap = _snap(STALL)
+    snap = case_18_stall(MAP)
     plan = APGPlanner(MAP).plan(snap, 0.0)
     return snap, plan
 
 
 def test_the_stall_is_a_real_one() -> None:
     """The four routes are the case's and all are past their stop lines."""
-    for _, p, s, _ in STALL:
-        assert MAP.paths[p].stop_line_s <= s < MAP.paths[p].box_exit_s
-    snap = _snap(STALL)
+    snap = case_18_stall(MAP)
+    for v in snap:
+        assert MAP.paths[v.path_index].stop_line_s <= v.s_m < MAP.paths[v.path_index].box_exit_s
     assert sum(_crosses(a, b) for a in snap for b in snap if a is not b) >= 6
 
 
