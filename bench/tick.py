@@ -144,9 +144,10 @@ def _flood_payloads(imap: IntersectionMap, rate: float, seconds: float, first_id
     seq = 0
     while len(out) < total:
         seq += 1
+        t = t0 + (seq - 1) * len(waiting) / rate  # when this round is due: a plausible t
         for vid, path in waiting[: total - len(out)]:
             lo, _ = imap.cooperation_zone_m(path)
-            st = state_message(imap, vid, "cav", path, max(lo - 10.0, 0.0), 0.0, 0.0, seq, t0)
+            st = state_message(imap, vid, "cav", path, max(lo - 10.0, 0.0), 0.0, 0.0, seq, t)
             out.append((vid, msg.encode(st)))
     return out
 

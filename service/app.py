@@ -88,15 +88,6 @@ def _install_handlers(app: FastAPI, *, max_body_bytes: int) -> None:
 
     @app.exception_handler(RequestValidationError)
     async def invalid(request: Request, exc: RequestValidationError) -> Response:
-        if request.url.path.endswith("/states"):  # a state that failed the schema
-            body = exc.body
-            vid = body.get("vehicle_id") if isinstance(body, dict) else None
-            detail = "; ".join(
-                f"{'.'.join(str(x) for x in e['loc'][1:]) or 'body'}: {e['msg']}"
-                for e in exc.errors()
-            )
-            rsu: Rsu = request.app.state.rsu
-            rsu.reject(Rejected("invalid", detail, vid if isinstance(vid, str) else None))
         return error_response(exc)
 
     @app.middleware("http")

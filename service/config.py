@@ -187,8 +187,9 @@ class RedisSettings(_Section):
     retry_for_s: float = Field(
         default=10.0,
         gt=0.0,
-        description="How long a lost connection is retried before the RSU gives up and "
-        "exits non-zero [s].",
+        description="How long the RSU tries to reach Redis at start before it exits non-zero "
+        "(a wrong URL); once running, a lost connection is retried for as long as it lasts, "
+        "health saying degraded [s].",
     )
 
     @field_validator("url", mode="before")
@@ -279,6 +280,18 @@ class TickSettings(_Section):
         description="How long the planner's worker may take to start and compile its "
         "kernels before the first tick [s].",
     )
+    planner_hang_s: float = Field(
+        default=2.0,
+        gt=0.0,
+        description="How long a solve may run before the planner's worker is taken for hung, "
+        "killed and restarted (fallback advisories meanwhile) [s].",
+    )
+    degraded_window_s: float = Field(
+        default=5.0,
+        gt=0.0,
+        description="How long after a fault (a fallback tick, a late or long tick, a failed "
+        "send, a transport error or drop) /v1/health still says degraded [s].",
+    )
     stats_window: int = Field(
         default=6000,
         ge=10,
@@ -321,6 +334,12 @@ class TickSettings(_Section):
                 f"the deadline margin {self.deadline_margin_ms:g} ms must be at most half "
                 f"the solve budget {self.solve_budget_ms:g} ms",
             )
+        if 1000.0 * self.planner_hang_s <= self.solve_budget_ms:
+            raise PydanticCustomError(
+                "hang_too_short",
+                f"the planner's hang time {self.planner_hang_s:g} s must be longer than the "
+                f"solve budget {self.solve_budget_ms:g} ms, or every overrun would kill it",
+            )
         return self
 
 
@@ -342,6 +361,18 @@ class RegistrySettings(_Section):
         le=180.0,
         description="Map matching: a heading off its matched route by more than this is "
         "rejected (off_map); 180 = no check [deg].",
+    )
+    max_clock_skew_s: float = Field(
+        default=2.0,
+        ge=0.0,
+        description="A state whose t is farther than this from the RSU's clock is rejected "
+        "(implausible); 0 = no check [s].",
+    )
+    quarantine_s: float = Field(
+        default=30.0,
+        ge=0.0,
+        description="How long a vehicle id that sent 5 implausible states within 10 s is "
+        "held out of the plan, its states rejected [s].",
     )
     inbox_max: int = Field(
         default=10_000,

@@ -33,6 +33,8 @@ RejectReason = Literal[
     "unsupported_version",  # a schema_version this RSU does not speak
     "stale_seq",  # seq not after the last accepted one of the vehicle
     "off_map",  # the pose matches no route of its entry/exit intent on the map
+    "implausible",  # a time, seq or motion no real vehicle could report (misbehaviour)
+    "quarantined",  # from a vehicle held out for repeated implausible states
 ]
 """Why a message was rejected: a small fixed set, usable as a metrics label."""
 

@@ -3,8 +3,9 @@
 The ticker hands :class:`WebSocketHub` the same encoded advisories and plan it hands
 every bus.  A client subscribes to every plan, or to one vehicle's advisories; each has
 its own bounded queue, filled without waiting, so that a slow client never stalls the
-tick or the other clients: a client whose queue is full is dropped (the endpoint then
-closes it with code 1013) and counted (``ws_dropped``).
+tick or the other clients: a client whose queue is full, or to whom one send does not
+go out in time (:mod:`service.routes.ws`), is dropped (the endpoint then closes it with
+code 1013) and counted (``ws_dropped``).
 """
 
 from __future__ import annotations
@@ -76,11 +77,18 @@ class WebSocketHub:
         if self._plans:
             self._offer(self._plans, payload.decode())
 
+    def drop(self, sub: Subscription) -> None:
+        """Drop ``sub`` for falling behind: counted once, its endpoint closes it."""
+        if sub.dropped.is_set():
+            return
+        sub.dropped.set()
+        self.unsubscribe(sub)
+        self.metrics.ws_dropped += 1
+        self.metrics.note("ws_dropped")
+
     def _offer(self, subs: set[Subscription], text: str) -> None:
         for sub in list(subs):
             try:
                 sub.queue.put_nowait(text)
             except asyncio.QueueFull:
-                sub.dropped.set()
-                self.unsubscribe(sub)
-                self.metrics.ws_dropped += 1
+                self.drop(sub)

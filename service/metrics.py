@@ -8,6 +8,15 @@ transport's own counters (states received and dropped by its inbox, messages sen
 errors).  The health endpoint reads the figures from it, and the Prometheus exposition
 is a collector over the same fields, so neither shows a count the other lacks.
 
+**Degraded.**  Besides the counters, :meth:`Metrics.degraded` says what is wrong *now*:
+the planner's worker not up (read live from the solver's supervision), and every
+condition seen within the last ``degraded_window_s``: a fallback tick (any cause but a
+mutual-wait break, which is the plan's own decision), a transport down, a late or long
+tick, a skipped
+slot, a failed send, a tick a sink's outbox dropped, a transport's errors or inbox
+drops (sampled once per tick), a WebSocket client dropped.
+``/v1/health`` says ``degraded`` with those reasons while the list is not empty.
+
 Each RSU has a registry of its own, so several RSUs (or tests) in one process never
 share counters.
 """
@@ -17,7 +26,7 @@ from __future__ import annotations
 import time
 from collections import deque
 from collections.abc import Callable, Iterator
-from typing import Literal
+from typing import TYPE_CHECKING, Literal
 
 import numpy as np
 from prometheus_client import CollectorRegistry, Histogram, generate_latest
@@ -26,6 +35,9 @@ from prometheus_client.exposition import CONTENT_TYPE_LATEST
 from prometheus_client.registry import Collector
 
 from service.bus import Bus, BusStats, transports
+
+if TYPE_CHECKING:
+    from service.worker import PlannerStatus
 
 __all__ = ["BUS_COUNTERS", "CONTENT_TYPE_LATEST", "KINDS", "Metrics"]
 
@@ -53,13 +65,25 @@ class Metrics:
     [ticks]; the Prometheus histograms count every observation since start.
     """
 
-    def __init__(self, *, window: int = 6000, clock: Callable[[], float] = time.monotonic) -> None:
+    def __init__(
+        self,
+        *,
+        window: int = 6000,
+        degraded_window_s: float = 5.0,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
         self.clock = clock
         self.started_s = clock()
+        self.degraded_window_s = degraded_window_s
+        self._seen: dict[str, float] = {}  # condition -> when it was last seen
+        self._bus_seen: dict[str, tuple[int, int]] = {}  # transport -> (errors, dropped)
+        self._planner: Callable[[], PlannerStatus] | None = None
+        self._quarantine: Callable[[], dict[str, float]] = dict
         # the ticker
         self.ticks = 0
         self.overruns = 0
         self.late_ticks = 0
+        self.long_ticks = 0
         self.skipped_slots = 0
         self.fallback_causes: dict[str, int] = {}
         self.vehicles: dict[str, int] = dict.fromkeys(KINDS, 0)
@@ -74,6 +98,7 @@ class Metrics:
         self.rejects: dict[str, int] = {}
         self.advisories: dict[str, int] = {}
         self.publish_errors = 0
+        self.publish_dropped: dict[str, int] = {}  # ticks a sink's full outbox dropped
         self.ws_clients = 0
         self.ws_dropped = 0
         self._bus: Bus | None = None
@@ -100,6 +125,35 @@ class Metrics:
         """Read the transports' own counters from ``bus`` from now on."""
         self._bus = bus
 
+    def attach_planner(self, status: Callable[[], PlannerStatus]) -> None:
+        """Read the planner's supervision from ``status`` from now on."""
+        self._planner = status
+
+    def attach_quarantine(self, quarantine: Callable[[], dict[str, float]]) -> None:
+        """Read the quarantined vehicles (id: seconds left) from ``quarantine``."""
+        self._quarantine = quarantine
+
+    def quarantined(self) -> dict[str, float]:
+        return self._quarantine()
+
+    def note(self, condition: str) -> None:
+        """``condition`` (a fault, by name) happened now: degraded for a while."""
+        self._seen[condition] = self.clock()
+
+    def sample_bus(self) -> None:
+        """Note each transport whose errors or inbox drops grew since the last call."""
+        for name, state in self.bus_states().items():
+            if state != "up":
+                self.note(f"{name}_down")
+        for name, stats in self.bus_stats().items():
+            now = (stats.errors, stats.states_dropped)
+            errors, dropped = self._bus_seen.get(name, (0, 0))
+            if now[0] > errors:
+                self.note(f"{name}_errors")
+            if now[1] > dropped:
+                self.note(f"{name}_inbox_drops")
+            self._bus_seen[name] = now
+
     def observe(self, window: Window, value_ms: float) -> None:
         """One timing [ms]: into its recent window and its histogram."""
         self.windows[window].append(value_ms)
@@ -108,6 +162,8 @@ class Metrics:
     def fallback(self, cause: str) -> None:
         """One tick that sent fallback advisories, by ``cause``."""
         self.fallback_causes[cause] = self.fallback_causes.get(cause, 0) + 1
+        if cause != "mutual_wait":  # the plan's own decision, not a fault
+            self.note(f"fallback_{cause}")
 
     def reject(self, reason: str) -> None:
         self.rejects[reason] = self.rejects.get(reason, 0) + 1
@@ -116,6 +172,20 @@ class Metrics:
         self.advisories[mode] = self.advisories.get(mode, 0) + 1
 
     # -- reading ----------------------------------------------------------------------
+    def planner(self) -> PlannerStatus | None:
+        """The planner's supervision, if one is attached."""
+        return None if self._planner is None else self._planner()
+
+    def degraded(self) -> list[str]:
+        """What is wrong now (see the module docstring); empty: all is well."""
+        reasons = []
+        planner = self.planner()
+        if planner is not None and planner.state != "up":
+            reasons.append(f"planner_{planner.state}")
+        since = self.clock() - self.degraded_window_s
+        reasons += sorted(c for c, t in self._seen.items() if t >= since)
+        return reasons
+
     @property
     def fallback_ticks(self) -> int:
         """Ticks that sent fallback advisories, any cause."""
@@ -135,6 +205,12 @@ class Metrics:
         if self._bus is None:
             return {}
         return {bus.name: bus.stats for bus in transports(self._bus)}
+
+    def bus_states(self) -> dict[str, str]:
+        """Each transport's state (``up``, ``down``) by its name."""
+        if self._bus is None:
+            return {}
+        return {bus.name: bus.state for bus in transports(self._bus)}
 
     def bus_total(self) -> BusStats:
         """Every transport's counters summed."""
@@ -161,6 +237,7 @@ class _Collector(Collector):
             ("apg_overruns", "Ticks whose solve missed the budget or was still busy "
              "(fallback sent)", m.overruns),
             ("apg_late_ticks", "Ticks that started more than a period late", m.late_ticks),
+            ("apg_long_ticks", "Ticks that took longer than a period", m.long_ticks),
             ("apg_skipped_slots", "Tick slots that passed while a late tick ran",
              m.skipped_slots),
             ("apg_states_accepted", "Vehicle states accepted", m.states_accepted),
@@ -175,6 +252,8 @@ class _Collector(Collector):
              m.fallback_causes),
             ("apg_rejects", "Messages rejected, by reason", "reason", m.rejects),
             ("apg_advisories", "Advisories published, by mode", "mode", m.advisories),
+            ("apg_publish_dropped", "Ticks dropped unsent by a sink that did not keep up, by "
+             "sink", "sink", m.publish_dropped),
         ):  # fmt: skip
             family = CounterMetricFamily(name, help_text, labels=[label])
             for key, count in sorted(counts.items()):
@@ -186,6 +265,10 @@ class _Collector(Collector):
             for transport, stats in per_bus.items():
                 family.add_metric([transport], getattr(stats, counter))
             yield family
+        up = GaugeMetricFamily("apg_bus_up", "1 while the transport works", labels=["transport"])
+        for transport, state in m.bus_states().items():
+            up.add_metric([transport], float(state == "up"))
+        yield up
         vehicles = GaugeMetricFamily(
             "apg_vehicles", "Vehicles in the last tick's snapshot, by kind", labels=["kind"]
         )
@@ -198,4 +281,31 @@ class _Collector(Collector):
             value=1e3 * m.deadline_margin_s,
         )
         yield GaugeMetricFamily("apg_ws_clients", "WebSocket clients connected", value=m.ws_clients)
+        yield GaugeMetricFamily(
+            "apg_quarantined_vehicles", "Vehicle ids held out for repeated implausible states",
+            value=len(m.quarantined()),
+        )  # fmt: skip
+        degraded = GaugeMetricFamily(
+            "apg_degraded", "1 for each reason the RSU is degraded now", labels=["reason"]
+        )
+        for reason in m.degraded():
+            degraded.add_metric([reason], 1)
+        yield degraded
+        planner = m.planner()
+        if planner is not None:
+            yield GaugeMetricFamily(
+                "apg_planner_up", "1 while the planner's worker takes solves",
+                value=float(planner.state == "up"),
+            )  # fmt: skip
+            yield CounterMetricFamily(
+                "apg_planner_restarts", "Planner workers started again after a failure",
+                value=planner.restarts,
+            )  # fmt: skip
+            failures = CounterMetricFamily(
+                "apg_planner_failures", "Planner worker failures, by kind (died, hung, restart)",
+                labels=["kind"],
+            )  # fmt: skip
+            for kind, count in sorted(planner.failures.items()):
+                failures.add_metric([kind], count)
+            yield failures
         yield GaugeMetricFamily("apg_uptime_seconds", "Time since the RSU started", m.uptime_s)

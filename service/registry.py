@@ -8,6 +8,22 @@
   :meth:`solver.geometry.IntersectionMap.match`; a pose farther than ``max_lateral_m``
   from every route of its intent, or heading more than ``max_heading_error_rad`` off
   the route it matched (by default no heading is refused), is rejected as ``off_map``.
+* **Plausibility** (as V2X misbehaviour detection does): a state is ``implausible`` if
+  its ``t`` is more than ``max_clock_skew_s`` off the RSU's UNIX clock; and, against the
+  vehicle's last accepted state while that is fresh, if its ``t`` goes back (by more
+  than ``clock_jitter_s``), its ``seq`` leaps ahead of what ``max_seq_rate_hz`` allows
+  in the time between them, its kind or approach changed, it moved farther than its
+  speed allows (the last speed times the time between them, plus ``max_accel_mps2`` and
+  ``position_slack_m``), or its speed changed faster than ``max_accel_mps2`` (plus
+  ``speed_slack_mps``). The time between two states is the larger of the senders' and
+  the arrivals', so that a state held up on the way is not taken for a jump. A vehicle's
+  first state in the cooperation zone is implausible if it stands within
+  ``min_separation_m`` of another fresh vehicle there (a ghost put on a real one). A
+  vehicle with ``quarantine_after`` implausible states within ``quarantine_window_s`` is
+  quarantined for ``quarantine_s``: it is left out of the snapshot (out of the plan) and
+  every state under its id is rejected as ``quarantined`` until then. So a spoofed state
+  either fits the real vehicle's motion, or it changes nobody's advisory, at worst
+  putting that one id on fallback.
 * **Staleness**: the snapshot leaves out a vehicle not heard from for ``stale_after_s``;
   :meth:`Registry.prune` forgets it.
 * **Cooperation zone**: the snapshot holds the vehicles within the map's cooperation
@@ -18,13 +34,14 @@
   that is at most a few centimetres and keeps every vehicle at one instant.
 
 Times here are the RSU's monotonic clock [s]; ``t`` in a message is the sender's UNIX
-time and is only reported back, never compared with the RSU's clock.
+time, compared with the RSU's UNIX clock (``wall``) only by the plausibility checks.
 """
 
 from __future__ import annotations
 
 import math
 import time
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -33,7 +50,32 @@ from service.messages import VehicleState
 from solver.geometry import IntersectionMap
 from solver.planning import VehicleSnapshot
 
-__all__ = ["Registry", "Tracked"]
+__all__ = ["Plausibility", "Registry", "Tracked"]
+
+
+@dataclass(frozen=True)
+class Plausibility:
+    """The bounds of a state a real vehicle could send (see the module docstring)."""
+
+    max_clock_skew_s: float = 2.0  # |t - the RSU's clock| [s]; inf: no check
+    clock_jitter_s: float = 0.05  # how far one sender's t may step back [s]
+    max_seq_rate_hz: float = 1000.0  # seq may advance this fast (a ms counter) [1/s]
+    seq_slack: int = 100
+    max_accel_mps2: float = 10.0  # beyond any car's braking or acceleration [m/s^2]
+    position_slack_m: float = 5.0  # GNSS noise on both states and lateral moves [m]
+    speed_slack_mps: float = 2.0  # speed noise on both states [m/s]
+    min_separation_m: float = 1.5  # a new vehicle's centre this near another's [m]
+    quarantine_after: int = 5  # implausible states within the window...
+    quarantine_window_s: float = 10.0
+    quarantine_s: float = 30.0  # ...hold the id out this long [s]
+
+    @classmethod
+    def off(cls) -> Plausibility:
+        """No check at all (a replay of recorded states, a bench of the map matching)."""
+        inf = math.inf
+        return cls(max_clock_skew_s=inf, max_seq_rate_hz=inf, max_accel_mps2=inf,
+                   position_slack_m=inf, speed_slack_mps=inf, min_separation_m=0.0,
+                   quarantine_after=1 << 30)  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -68,14 +110,20 @@ class Registry:
         stale_after_s: float = 1.0,
         max_lateral_m: float = 5.0,
         max_heading_error_rad: float = math.pi,
+        plausibility: Plausibility | None = None,
         clock: Callable[[], float] = time.monotonic,
+        wall: Callable[[], float] = time.time,
     ) -> None:
         self.imap = imap
         self.stale_after_s = stale_after_s
         self.max_lateral_m = max_lateral_m
         self.max_heading_error_rad = max_heading_error_rad
+        self.plausibility = Plausibility() if plausibility is None else plausibility
         self.clock = clock
+        self.wall = wall
         self._vehicles: dict[str, Tracked] = {}
+        self._implausible: dict[str, deque[float]] = {}  # id -> when, within the window
+        self.quarantined: dict[str, float] = {}  # id -> until when (monotonic) [s]
         self._zone = [imap.cooperation_zone_m(p.index) for p in imap.paths]
 
     def __len__(self) -> int:
@@ -89,16 +137,28 @@ class Registry:
         self.imap.match(float(x), float(y), float(heading), path.entry, path.exit)
 
     def ingest(self, state: VehicleState, now_s: float | None = None) -> Tracked:
-        """Accept ``state`` or raise :class:`Rejected` (``stale_seq``, ``off_map``)."""
+        """Accept ``state`` or raise :class:`Rejected` (``quarantined``, ``stale_seq``,
+        ``implausible``, ``off_map``)."""
         now = self.clock() if now_s is None else now_s
-        old = self._vehicles.get(state.vehicle_id)
+        vid = state.vehicle_id
+        until = self.quarantined.get(vid)
+        if until is not None:
+            if now < until:
+                raise Rejected("quarantined", f"held out for {until - now:.0f} s more after "
+                               "repeated implausible states", vid)  # fmt: skip
+            del self.quarantined[vid]
+        old = self._vehicles.get(vid)
         fresh = old is not None and now - old.received_s <= self.stale_after_s
         if old is not None and fresh and state.seq <= old.state.seq:
             raise Rejected(
                 "stale_seq",
                 f"seq {state.seq} is not after {old.state.seq} (a replayed or reordered message)",
-                state.vehicle_id,
+                vid,
             )
+        why = self._implausible_why(state, old if fresh else None, now)
+        if why:
+            self._flag(vid, now)
+            raise Rejected("implausible", why, vid)
         try:
             m = self.imap.match(
                 state.x,
@@ -132,8 +192,69 @@ class Registry:
             in_zone=lo <= m.s_m < hi,
             exited=m.s_m >= hi,
         )
+        if (old is None or not fresh) and tracked.in_zone:
+            why = self._crowding(state, now)
+            if why:
+                self._flag(vid, now)
+                raise Rejected("implausible", why, vid)
         self._vehicles[state.vehicle_id] = tracked
         return tracked
+
+    def _implausible_why(self, state: VehicleState, old: Tracked | None, now: float) -> str:
+        """What makes ``state`` implausible after ``old`` (its fresh last state), or ""."""
+        p = self.plausibility
+        skew = state.t - self.wall()
+        if abs(skew) > p.max_clock_skew_s:
+            return f"t is {skew:+.1f} s off the RSU's clock (limit {p.max_clock_skew_s:g} s)"
+        if old is None:
+            return ""  # a first state: see _crowding, once it is matched
+        prev = old.state
+        if state.t < prev.t - p.clock_jitter_s:
+            return f"t went back {prev.t - state.t:.3f} s"
+        dt = max(state.t - prev.t, now - old.received_s)
+        if state.seq - prev.seq > p.max_seq_rate_hz * dt + p.seq_slack:
+            return f"seq leapt {state.seq - prev.seq} in {dt:.2f} s"
+        if state.kind != prev.kind or state.entry != prev.entry:
+            return (f"changed from a {prev.kind} from {prev.entry} to a {state.kind} from "
+                    f"{state.entry}")  # fmt: skip
+        reach = prev.v * dt + 0.5 * p.max_accel_mps2 * dt * dt + p.position_slack_m
+        moved = math.hypot(state.x - prev.x, state.y - prev.y)
+        if moved > reach:
+            return f"moved {moved:.1f} m in {dt:.2f} s at {prev.v:.1f} m/s (at most {reach:.1f})"
+        dv = abs(state.v - prev.v)
+        if dv > p.max_accel_mps2 * dt + p.speed_slack_mps:
+            return f"speed changed {dv:.1f} m/s in {dt:.2f} s"
+        return ""
+
+    def _crowding(self, state: VehicleState, now: float) -> str:
+        """A new vehicle in the cooperation zone on top of another fresh one there, or
+        "" (outside the zone nobody plans for it)."""
+        limit = self.plausibility.min_separation_m
+        if limit <= 0.0:
+            return ""
+        for other in self._vehicles.values():
+            if self.is_stale(other, now) or not other.in_zone:
+                continue
+            gap = math.hypot(state.x - other.state.x, state.y - other.state.y)
+            if gap < limit:
+                return f"{gap:.1f} m from vehicle {other.state.vehicle_id} (a ghost on it?)"
+        return ""
+
+    def _flag(self, vehicle_id: str, now: float) -> None:
+        """One implausible state; enough of them within the window quarantine the id."""
+        p = self.plausibility
+        seen = self._implausible.setdefault(vehicle_id, deque())
+        seen.append(now)
+        while seen and seen[0] < now - p.quarantine_window_s:
+            seen.popleft()
+        if len(seen) >= p.quarantine_after:
+            self.quarantined[vehicle_id] = now + p.quarantine_s
+            del self._implausible[vehicle_id]
+
+    def quarantine(self, now_s: float | None = None) -> dict[str, float]:
+        """The ids held out now, with the seconds each stays so."""
+        now = self.clock() if now_s is None else now_s
+        return {k: until - now for k, until in sorted(self.quarantined.items()) if until > now}
 
     def get(self, vehicle_id: str) -> Tracked | None:
         return self._vehicles.get(vehicle_id)
@@ -153,7 +274,7 @@ class Registry:
         out = []
         for vid in sorted(self._vehicles):
             tr = self._vehicles[vid]
-            if self.is_stale(tr, now):
+            if self.is_stale(tr, now) or self.quarantined.get(vid, -math.inf) > now:
                 continue
             s, v = tr.extrapolated(now)
             lo, hi = self._zone[tr.path_index]
@@ -170,4 +291,9 @@ class Registry:
         gone = [k for k, tr in self._vehicles.items() if self.is_stale(tr, now)]
         for k in gone:
             del self._vehicles[k]
+        for k in [k for k, until in self.quarantined.items() if until <= now]:
+            del self.quarantined[k]
+        window = self.plausibility.quarantine_window_s
+        for k in [k for k, seen in self._implausible.items() if seen[-1] < now - window]:
+            del self._implausible[k]
         return gone

@@ -21,7 +21,7 @@ from service.config import Settings
 from service.errors import Rejected
 from service.hub import WebSocketHub
 from service.metrics import Metrics
-from service.registry import Registry, Tracked
+from service.registry import Plausibility, Registry, Tracked
 from service.ticker import Ticker
 from service.worker import PlannerFactory, ProcessSolver, Solver, ThreadSolver
 from solver.geometry import IntersectionMap, default_map, load_map
@@ -50,7 +50,9 @@ class Rsu:
         self.settings = settings
         self.bus = bus
         self.imap = imap or (load_map(settings.map) if settings.map else default_map())
-        self.metrics = Metrics(window=settings.tick.stats_window)
+        self.metrics = Metrics(
+            window=settings.tick.stats_window, degraded_window_s=settings.tick.degraded_window_s
+        )
         self.metrics.attach(bus)
         reg = settings.registry
         self.registry = Registry(
@@ -58,15 +60,22 @@ class Rsu:
             stale_after_s=reg.stale_after_s,
             max_lateral_m=reg.max_lateral_m,
             max_heading_error_rad=math.radians(reg.max_heading_error_deg),
+            plausibility=Plausibility(
+                max_clock_skew_s=reg.max_clock_skew_s or math.inf,
+                quarantine_s=reg.quarantine_s,
+            ),
         )
+        self.metrics.attach_quarantine(self.registry.quarantine)
         if planner is None:
             path = str(settings.map) if settings.map else None
             self.solver: Solver = ProcessSolver(
                 PlannerFactory(settings.planner, path),
                 warmup_timeout_s=settings.tick.warmup_timeout_s,
+                hang_s=settings.tick.planner_hang_s,
             )
         else:
             self.solver = ThreadSolver(planner)
+        self.metrics.attach_planner(self.solver.status)
         self.hub = WebSocketHub(self.metrics, queue_max=settings.http.ws_queue)
         tick = settings.tick
         margin = tick.deadline_margin_ms
@@ -134,8 +143,8 @@ class Rsu:
         if task is not None:
             with contextlib.suppress(asyncio.CancelledError):
                 await task
+        await self.ticker.aclose()  # the last tick's messages out, then the planner
         await self.bus.close()
-        self.ticker.close()
         log.info("RSU %s stopped after %d ticks", self.settings.rsu_id, self.metrics.ticks)
 
     async def run(self, stop: asyncio.Event) -> None:

@@ -24,9 +24,21 @@
   tick does not start another one; it sends fallbacks too.  An infeasible plan
   (non-finite numbers, or a zone constraint violated by more than ``max_violation``)
   is treated the same way.
+* **Supervised**: each tick first lets the solver check on its worker
+  (:meth:`service.worker.ProcessSolver.check`: a solve out for too long means a hung
+  worker, which is killed).  While the worker is dead or restarting, ``submit`` fails
+  at once and the tick sends fallback advisories (cause ``planner_down``) without
+  waiting for the budget; once a new worker is up, plans come again by themselves.
 * **One encoding**: each advisory and the plan are encoded once and the same bytes go
-  to every sink (the bus, the WebSocket hub); a sink's failure is counted and logged
-  and never stops the others.
+  to every sink (each transport of the bus, the WebSocket hub).
+* **Never blocked by a sink**: each sink has an outbox of its own, a queue of whole
+  ticks (at most ``outbox_ticks`` of them) that a task of its own sends in order, each
+  tick's sends within ``send_timeout_s``.  The tick only appends to the outboxes, so a
+  transport that stalls (a stopped Redis) holds up neither the tick nor another
+  transport: its outbox fills, its oldest tick is dropped (counted by sink in
+  ``publish_dropped`` and marked ``<sink>_publish_backlog`` in health), and it sends
+  the newest once it answers again.  A failed send is counted (``publish_errors``) and
+  logged, and never stops the others.
 
 Every figure goes to the RSU's one :class:`~service.metrics.Metrics`.
 """
@@ -40,18 +52,19 @@ import math
 import time
 from collections import deque
 from collections.abc import Callable, Sequence
-from concurrent.futures import Future
+from concurrent.futures import BrokenExecutor, Future
+from dataclasses import dataclass
 
 from service import messages as msg
-from service.bus import Sink
+from service.bus import Bus, Sink, transports
 from service.metrics import KINDS, Metrics
 from service.registry import Registry
-from service.worker import Solver
+from service.worker import PlannerDown, Solver
 from solver.advice import AdviceConfig, Decision, WaitWatch, decide
 from solver.geometry import IntersectionMap
-from solver.planning import Plan
+from solver.planning import Plan, VehicleSnapshot
 
-__all__ = ["Ticker", "plan_message"]
+__all__ = ["Batch", "Outbox", "Ticker", "plan_message"]
 
 log = logging.getLogger("apg.ticker")
 
@@ -73,7 +86,7 @@ class Ticker:
         imap: IntersectionMap,
         registry: Registry,
         solver: Solver,
-        bus: Sink,
+        bus: Bus | Sink,
         metrics: Metrics,
         sinks: Sequence[Sink] = (),
         period_s: float = 0.1,
@@ -83,6 +96,8 @@ class Ticker:
         max_violation: float = 0.25,
         mutual_wait_s: float = 3.0,
         return_margin_s: float | None = None,
+        outbox_ticks: int = 5,
+        send_timeout_s: float = 1.0,
         clock: Callable[[], float] = time.monotonic,
         wall: Callable[[], float] = time.time,
     ) -> None:
@@ -90,12 +105,19 @@ class Ticker:
         [s] how long an advisory stays valid; ``max_violation`` the largest residual a
         plan may carry and be sent; ``mutual_wait_s`` [s] how long a CAV may crawl in a
         mutual wait before it is let go (0: never); ``return_margin_s`` [s] the least
-        deadline margin."""
+        deadline margin; ``outbox_ticks`` how many ticks a sink that does not keep up may
+        fall behind before its oldest is dropped, ``send_timeout_s`` [s] how long one
+        tick's sends to one sink may take."""
         self.rsu_id = rsu_id
         self.imap = imap
         self.registry = registry
         self.solver = solver
-        self.sinks: tuple[Sink, ...] = (bus, *sinks)
+        # a fan-out's transports each get an outbox: one stalled cannot hold another up
+        self.sinks: tuple[Sink, ...] = (*transports(bus), *sinks)  # type: ignore[arg-type]
+        self.outboxes = [
+            Outbox(sink, metrics, depth=outbox_ticks, timeout_s=send_timeout_s)
+            for sink in self.sinks
+        ]
         self.metrics = metrics
         self.period_s = period_s
         self.budget_s = budget_s
@@ -115,6 +137,7 @@ class Ticker:
         self.current: msg.Plan | None = None
         self.history: deque[msg.Plan] = deque(maxlen=plan_history)
         self._running: Future[Plan] | None = None
+        self._down_logged = False
 
     # -- the loop -----------------------------------------------------------------
     async def run(self, stop: asyncio.Event) -> None:
@@ -131,6 +154,7 @@ class Ticker:
                     break
             elif -delay > self.period_s:
                 self.metrics.late_ticks += 1
+                self.metrics.note("late_ticks")
             try:
                 await self.tick()
             except Exception:  # one bad tick must not stop the loop
@@ -139,6 +163,7 @@ class Ticker:
             behind = math.floor((self.clock() - start) / self.period_s) - k
             if behind > 0:  # slots whose time has passed: say so, then catch up
                 self.metrics.skipped_slots += behind
+                self.metrics.note("skipped_slots")
                 log.warning("tick %d: %d slot(s) of %.0f ms passed while it ran",
                             self.tick_no, behind, 1e3 * self.period_s)  # fmt: skip
                 k += behind
@@ -152,23 +177,21 @@ class Ticker:
         m = self.metrics
         plan: Plan | None = None
         cause = ""
+        self.solver.check()  # a hung worker is ended here, a dead one is restarting
         if not snap:
             pass
         elif self._running is not None and not self._running.done():
             cause = "busy"  # the previous solve still runs
         else:
-            # the planner stops in time for its plan to come back inside the budget
-            deadline = t0 + self.budget_s - self.margin_s
-            self._running = self.solver.submit(snap, t0, deadline)
-            self._running.add_done_callback(self._landed(deadline))
             try:
-                plan = await asyncio.wait_for(
-                    asyncio.shield(asyncio.wrap_future(self._running)), timeout=self.budget_s
-                )
-                m.observe("trip_ms", 1e3 * (self.clock() - t0 - plan.elapsed_s))
+                plan = await self._solve(snap, t0)
             except TimeoutError:
                 cause = "overrun"
+                assert self._running is not None
                 self._running.add_done_callback(self._late_plan(self.tick_no, t0))
+            except (PlannerDown, BrokenExecutor) as exc:
+                cause = "planner_down"
+                self._log_down(exc)
             except Exception:
                 log.exception("planner failed at tick %d", self.tick_no)
                 cause = "error"
@@ -186,9 +209,36 @@ class Ticker:
             m.fallback(decision.cause)
         await self._publish(message)
         m.ticks += 1
-        m.observe("tick_ms", 1e3 * (self.clock() - t0))
+        took = self.clock() - t0
+        m.observe("tick_ms", 1e3 * took)
+        if took > self.period_s:  # the schedule may catch up: count it here, not as late
+            m.long_ticks += 1
+            m.note("long_ticks")
+        m.sample_bus()
         m.vehicles = {kind: sum(v.kind == kind for v in snap) for kind in KINDS}
         return message
+
+    async def _solve(self, snap: list[VehicleSnapshot], t0: float) -> Plan:
+        """Hand ``snap`` to the solver and wait for the plan within the budget."""
+        # the planner stops in time for its plan to come back inside the budget
+        deadline = t0 + self.budget_s - self.margin_s
+        self._running = None
+        self._running = self.solver.submit(snap, t0, deadline)
+        self._running.add_done_callback(self._landed(deadline))
+        waited = asyncio.wrap_future(self._running)
+        # a plan that lands after the budget, or fails then, is the late-plan log's
+        waited.add_done_callback(lambda f: f.cancelled() or f.exception())
+        plan = await asyncio.wait_for(asyncio.shield(waited), timeout=self.budget_s)
+        self.metrics.observe("trip_ms", 1e3 * (self.clock() - t0 - plan.elapsed_s))
+        self._down_logged = False
+        return plan
+
+    def _log_down(self, exc: BaseException) -> None:
+        """Say once per outage that the ticks go out as fallbacks."""
+        if not self._down_logged:
+            self._down_logged = True
+            log.error("tick %d: no planner (%s); fallback advisories until it is back",
+                      self.tick_no, exc)  # fmt: skip
 
     def _landed(self, deadline: float) -> Callable[[Future[Plan]], None]:
         """Learns the margin from how late after its deadline a plan came back."""
@@ -218,28 +268,122 @@ class Ticker:
         return landed
 
     async def _publish(self, message: msg.Plan) -> None:
-        """Encode each advisory and the plan once; the same bytes go to every sink."""
+        """Encode each advisory and the plan once; the same bytes go into every sink's
+        outbox (sent by its own task: see the module's text)."""
         self.current = message
         self.history.append(message)
-        advisories = [(a.vehicle_id, msg.encode(a)) for a in message.advisories]
-        plan = msg.encode(message)
+        batch = Batch(
+            tick=message.tick,
+            advisories=[(a.vehicle_id, msg.encode(a)) for a in message.advisories],
+            plan=msg.encode(message),
+        )
         for adv in message.advisories:
             self.metrics.advisory(adv.mode)
-        for sink in self.sinks:
-            for vehicle_id, payload in advisories:
-                try:
-                    await sink.publish_advisory(vehicle_id, payload)
-                except Exception as exc:
-                    self.metrics.publish_errors += 1
-                    log.warning("advisory for %s not sent on %s: %s", vehicle_id, sink.name, exc)
-            try:
-                await sink.publish_plan(plan)
-            except Exception as exc:
-                self.metrics.publish_errors += 1
-                log.warning("plan %d not sent on %s: %s", message.tick, sink.name, exc)
+        for outbox in self.outboxes:
+            outbox.put(batch)
+
+    async def flush(self, timeout_s: float = 5.0) -> bool:
+        """Wait until every outbox has sent what it holds (at most ``timeout_s`` [s]);
+        whether they all did."""
+        with contextlib.suppress(TimeoutError):
+            async with asyncio.timeout(timeout_s):
+                for outbox in self.outboxes:
+                    await outbox.idle.wait()
+                return True
+        return False
+
+    async def aclose(self, timeout_s: float = 2.0) -> None:
+        """Send what the outboxes hold (at most ``timeout_s`` [s]), stop their tasks and
+        the solver."""
+        await self.flush(timeout_s)
+        for outbox in self.outboxes:
+            await outbox.stop()
+        self.close()
 
     def close(self) -> None:
         self.solver.close()
+
+
+@dataclass(frozen=True)
+class Batch:
+    """One tick's messages, encoded: each advisory with its vehicle, and the plan."""
+
+    tick: int
+    advisories: list[tuple[str, bytes]]
+    plan: bytes
+
+
+class Outbox:
+    """One sink's queue of ticks and the task that sends them (see the module's text)."""
+
+    def __init__(self, sink: Sink, metrics: Metrics, *, depth: int, timeout_s: float) -> None:
+        self.sink = sink
+        self.metrics = metrics
+        self.depth = depth
+        self.timeout_s = timeout_s
+        self.queue: deque[Batch] = deque()
+        self.idle = asyncio.Event()  # nothing held, nothing being sent
+        self.idle.set()
+        self._wake = asyncio.Event()
+        self._task: asyncio.Task[None] | None = None
+
+    def put(self, batch: Batch) -> None:
+        """Hold ``batch`` for sending; the oldest held is dropped if the outbox is full."""
+        if len(self.queue) >= self.depth:
+            dropped = self.queue.popleft()
+            self.metrics.publish_dropped[self.sink.name] = (
+                self.metrics.publish_dropped.get(self.sink.name, 0) + 1
+            )
+            self.metrics.note(f"{self.sink.name}_publish_backlog")
+            log.warning("%s does not keep up: tick %d dropped unsent", self.sink.name,
+                        dropped.tick)  # fmt: skip
+        self.queue.append(batch)
+        self.idle.clear()
+        self._wake.set()
+        if self._task is None or self._task.done():
+            self._task = asyncio.create_task(self._run(), name=f"apg-outbox-{self.sink.name}")
+
+    async def _run(self) -> None:
+        while True:
+            while self.queue:
+                batch = self.queue.popleft()
+                try:
+                    async with asyncio.timeout(self.timeout_s):
+                        await self._send(batch)
+                except TimeoutError:
+                    self._failed(f"tick {batch.tick}", f"no answer within {self.timeout_s:g} s")
+            self.idle.set()
+            self._wake.clear()
+            await self._wake.wait()
+
+    async def _send(self, batch: Batch) -> None:
+        sink = self.sink
+        for vehicle_id, payload in batch.advisories:
+            try:
+                await sink.publish_advisory(vehicle_id, payload)
+            except Exception as exc:
+                self._failed(f"advisory for {vehicle_id}", exc)
+        try:
+            await sink.publish_plan(batch.plan)
+        except Exception as exc:
+            self._failed(f"plan {batch.tick}", exc)
+
+    def _failed(self, what: str, exc: object) -> None:
+        self.metrics.publish_errors += 1
+        self.metrics.note("publish_errors")
+        log.warning("%s not sent on %s: %s", what, self.sink.name, exc)
+
+    async def stop(self) -> None:
+        """Stop the task and forget what is held (a new event loop may start it again)."""
+        task, self._task = self._task, None
+        if task is not None:
+            task.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await task
+        self.queue.clear()
+        self.idle = asyncio.Event()
+        self.idle.set()
+        self._wake = asyncio.Event()
 
 
 def plan_message(

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable, Iterable, Sequence
+from typing import Any
 
 import numpy as np
 
@@ -117,3 +118,28 @@ def case_18_stall(imap: IntersectionMap) -> list[VehicleSnapshot]:
             ("v4", imap.route_index("W", "E", 0), 81.16, 0.42),
             ("v5", imap.route_index("E", "S"), 87.79, 0.60)]  # fmt: skip
     return [VehicleSnapshot(vid, "cav", p, s, v, 0.0) for vid, p, s, v in rows]
+
+
+class HangingFactory:
+    """Builds (in the worker) an APG planner whose solve never returns while a vehicle
+    called ``hang`` is in it: a hung worker, picklable for the spawn."""
+
+    def __call__(self) -> Any:
+        from solver.apg import APGPlanner
+        from solver.geometry import default_map
+
+        inner = APGPlanner(default_map())
+
+        class Hanging:
+            map = inner.map
+
+            def plan(self, vehicles: Sequence[VehicleSnapshot], t_s: float,
+                     deadline_s: float | None = None) -> Plan:  # fmt: skip
+                while any(v.vehicle_id == "hang" for v in vehicles):
+                    time.sleep(1.0)  # a solve that never ends, until the worker is killed
+                return inner.plan(vehicles, t_s, deadline_s)
+
+            def reset(self) -> None:
+                inner.reset()
+
+        return Hanging()

@@ -13,6 +13,7 @@ import subprocess
 import time
 import uuid
 from collections.abc import Callable, Iterator
+from pathlib import Path
 
 import pytest
 import redis
@@ -21,6 +22,23 @@ from service.process import free_port as free_port  # one helper for tests, benc
 
 DEADLINE_S = 5.0
 SHARED_REDIS_URL = "redis://127.0.0.1:6379/0"
+
+
+def child_pids(pid: int) -> list[int]:
+    """The children of process ``pid``, from every thread of it (Linux's /proc)."""
+    out: list[int] = []
+    for task in Path(f"/proc/{pid}/task").iterdir():
+        out += [int(p) for p in (task / "children").read_text().split()]
+    return out
+
+
+def process_alive(pid: int) -> bool:
+    """Whether process ``pid`` exists and has not exited (a zombie has)."""
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except FileNotFoundError:
+        return False
+    return stat.rsplit(")", 1)[1].split()[0] != "Z"
 
 
 def new_rsu_id() -> str:

@@ -124,6 +124,12 @@ class Bus(Sink, Protocol):
         """Live counters of this bus."""
         ...
 
+    @property
+    def state(self) -> str:
+        """``"up"`` while the transport works; ``"down"`` (not started, closed, or in an
+        outage it is retrying) otherwise."""
+        ...
+
     async def start(self, on_state: StateHandler) -> None:
         """Open the transport, subscribe to states and begin delivering to ``on_state``."""
         ...

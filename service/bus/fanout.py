@@ -42,6 +42,15 @@ class FanoutBus:
         """The children's counters, summed (a fresh snapshot on each access)."""
         return reduce(add, (bus.stats for bus in self.buses), BusStats())
 
+    @property
+    def state(self) -> str:
+        """``"up"`` while every child is; else the children's states, e.g.
+        ``"zenoh up, redis down"``."""
+        states = [bus.state for bus in self.buses]
+        if all(s == "up" for s in states):
+            return "up"
+        return ", ".join(f"{bus.name} {s}" for bus, s in zip(self.buses, states, strict=True))
+
     async def start(self, on_state: StateHandler) -> None:
         """Start every child with ``on_state``; if one fails, close those started and raise."""
         if self._started:

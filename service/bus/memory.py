@@ -117,6 +117,10 @@ class MemoryBus:
         """Live counters of this bus."""
         return self._stats
 
+    @property
+    def state(self) -> str:
+        return "up" if self._token is not None else "down"
+
     async def start(self, on_state: StateHandler) -> None:
         """Subscribe to every vehicle's state of this RSU."""
         if self._token is not None:

@@ -10,11 +10,15 @@ Readers start at the stream's last entry id read when they start, which means "o
 entries" like ``$``, without ``$``'s race: an entry added between ``start()`` returning
 and the first ``XREAD`` reaching the server is still delivered.
 
-Connection trouble: each reader retries with exponential backoff, counts every failure
-in ``stats.errors`` and logs once per interval.  After ``retry_for_s`` of uninterrupted
-failure it gives up: it logs an error, records the `TransportError` (``failure``), and
-every later publish raises it, so the daemon exits non-zero instead of idling deaf.
-Publishes fail fast (a few quick client retries), raising `TransportError`.
+Connection trouble: each reader retries with exponential backoff (up to 1 s), counts
+every failure in ``stats.errors`` and logs once per interval.  The RSU's bus never
+gives up once it has started: an RSU outlives its Redis being restarted, and says so
+(``state`` is ``"down"`` while its reader is failing, which ``/v1/health`` shows and
+marks degraded); ``retry_for_s`` bounds only how long ``start`` tries to connect before
+the daemon exits non-zero (a Redis never reached is taken for a wrong URL).  A vehicle's
+link gives up after ``retry_for_s`` of uninterrupted failure: it logs an error, records
+the `TransportError` (``failure``), and every later call raises it.  Publishes fail
+fast (a few quick client retries), raising `TransportError`.
 
 Trimming: ``MAXLEN ~`` (the default, ``approximate_trim=True``) lets Redis trim whole
 radix-tree nodes (``stream-node-max-entries``, 100 by default), so a stream may exceed
@@ -26,6 +30,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
+import math
 import time
 import urllib.parse
 from collections.abc import Awaitable, Callable
@@ -135,6 +140,11 @@ class _Outage:
         )
         log.error("%s", error)
         return error
+
+    @property
+    def failing(self) -> bool:
+        """In a run of failures (not yet recovered)."""
+        return self._since is not None
 
     def recovered(self) -> None:
         """Reset after a success, logging the recovery if there was an outage."""
@@ -287,8 +297,8 @@ class RedisBus:
     ) -> None:
         """``stream_maxlen`` bounds the state stream (the bus trims it about once a second,
         in case a producer forgot ``MAXLEN``); ``plan_history`` bounds the plan stream;
-        ``block_ms`` is the ``XREAD`` block time [ms]; ``retry_for_s`` how long a reader
-        (or ``start``) retries before giving up [s]."""
+        ``block_ms`` is the ``XREAD`` block time [ms]; ``retry_for_s`` how long ``start``
+        tries to connect before giving up [s] (once started, the reader never does)."""
         if min(stream_maxlen, plan_history, block_ms) < 1:
             raise ValueError("stream_maxlen, plan_history and block_ms must be >= 1")
         self.rsu_id = keys.check_id(rsu_id, "rsu_id")
@@ -314,8 +324,18 @@ class RedisBus:
 
     @property
     def failure(self) -> TransportError | None:
-        """The fatal error once the state reader gave up retrying, else None."""
+        """The fatal error once the state reader gave up retrying, else None (it does
+        not give up: kept for the links' interface)."""
         return self._reader.failure if self._reader is not None else None
+
+    @property
+    def state(self) -> str:
+        """``"up"`` while the state reader reads; ``"down"`` before start, after close,
+        and while the reader is failing and retrying."""
+        reader = self._reader
+        if self._client is None or reader is None or reader.outage.failing:
+            return "down"
+        return "up"
 
     async def start(self, on_state: StateHandler) -> None:
         """Connect (retrying up to ``retry_for_s``) and start reading new states."""
@@ -337,7 +357,7 @@ class RedisBus:
             stream,
             start_id,
             block_ms=self.block_ms,
-            outage=_Outage(f"state reader of {stream}", self._where, self.retry_for_s),
+            outage=_Outage(f"state reader of {stream}", self._where, math.inf),
             on_entry=self._on_entry,
             on_error=self._count_error,
             after_batch=self._maybe_trim,

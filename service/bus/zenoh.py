@@ -173,6 +173,10 @@ class ZenohBus:
         self._publishers: _Publishers | None = None
 
     @property
+    def state(self) -> str:
+        return "up" if self._session is not None else "down"
+
+    @property
     def stats(self) -> BusStats:
         """Live counters of this bus."""
         return self._stats

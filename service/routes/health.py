@@ -1,4 +1,6 @@
-"""``GET /v1/health``: liveness and every running figure of the RSU."""
+"""``GET /v1/health``: liveness, whether anything is wrong now, and every running figure
+of the RSU.  The answer is 200 either way; ``status`` is ``degraded`` while
+``degraded`` lists a reason (:meth:`service.metrics.Metrics.degraded`)."""
 
 from __future__ import annotations
 
@@ -10,17 +12,19 @@ from pydantic import BaseModel, ConfigDict, Field
 from service.bus import BusStats
 from service.deps import RsuDep
 from service.metrics import Metrics
+from service.worker import PlannerStatus
 
-__all__ = ["BusCounts", "Health", "health", "router"]
+__all__ = ["BusCounts", "Health", "PlannerHealth", "health", "router"]
 
 router = APIRouter()
 
 
 class BusCounts(BaseModel):
-    """One transport's own counters (``service.bus.BusStats``)."""
+    """One transport's state and own counters (``service.bus.BusStats``)."""
 
     model_config = ConfigDict(frozen=True)
 
+    state: str = Field(description="up, or down (an outage it is retrying)")
     states_received: int = Field(description="state payloads that reached it, dropped included")
     states_dropped: int = Field(description="state payloads its full inbox dropped, oldest first")
     advisories_sent: int
@@ -28,8 +32,9 @@ class BusCounts(BaseModel):
     errors: int = Field(description="failed sends, read retries and handler exceptions")
 
     @classmethod
-    def of(cls, stats: BusStats) -> BusCounts:
+    def of(cls, stats: BusStats, state: str) -> BusCounts:
         return cls(
+            state=state,
             states_received=stats.states_received,
             states_dropped=stats.states_dropped,
             advisories_sent=stats.advisories_sent,
@@ -38,10 +43,37 @@ class BusCounts(BaseModel):
         )
 
 
+class PlannerHealth(BaseModel):
+    """The planner's worker, as its supervision sees it."""
+
+    model_config = ConfigDict(frozen=True)
+
+    state: Literal["starting", "up", "down"] = Field(
+        description="up: takes solves; down: dead or hung, a new worker is being started"
+    )
+    restarts: int = Field(description="workers started again after a failure")
+    failures: dict[str, int] = Field(description="failures by kind: died, hung, restart")
+    last_failure: str = Field(description="the last failure, with why")
+
+    @classmethod
+    def of(cls, status: PlannerStatus) -> PlannerHealth:
+        return cls(state=status.state, restarts=status.restarts, failures=dict(status.failures),
+                   last_failure=status.last_failure)  # fmt: skip
+
+
 class Health(BaseModel):
     model_config = ConfigDict(frozen=True)
 
-    status: Literal["ok"] = "ok"
+    status: Literal["ok", "degraded"] = Field(
+        description="degraded while any reason is listed in `degraded`"
+    )
+    degraded: list[str] = Field(
+        description="what is wrong now: planner_down or planner_starting, and each fault "
+        "seen within the degraded window (fallback_<cause>, late_ticks, long_ticks, "
+        "skipped_slots, publish_errors, <sink>_publish_backlog, <transport>_down, "
+        "<transport>_errors, <transport>_inbox_drops, ws_dropped)"
+    )
+    planner: PlannerHealth
     rsu_id: str
     tick: int = Field(description="ticks run since start")
     uptime_s: float
@@ -50,23 +82,33 @@ class Health(BaseModel):
     transports: str = Field(description="the bus, e.g. zenoh+redis")
     overruns: int
     late_ticks: int
+    long_ticks: int = Field(description="ticks that took longer than a period")
     skipped_slots: int = Field(description="tick slots that passed while a late tick ran")
     fallback_ticks: int = Field(description="ticks that sent fallback advisories, any cause")
     fallback_causes: dict[str, int] = Field(
         description="those ticks by cause: overrun, busy (the last solve still ran), "
-        "infeasible, error"
+        "planner_down (no worker), infeasible, error, mutual_wait"
     )
     deadline_margin_ms: float = Field(
         description="how long before the budget's end the planner is told to be done [ms]"
     )
     states_accepted: int
     rejects: dict[str, int] = Field(description="rejected messages by reason")
+    quarantined: dict[str, float] = Field(
+        description="vehicle ids held out of the plan for repeated implausible states, with "
+        "the seconds each stays so"
+    )
     states_received: int = Field(description="state payloads that reached a transport")
     states_dropped: int = Field(
         description="state payloads a transport's full inbox dropped before the registry saw them"
     )
     advisories: dict[str, int] = Field(description="advisories published, by mode")
-    publish_errors: int = Field(description="advisories or plans a sink failed to send")
+    publish_errors: int = Field(
+        description="advisories, plans or whole ticks a sink failed to send (in time)"
+    )
+    publish_dropped: dict[str, int] = Field(
+        description="ticks dropped unsent by a sink that did not keep up (its outbox full), by sink"
+    )
     bus: dict[str, BusCounts] = Field(description="each transport's own counters")
     ws_clients: int = Field(description="WebSocket clients connected")
     ws_dropped: int = Field(description="WebSocket clients dropped for falling behind")
@@ -83,7 +125,12 @@ class Health(BaseModel):
     def of(cls, rsu_id: str, transports: str, m: Metrics) -> Health:
         per_bus = m.bus_stats()
         total = m.bus_total()
+        reasons = m.degraded()
+        states = m.bus_states()
         return cls(
+            status="degraded" if reasons else "ok",
+            degraded=reasons,
+            planner=PlannerHealth.of(m.planner() or PlannerStatus()),
             rsu_id=rsu_id,
             tick=m.ticks,
             uptime_s=m.uptime_s,
@@ -92,17 +139,20 @@ class Health(BaseModel):
             transports=transports,
             overruns=m.overruns,
             late_ticks=m.late_ticks,
+            long_ticks=m.long_ticks,
             skipped_slots=m.skipped_slots,
             fallback_ticks=m.fallback_ticks,
             fallback_causes=dict(m.fallback_causes),
             deadline_margin_ms=1e3 * m.deadline_margin_s,
             states_accepted=m.states_accepted,
             rejects=dict(m.rejects),
+            quarantined=m.quarantined(),
             states_received=total.states_received,
             states_dropped=total.states_dropped,
             advisories=dict(m.advisories),
             publish_errors=m.publish_errors,
-            bus={name: BusCounts.of(stats) for name, stats in per_bus.items()},
+            publish_dropped=dict(m.publish_dropped),
+            bus={name: BusCounts.of(stats, states[name]) for name, stats in per_bus.items()},
             ws_clients=m.ws_clients,
             ws_dropped=m.ws_dropped,
             tick_ms_p50=m.percentile("tick_ms", 50),

@@ -1,18 +1,26 @@
 """``POST /v1/states``: vehicle states over HTTP, one or a batch, as a transport would
-deliver them."""
+deliver them.
+
+The body is read here, streamed and bounded (``--http-max-body-bytes``: a chunked
+body with no ``Content-Length`` is cut off at the limit as well, not read to its end),
+and decoded by the very decoder the buses use (:func:`service.messages.decode_states`),
+so HTTP refuses exactly what Zenoh and Redis refuse: ``"5.0"`` or ``true`` for a
+number, ``5.0`` for an integer, NaN, unknown fields.  A batch takes its good items
+and reports each bad one; a single bad state is a 422 (413 when oversized).
+"""
 
 from __future__ import annotations
 
-from typing import Annotated, Any
+from typing import Any
 
-from fastapi import APIRouter, Body
+from fastapi import APIRouter, Request
 from pydantic import BaseModel, Field
 
 from service import messages as msg
 from service.deps import RsuDep
 from service.errors import Rejected
 
-__all__ = ["StatesAccepted", "post_states", "router"]
+__all__ = ["StatesAccepted", "post_states", "read_body", "router"]
 
 router = APIRouter()
 
@@ -24,31 +32,68 @@ class StatesAccepted(BaseModel):
     )
 
 
+async def read_body(request: Request, limit: int) -> bytes:
+    """The request's body, read chunk by chunk; :class:`Rejected` ``oversized`` as soon
+    as it passes ``limit`` bytes (the rest is never read)."""
+    chunks: list[bytes] = []
+    size = 0
+    async for chunk in request.stream():
+        size += len(chunk)
+        if size > limit:
+            raise Rejected("oversized", f"body over {limit} bytes; the limit is {limit}")
+        chunks.append(chunk)
+    return b"".join(chunks)
+
+
+_STATE = {"$ref": "#/components/schemas/VehicleState"}
+_BODY = {
+    "required": True,
+    "content": {
+        "application/json": {
+            "schema": {
+                "anyOf": [
+                    _STATE,
+                    {"type": "array", "items": _STATE, "maxItems": msg.MAX_BATCH_ITEMS},
+                ],
+                "title": "One state or a batch",
+            }
+        }
+    },
+}
+
+
 @router.post(
     "/states",
     response_model=StatesAccepted,
     summary="Ingest one vehicle state or a batch",
     responses={
-        422: {"description": "a malformed state, with its field errors"},
-        413: {"description": "a body over the size limit"},
+        422: {"description": "a malformed or rejected state, with its reason and detail"},
+        413: {"description": "a body over the size limit, or a batch of too many items"},
     },
+    openapi_extra={"requestBody": _BODY},
 )
-async def post_states(
-    rsu: RsuDep,
-    body: Annotated[msg.VehicleState | list[msg.VehicleState], Body()],
-) -> StatesAccepted:
+async def post_states(request: Request, rsu: RsuDep) -> StatesAccepted:
     """A state the schema accepts can still be rejected by the registry (an old
     ``seq``, a position off every route of its intent): a single state is then a 422,
     a batch reports each rejected item and keeps the others."""
-    items = body if isinstance(body, list) else [body]
+    limit = rsu.settings.http.max_body_bytes
+    try:
+        raw = await read_body(request, limit)
+        decoded = msg.decode_states(raw, max_bytes=limit)
+    except Rejected as exc:
+        rsu.reject(exc)
+        raise
+    single = raw.lstrip()[:1] == b"{"
     out = StatesAccepted(accepted=0)
-    for k, state in enumerate(items):
+    for k, item in enumerate(decoded):
         try:
-            rsu.accept(state)
+            if isinstance(item, Rejected):
+                raise item
+            rsu.accept(item)
             out.accepted += 1
         except Rejected as exc:
             rsu.reject(exc)
-            if not isinstance(body, list):
+            if single:
                 raise
             out.rejected.append({"index": k, "reason": exc.reason, "detail": exc.detail})
     return out

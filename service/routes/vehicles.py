@@ -31,6 +31,10 @@ class VehicleView(BaseModel):
     in_zone: bool = Field(description="inside the cooperation zone")
     exited: bool
     stale: bool = Field(description="not heard from for stale_after_s")
+    quarantined_s: float = Field(
+        description="seconds it stays held out of the plan for repeated implausible states "
+        "(0: it is not)"
+    )
     age_s: float = Field(description="time since its last state arrived [s]")
     state: msg.VehicleState = Field(description="the last state it sent")
 
@@ -49,6 +53,7 @@ class VehicleView(BaseModel):
             in_zone=tr.in_zone,
             exited=tr.exited,
             stale=registry.is_stale(tr, now),
+            quarantined_s=max(registry.quarantined.get(tr.state.vehicle_id, now) - now, 0.0),
             age_s=now - tr.received_s,
             state=tr.state,
         )

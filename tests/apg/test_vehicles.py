@@ -5,25 +5,25 @@ shared server (or one the tests start)."""
 
 from __future__ import annotations
 
-import asyncio
 import json
+import os
+import signal
 import struct
 import subprocess
 import sys
-import threading
 import time
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from apg.vehicles import drive_fleet
 from clients.fleet import Fleet
 from clients.scenario import load_scenario, sample_scenario
 from service.bus.zenoh import ZenohLink
 from service.process import RsuProcess
 from solver.geometry import default_map
-from tests.net import delete_redis_keys, free_port, new_rsu_id
+from tests.apg.fleet import TimedLink, drive_with_fault
+from tests.net import child_pids, delete_redis_keys, free_port, new_rsu_id, process_alive
 
 MAP = default_map()
 APG = [sys.executable, "-m", "apg"]
@@ -104,11 +104,12 @@ def test_fleet_rsu_and_obu_as_three_processes(bus: str, redis_url: str) -> None:
     assert all(a["mode"] in ("optimal", "fallback") and "age_ms" in a for a in lines)
 
 
-def test_an_rsu_restart_mid_run_falls_back_then_resumes() -> None:
-    """The RSU is stopped 1.5 s into the run and started again on the same ports: the
-    CAVs drive on their own fallback while it is gone, advisories come again once it is
-    back (to the fleet over Zenoh and to an OBU over the WebSocket, which reconnects),
-    nobody collides and both RSU processes exit cleanly."""
+def test_an_rsu_killed_mid_run_leaves_nothing_behind_and_a_new_one_takes_over() -> None:
+    """The RSU is killed (SIGKILL) 1.5 s into the run and a new one started on the same
+    ports: the killed one's planner worker and resource tracker go with it (no orphans),
+    the CAVs drive on their own fallback while no RSU is there, advisories come again
+    once the new one is up (to the fleet over Zenoh and to an OBU over the WebSocket,
+    which reconnects), nobody collides and the new RSU exits cleanly on SIGTERM."""
     http_port, zenoh_port = free_port(), free_port()
     rsu_id = new_rsu_id()
     first = RsuProcess(rsu_id, http_port=http_port, zenoh_port=zenoh_port)
@@ -116,11 +117,20 @@ def test_an_rsu_restart_mid_run_falls_back_then_resumes() -> None:
     first.wait_ready()
     second = RsuProcess(rsu_id, http_port=http_port, zenoh_port=zenoh_port)
     back_at: list[float] = []
-    codes: list[int | None] = []
+    orphans: list[int] = []
 
     def bounce() -> None:
         time.sleep(1.5)
-        codes.append(first.stop())
+        assert first.proc is not None
+        children = child_pids(first.proc.pid)
+        first.proc.kill()
+        first.proc.wait()
+        deadline = time.monotonic() + 5.0
+        while [p for p in children if process_alive(p)] and time.monotonic() < deadline:
+            time.sleep(0.05)  # polling other processes' exit, with a deadline
+        orphans.extend(p for p in children if process_alive(p))
+        for pid in orphans:  # not to leave them behind if the test fails
+            os.kill(pid, signal.SIGKILL)
         second.start()
         second.wait_ready()
         back_at.append(time.time())
@@ -144,32 +154,21 @@ def test_an_rsu_restart_mid_run_falls_back_then_resumes() -> None:
         stderr=subprocess.PIPE,
         text=True,
     )
-    arrivals: list[float] = []
-    scenario = sample_scenario(MAP, 2, 4, penetration=1.0)
-    fleet_box: list[Fleet] = []
-
-    async def run() -> None:
-        link = ZenohLink(rsu_id, connect=[first.zenoh_endpoint])
-        thread = threading.Thread(target=bounce, daemon=True)
-        thread.start()
-        fleet, _, _ = await drive_fleet(
-            MAP, scenario, _Timed(link, arrivals), seed=2, duration_s=25.0, progress=False
-        )
-        fleet_box.append(fleet)
-        await asyncio.to_thread(thread.join, 60.0)
-
     try:
-        asyncio.run(run())
+        fleet, arrivals, _ = drive_with_fault(
+            first.zenoh_endpoint, rsu_id, sample_scenario(MAP, 2, 4, penetration=1.0),
+            seed=2, duration_s=25.0, fault=bounce,
+        )  # fmt: skip
         time.sleep(1.0)
     finally:
         obu.terminate()
         out, err = obu.communicate(timeout=10)
-        codes.append(second.stop())
+        code = second.stop()
         first.close()
         second.close()
-    (fleet,) = fleet_box
     assert back_at, "the RSU did not come back"
-    assert codes == [0, 0]  # SIGTERM: clean exits, both times
+    assert orphans == [], "processes of the killed RSU outlived it"
+    assert code == 0  # SIGTERM: a clean exit
     assert fleet.world.n_collisions == 0
     assert fleet.counts.own_fallbacks > 0  # CAVs braked on their own while it was gone
     after = [t for t in arrivals if t > back_at[0]]
@@ -177,33 +176,6 @@ def test_an_rsu_restart_mid_run_falls_back_then_resumes() -> None:
     lines = [json.loads(line) for line in out.splitlines()]
     assert any(a["t"] > back_at[0] for a in lines)  # the WebSocket OBU reconnected
     assert "reconnecting" in err
-
-
-class _Timed:
-    """A link that notes when each advisory arrived (the fleet's own link inside)."""
-
-    def __init__(self, link: ZenohLink, arrivals: list[float]) -> None:
-        self.link = link
-        self.arrivals = arrivals
-
-    async def start(self) -> None:
-        await self.link.start()
-
-    async def publish_state(self, vehicle_id: str, payload: bytes) -> None:
-        await self.link.publish_state(vehicle_id, payload)
-
-    async def subscribe_advisories(self, vehicle_id: str, on_advisory) -> None:  # type: ignore[no-untyped-def]
-        def noted(raw: bytes) -> None:
-            self.arrivals.append(time.time())
-            on_advisory(raw)
-
-        await self.link.subscribe_advisories(vehicle_id, noted)
-
-    async def subscribe_plans(self, on_plan) -> None:  # type: ignore[no-untyped-def]
-        await self.link.subscribe_plans(on_plan)
-
-    async def close(self) -> None:
-        await self.link.close()
 
 
 def test_a_scenario_file_and_left_ids(tmp_path: Path) -> None:
@@ -222,7 +194,7 @@ def test_a_scenario_file_and_left_ids(tmp_path: Path) -> None:
     assert sc.vehicles[0].path_index == s_n
     assert sc.vehicles[0].s_m == pytest.approx(MAP.paths[s_n].stop_line_s - 40)
     assert sc.vehicles[1].driver_type == "aggressive" and sc.vehicles[2].s_m == 30.0
-    fleet = Fleet(MAP, sc, _Timed(ZenohLink("t1"), []), leave_ids=frozenset({"cav-real"}))
+    fleet = Fleet(MAP, sc, TimedLink(ZenohLink("t1"), []), leave_ids=frozenset({"cav-real"}))
     assert fleet.world.ids == ("a1", "h1")
     assert np.all(fleet.world.v > 0)
     bad = tmp_path / "bad.json"

@@ -474,14 +474,27 @@ def test_redis_reader_rides_out_a_server_restart(private_redis: RedisServer) -> 
     asyncio.run(body())
 
 
-def test_redis_reader_gives_up_loudly(private_redis: RedisServer) -> None:
+def test_the_rsus_redis_reader_never_gives_up_and_says_when_it_is_down(
+    private_redis: RedisServer,
+) -> None:
+    """``retry_for_s`` bounds the start only: a Redis gone for ten times that long is
+    still retried, the bus says ``down`` meanwhile, and ``up`` once Redis is back."""
+
     async def body() -> None:
         bus = RedisBus(new_rsu_id(), private_redis.url, block_ms=50, retry_for_s=0.3)
+        assert bus.state == "down"  # not started
         async with running(bus, Collector()):
+            assert bus.state == "up"
             private_redis.stop()
-            await wait_until(lambda: bus.failure is not None, what="reader gave up")
-            with pytest.raises(TransportError, match="gave up"):
-                await bus.publish_advisory("v1", b"x")
+            await wait_until(lambda: bus.state == "down", what="the outage seen")
+            await asyncio.sleep(3.0)  # ten times retry_for_s
+            assert bus.failure is None and bus.state == "down"
+            with pytest.raises(TransportError, match="redis"):
+                await bus.publish_advisory("v1", b"x")  # a send fails fast meanwhile
+            await asyncio.to_thread(private_redis.start)
+            await wait_until(lambda: bus.state == "up", what="back up")
+            await bus.publish_advisory("v1", b"x")
+        assert bus.state == "down"  # closed
 
     asyncio.run(body())
 

@@ -21,12 +21,14 @@ COUNTERS = {
     "tick": "apg_ticks",
     "overruns": "apg_overruns",
     "late_ticks": "apg_late_ticks",
+    "long_ticks": "apg_long_ticks",
     "skipped_slots": "apg_skipped_slots",
     "fallback_causes": "apg_fallback_ticks",
     "states_accepted": "apg_states_accepted",
     "rejects": "apg_rejects",
     "advisories": "apg_advisories",
     "publish_errors": "apg_publish_errors",
+    "publish_dropped": "apg_publish_dropped",
     "ws_dropped": "apg_ws_clients_dropped",
 }
 GAUGES = {
@@ -38,9 +40,9 @@ GAUGES = {
 HISTOGRAMS = {"tick_ms": "apg_tick_duration_ms", "solve_ms": "apg_solve_ms",
               "trip_ms": "apg_trip_ms"}  # fmt: skip
 # health fields that are sums, names or percentiles of the families above
-DERIVED = {"status", "rsu_id", "transports", "vehicles", "fallback_ticks", "states_received",
-           "states_dropped", "tick_ms_p50", "tick_ms_p99", "solve_ms_p50", "solve_ms_p99",
-           "trip_ms_p99", "bus"}  # fmt: skip
+DERIVED = {"status", "degraded", "planner", "quarantined", "rsu_id", "transports", "vehicles",
+           "fallback_ticks", "states_received", "states_dropped", "tick_ms_p50", "tick_ms_p99",
+           "solve_ms_p50", "solve_ms_p99", "trip_ms_p99", "bus"}  # fmt: skip
 
 
 def _families(text: str) -> dict[str, dict[tuple[str, ...], float]]:
@@ -72,7 +74,7 @@ def _flooded_rsu() -> tuple[dict[str, Any], dict[str, dict[tuple[str, ...], floa
     async def body(link: MemoryLink) -> None:
         await link.subscribe_advisories("a", got.append)
         for k in range(40):  # no await in between: the inbox cannot drain
-            await link.publish_state("x", msg.encode(state("x", S_N, 40.0, 8.0, k + 1)))
+            await link.publish_state("x", msg.encode(state("x", S_N, 30.0, 8.0, k + 1)))
         await link.publish_state("x", b"{not json")
         seq = 0
         while len(got) < 3:
@@ -107,13 +109,32 @@ def test_health_and_metrics_show_the_same_figures() -> None:
         else:
             assert families[family] == {(): float(value)}, field
     for name, stats in health["bus"].items():
+        assert families["apg_bus_up"][(name,)] == float(stats["state"] == "up")
         for counter in BUS_COUNTERS:
             assert families[f"apg_bus_{counter}"][(name,)] == stats[counter]
     for window, family in HISTOGRAMS.items():
         assert f"{family}_count" in families, window
     assert families["apg_tick_duration_ms_count"][()] == health["tick"]
+    assert families["apg_quarantined_vehicles"] == {(): float(len(health["quarantined"]))}
+    # what is wrong now, and the planner's supervision
+    assert families["apg_degraded"] == {(r,): 1.0 for r in health["degraded"]}
+    assert health["status"] == ("degraded" if health["degraded"] else "ok")
+    # the flood: the inbox dropped states within the window
+    assert "memory_inbox_drops" in health["degraded"]
+    planner = health["planner"]
+    assert families["apg_planner_up"] == {(): float(planner["state"] == "up")}
+    assert families["apg_planner_restarts"] == {(): planner["restarts"]}
+    assert families["apg_planner_failures"] == {
+        (k,): float(v) for k, v in planner["failures"].items()
+    }
     # nothing on /metrics that health lacks
     shown = {
+        "apg_degraded",
+        "apg_quarantined_vehicles",
+        "apg_bus_up",
+        "apg_planner_up",
+        "apg_planner_restarts",
+        "apg_planner_failures",
         *COUNTERS.values(),
         *GAUGES.values(),
         *(f"apg_bus_{c}" for c in BUS_COUNTERS),

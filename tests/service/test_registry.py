@@ -3,9 +3,13 @@
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
+from clients.wire import state_message
 from service.errors import Rejected
 from service.registry import Registry
 from tests.service.conftest import MAP, S_N, W_E, state
@@ -64,3 +68,126 @@ def test_warming_up_keeps_nothing() -> None:
     reg = Registry(MAP)
     reg.warm_up()
     assert len(reg) == 0
+
+
+# --- plausibility (misbehaviour detection) ---------------------------------------
+
+
+def _at(vid: str, s: float, v: float, seq: int, t: float, path: int = S_N, **kw: Any) -> Any:
+    return state_message(MAP, vid, kw.pop("kind", "cav"), path, s, v, kw.pop("a", 0.0), seq,
+                         t=t).model_copy(update=kw)  # fmt: skip
+
+
+@pytest.mark.parametrize(
+    ("change", "why"),
+    [
+        ({"t": 1e308}, "off the RSU's clock"),
+        ({"t": 1.0}, "off the RSU's clock"),
+        ({"t": "back"}, "t went back"),
+        ({"seq": 10**12}, "seq leapt"),
+        ({"s": 40.0 + 140.0}, "moved 140.0 m"),
+        ({"v": 69.9}, "speed changed"),
+        ({"kind": "hdv"}, "changed from a cav"),
+        ({"path": W_E}, "changed from a cav from S"),
+    ],
+)
+def test_an_implausible_state_is_rejected_and_the_last_good_one_kept(
+    change: dict[str, Any], why: str
+) -> None:
+    """The probe's states, each after a good one 0.1 s before: each is refused with a
+    reason that says what is wrong, and the vehicle stays where it was."""
+    wall = 1_700_000_000.0
+    reg = Registry(MAP, wall=lambda: wall)
+    reg.ingest(_at("a", 40.0, 8.0, 1, wall - 0.1), now_s=0.0)
+    kw: dict[str, Any] = {"vid": "a", "s": 40.8, "v": 8.0, "seq": 2, "t": wall}
+    kw.update({k: v for k, v in change.items() if k in ("s", "v", "seq", "t")})
+    if kw["t"] == "back":
+        kw["t"] = wall - 0.5
+    extra = {k: v for k, v in change.items() if k in ("kind", "path")}
+    bad = _at(**kw, **extra)
+    with pytest.raises(Rejected) as caught:
+        reg.ingest(bad, now_s=0.1)
+    assert caught.value.reason == "implausible" and why in caught.value.detail
+    kept = reg.get("a")
+    assert kept is not None and kept.state.seq == 1 and kept.s_m == pytest.approx(40.0, abs=0.1)
+
+
+def test_a_spoofed_seq_leap_does_not_lock_the_real_vehicle_out() -> None:
+    """The probe's attack: a state under a real CAV's id with seq 10^12. It is refused,
+    and the real vehicle's next states are still taken."""
+    wall = 1_700_000_000.0
+    reg = Registry(MAP, wall=lambda: wall)
+    reg.ingest(_at("a", 40.0, 8.0, 10, wall), now_s=0.0)
+    with pytest.raises(Rejected, match="seq leapt"):
+        reg.ingest(_at("a", 41.0, 8.0, 10**12, wall), now_s=0.05)
+    reg.ingest(_at("a", 40.8, 8.0, 11, wall), now_s=0.1)
+    assert reg.get("a").state.seq == 11  # type: ignore[union-attr]
+
+
+def test_a_ghost_on_a_real_vehicle_is_refused() -> None:
+    wall = 1_700_000_000.0
+    reg = Registry(MAP, wall=lambda: wall)
+    reg.ingest(_at("real", 40.0, 8.0, 1, wall), now_s=0.0)
+    with pytest.raises(Rejected, match="from vehicle real"):
+        reg.ingest(_at("ghost", 40.5, 0.0, 1, wall), now_s=0.05)
+    reg.ingest(_at("behind", 30.0, 8.0, 1, wall), now_s=0.05)  # 10 m behind: fine
+    assert [v.vehicle_id for v in reg.snapshot(now_s=0.1)] == ["behind", "real"]
+
+
+def test_repeated_implausible_states_quarantine_the_id_for_a_while() -> None:
+    wall = [1_700_000_000.0]
+    reg = Registry(MAP, wall=lambda: wall[0])
+    reg.ingest(_at("a", 40.0, 8.0, 1, wall[0]), now_s=0.0)
+    reg.ingest(_at("b", 40.0, 8.0, 1, wall[0], path=W_E), now_s=0.0)
+    for k in range(5):  # teleports, 0.1 s apart
+        with pytest.raises(Rejected, match="implausible"):
+            reg.ingest(_at("a", 150.0, 8.0, 2 + k, wall[0]), now_s=0.1 * (k + 1))
+    assert set(reg.quarantine(now_s=0.6)) == {"a"}
+    with pytest.raises(Rejected) as caught:  # even a plausible state, while it lasts
+        reg.ingest(_at("a", 44.0, 8.0, 10, wall[0]), now_s=0.6)
+    assert caught.value.reason == "quarantined"
+    assert [v.vehicle_id for v in reg.snapshot(now_s=0.6)] == ["b"]  # out of the plan
+    later = 0.5 + reg.plausibility.quarantine_s + 0.1
+    wall[0] += later
+    reg.prune(now_s=later)
+    assert reg.quarantine(now_s=later) == {}
+    reg.ingest(_at("a", 44.0, 8.0, 11, wall[0]), now_s=later)  # taken back afterwards
+    assert reg.get("a").state.seq == 11  # type: ignore[union-attr]
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    v0=st.floats(0.0, 20.0),
+    accels=st.lists(st.floats(-7.0, 4.0), min_size=5, max_size=30),
+    noise=st.lists(st.tuples(st.floats(-1.0, 1.0), st.floats(-0.5, 0.5),
+                             st.floats(-0.02, 0.02)), min_size=30, max_size=30),
+    late=st.lists(st.booleans(), min_size=30, max_size=30),
+    offset=st.floats(-1.5, 1.5),
+)  # fmt: skip
+def test_a_real_vehicle_at_10_hz_with_sensor_noise_is_never_refused(
+    v0: float,
+    accels: list[float],
+    noise: list[tuple[float, float, float]],
+    late: list[bool],
+    offset: float,
+) -> None:
+    """Any drive within a car's limits, sampled at 10 Hz with GNSS-grade noise on
+    position (1 m) and speed (0.5 m/s), its clock up to 1.5 s off the RSU's with 20 ms
+    of jitter in stamping, and some states held up 80 ms on the way: every state is
+    accepted."""
+    wall0 = 1_700_000_000.0
+    now = [0.0]
+    reg = Registry(MAP, wall=lambda: wall0 + now[0])
+    s, v = 20.0, v0
+    for k, a in enumerate(accels):
+        ds, dv, dt_noise = noise[k]
+        arrive = 0.1 * k + (0.08 if late[k] else 0.0)
+        now[0] = arrive
+        t_k = wall0 + offset + 0.1 * k + dt_noise
+        st_k = _at("a", s + ds, max(v + dv, 0.0), k + 1, t_k, a=a)
+        reg.ingest(st_k, now_s=arrive)
+        a_eff = max(a, -v / 0.1)
+        s += v * 0.1 + 0.5 * a_eff * 0.01
+        v = max(v + a * 0.1, 0.0)
+        if s > MAP.paths[S_N].length_m - 5.0:
+            break

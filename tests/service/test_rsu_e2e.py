@@ -181,6 +181,9 @@ def test_bad_messages_are_rejected_and_counted_while_the_tick_goes_on(redis_url:
                         await zl.publish_state("x", payload)
                         await rl.publish_state("x", payload)
                     await zl.publish_state("a", state("a", S_N, 30.0, 1))  # a replay
+                    # stamped now (a state from before the RSU started is implausible), and
+                    # well ahead of "a" (one on top of it would be a ghost)
+                    good = json.loads(state("x", S_N, 60.0, 1))
                     posted = await http.post("/v1/states", json={**good, "exit": "S"})
                     assert posted.status_code == 422
                     assert "U-turn" in posted.text or "exit" in posted.text

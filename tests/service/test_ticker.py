@@ -74,17 +74,21 @@ def test_the_settings_set_the_margin_and_the_advisories_validity(memory_rsu: Mem
 
 
 class Recorder:
-    """A sink that keeps what it was handed; ``fail`` makes every send raise."""
+    """A sink that keeps what it was handed; ``fail`` makes every send raise, ``stall``
+    (an event) makes every send wait for it, as a stopped server does."""
 
-    def __init__(self, name: str, fail: bool = False) -> None:
+    def __init__(self, name: str, fail: bool = False, stall: asyncio.Event | None = None) -> None:
         self.name = name
         self.fail = fail
+        self.stall = stall
         self.advisories: list[tuple[str, bytes]] = []
         self.plans: list[bytes] = []
 
     async def publish_advisory(self, vehicle_id: str, payload: bytes) -> None:
         if self.fail:
             raise TransportError(f"{self.name}: down")
+        if self.stall is not None:
+            await self.stall.wait()
         self.advisories.append((vehicle_id, payload))
 
     async def publish_plan(self, payload: bytes) -> None:
@@ -114,9 +118,11 @@ def _one_tick(*sinks: Recorder) -> tuple[msg.Plan, Metrics]:
                         solver=ThreadSolver(APGPlanner(MAP)), bus=sinks[0], sinks=sinks[1:],
                         metrics=metrics, budget_s=30.0)  # fmt: skip
         try:
-            return await ticker.tick()
+            plan = await ticker.tick()
+            assert await ticker.flush()
+            return plan
         finally:
-            ticker.close()
+            await ticker.aclose()
 
     return asyncio.run(main()), metrics
 
@@ -149,3 +155,39 @@ def test_a_failing_sink_is_counted_and_the_others_still_get_theirs() -> None:
     _, metrics = _one_tick(down, hub)
     assert metrics.publish_errors == 3  # two advisories and the plan
     assert len(hub.advisories) == 2 and len(hub.plans) == 1
+
+
+def test_a_stalled_sink_holds_up_neither_the_tick_nor_the_other_sinks() -> None:
+    """One sink stops answering (as a SIGSTOPped Redis does) for 30 ticks: every tick
+    still ends at once and the other sink gets every tick; the stalled one's outbox keeps
+    the newest ticks and drops the oldest (counted, and health degraded by it); sends
+    that outlast the timeout are counted as errors; once it answers again it sends what
+    it holds, newest last."""
+    snap = [VehicleSnapshot("a", "cav", S_N, 60.0, 8.0, seq=3)]
+    metrics = Metrics()
+
+    async def main() -> tuple[Recorder, Recorder]:
+        stall = asyncio.Event()
+        stuck, ok = Recorder("stuck", stall=stall), Recorder("ws")
+        ticker = Ticker(rsu_id="t1", imap=MAP, registry=Snapshot(snap),  # type: ignore[arg-type]
+                        solver=ThreadSolver(APGPlanner(MAP)), bus=stuck, sinks=(ok,),
+                        metrics=metrics, budget_s=30.0, outbox_ticks=4,
+                        send_timeout_s=0.5)  # fmt: skip
+        try:
+            for _ in range(30):
+                await ticker.tick()
+                await asyncio.sleep(0.01)
+            assert len(ok.plans) == 30 and not stuck.plans  # all sent while the other hangs
+            assert "stuck_publish_backlog" in metrics.degraded()
+            stall.set()
+            assert await ticker.flush()
+        finally:
+            await ticker.aclose()
+        return stuck, ok
+
+    stuck, _ = asyncio.run(main())
+    ticks = [msg.Plan.model_validate_json(p).tick for p in stuck.plans]
+    assert ticks == sorted(ticks) and ticks[-1] == 30  # in order, the newest sent
+    dropped = metrics.publish_dropped["stuck"]
+    assert dropped > 0 and len(ticks) <= 30 - dropped
+    assert metrics.publish_errors >= 1  # the sends stuck past the timeout
