@@ -69,14 +69,6 @@ class Plausibility:
     quarantine_window_s: float = 10.0
     quarantine_s: float = 30.0  # ...hold the id out this long [s]
 
-    @classmethod
-    def off(cls) -> Plausibility:
-        """No check at all (a replay of recorded states, a bench of the map matching)."""
-        inf = math.inf
-        return cls(max_clock_skew_s=inf, max_seq_rate_hz=inf, max_accel_mps2=inf,
-                   position_slack_m=inf, speed_slack_mps=inf, min_separation_m=0.0,
-                   quarantine_after=1 << 30)  # fmt: skip
-
 
 @dataclass(frozen=True)
 class Tracked:

@@ -289,14 +289,19 @@ class ProcessSolver:
             # restarts that keep failing soon after each other wait longer and longer
             if self.clock() - self._up_since > 4 * self.backoff_s[1]:
                 self._backoff = self.backoff_s[0]
-            wait = self._backoff
-            self._backoff = min(2 * self._backoff, self.backoff_s[1])
+            wait = self._next_backoff()
         log.error("the planner's worker %s (%s); restarting it in %.1f s", kind, why, wait)
         _kill(pool)
         self._restarter = threading.Thread(
             target=self._restart, args=(wait,), name="apg-planner-restart", daemon=True
         )
         self._restarter.start()
+
+    def _next_backoff(self) -> float:
+        """The wait before the next restart; the one after it doubles (under the lock)."""
+        wait = self._backoff
+        self._backoff = min(2 * self._backoff, self.backoff_s[1])
+        return wait
 
     def _restart(self, wait: float) -> None:
         while not self._closing.wait(wait):
@@ -308,8 +313,7 @@ class ProcessSolver:
                 with self._lock:
                     self._failures["restart"] = self._failures.get("restart", 0) + 1
                     self._last_failure = f"restart: {type(exc).__name__}: {exc}"
-                    wait = self._backoff
-                    self._backoff = min(2 * self._backoff, self.backoff_s[1])
+                    wait = self._next_backoff()
                 log.error("the planner's worker did not restart (%s); again in %.1f s",
                           exc, wait)  # fmt: skip
                 continue

@@ -54,8 +54,7 @@ async def ws(websocket: WebSocket, rsu: RsuDep, vehicle_id: str | None = None) -
         await asyncio.wait(tasks, return_when=asyncio.FIRST_COMPLETED)
         stuck = pumping.done() and isinstance(pumping.exception(), TimeoutError)
         if stuck or sub.dropped.is_set():
-            if not sub.dropped.is_set():  # the hub counts the ones whose queue filled
-                rsu.hub.drop(sub)
+            rsu.hub.drop(sub)  # counted once: a full queue may have dropped it already
             with contextlib.suppress(Exception):
                 await asyncio.wait_for(
                     websocket.close(code=DROPPED_CLOSE_CODE, reason="too slow: fell behind"),
