@@ -16,8 +16,10 @@ $(STAMP): pyproject.toml
 demo: $(STAMP)
 	$(BIN)/apg demo
 
+# two workers: most of the suite's wall time is real-time fleets waiting on loopback,
+# so the second core overlaps them with the CPU-bound tests (524 s -> 305 s, one run)
 test: $(STAMP) lint
-	$(BIN)/pytest -q
+	$(BIN)/pytest -q -n 2
 
 lint: $(STAMP)
 	$(BIN)/ruff check .

@@ -179,6 +179,7 @@ def test_a_stalled_sink_holds_up_neither_the_tick_nor_the_other_sinks() -> None:
                 await asyncio.sleep(0.01)
             assert len(ok.plans) == 30 and not stuck.plans  # all sent while the other hangs
             assert "stuck_publish_backlog" in metrics.degraded()
+            await asyncio.sleep(0.6)  # the stuck send outlasts its 0.5 s, however fast the ticks
             stall.set()
             assert await ticker.flush()
         finally:
