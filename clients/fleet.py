@@ -5,7 +5,9 @@ monotonic clock (drift-free: step ``k`` is due at ``start + k * dt_s``).  After 
 every vehicle still inside the cooperation zone publishes its ``VehicleState`` — a pose
 and a route intent, as a real vehicle would (:func:`clients.wire.state_message`) — over
 the link it was given (Zenoh or Redis).  CAVs and connected HDVs apply the latest
-advisory addressed to them while it is valid (``valid_until``, the RSU's wall clock);
+advisory addressed to them while it is valid (``valid_until``, the RSU's wall clock),
+refusing one from another RSU, dated in the future or claiming too long a validity
+(:func:`clients.wire.advisory_problem`);
 without one a CAV brakes to stop before its next conflict zone
 (:meth:`clients.drivers.CavDriver.fallback`) and a connected HDV drives as its human
 would.  HDVs drive with the models of :mod:`clients.drivers`.
@@ -29,7 +31,7 @@ from pydantic import ValidationError
 
 from clients.drivers import CavDriver, Driver
 from clients.scenario import Scenario
-from clients.wire import Link, state_message
+from clients.wire import Link, advisory_problem, state_message
 from clients.world import RunResult, World, drivers_for
 from service import messages as msg
 from solver.geometry import IntersectionMap
@@ -110,6 +112,11 @@ class Fleet:
             return
         k = self._row.get(adv.vehicle_id)
         if k is None:
+            return
+        why = advisory_problem(adv, time.time(), getattr(self.link, "rsu_id", None))
+        if why:
+            self.counts.rejected += 1
+            log.warning("advisory for %s refused: %s", adv.vehicle_id, why)
             return
         self.counts.received += 1
         self.counts.fallback_mode += adv.mode == "fallback"

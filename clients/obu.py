@@ -23,7 +23,10 @@ one that fails is counted and skipped.  Transports (the link is the caller's: a
   restarted, the network went) it reconnects with a back-off of 0.2 s doubling to 5 s.
 
 An advisory is good until its ``valid_until`` (the RSU's wall clock): a vehicle must
-not act on an expired one (stop before the next conflict zone instead).
+not act on an expired one (stop before the next conflict zone instead).  One from
+another RSU, dated in the future or claiming too long a validity is refused
+(:func:`clients.wire.advisory_problem`: a forged one would outrank or outlive every
+real one).
 """
 
 from __future__ import annotations
@@ -37,7 +40,7 @@ from typing import Literal
 
 from pydantic import ValidationError
 
-from clients.wire import Link
+from clients.wire import Link, advisory_problem
 from service import messages as msg
 
 __all__ = ["VIAS", "Obu", "advisory_line"]
@@ -72,6 +75,11 @@ class Obu:
             log.warning("advisory rejected: %s", exc.errors()[0].get("msg", exc))
             return
         if adv.vehicle_id != self.vehicle_id:
+            return
+        why = advisory_problem(adv, time.time(), getattr(self.link, "rsu_id", None))
+        if why:
+            self.rejected += 1
+            log.warning("advisory refused: %s", why)
             return
         self.received += 1
         on_advisory(adv)

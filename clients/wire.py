@@ -1,4 +1,5 @@
-"""A vehicle's side of the wire contract: its state as the RSU wants to read it.
+"""A vehicle's side of the wire contract: its state as the RSU wants to read it, and
+which advisories it may act on.
 
 A vehicle reports where it is (x, y, heading in the intersection's local frame) and
 where it is going (entry and exit approach, lane), never the RSU's arc lengths; the RSU
@@ -12,10 +13,35 @@ import time
 from collections.abc import Callable
 from typing import Protocol, runtime_checkable
 
-from service.messages import VehicleState
+from service.messages import Advisory, VehicleState
 from solver.geometry import IntersectionMap
 
-__all__ = ["Link", "state_message"]
+__all__ = ["MAX_ADVISORY_SKEW_S", "MAX_ADVISORY_VALID_S", "Link", "advisory_problem",
+           "state_message"]  # fmt: skip
+
+MAX_ADVISORY_SKEW_S = 2.0
+"""How far in the future (the vehicle's clock) an advisory's ``t`` may be [s]."""
+MAX_ADVISORY_VALID_S = 5.0
+"""The longest validity an advisory may claim, ``valid_until - t`` [s] (the RSU's is
+0.5 s by default): one forged to last for ever is refused."""
+
+
+def advisory_problem(adv: Advisory, now_wall: float, rsu_id: str | None = None) -> str:
+    """Why a vehicle must not act on ``adv`` at ``now_wall`` (its UNIX clock), or "".
+
+    From another RSU than its own (when it knows it), dated more than
+    :data:`MAX_ADVISORY_SKEW_S` in the future, or claiming more than
+    :data:`MAX_ADVISORY_VALID_S` of validity: such an advisory would otherwise outrank
+    (its ``t``) or outlive (its ``valid_until``) every real one.  An expired one is
+    not a problem here: it is kept, and simply not acted on after ``valid_until``.
+    """
+    if rsu_id is not None and adv.rsu_id != rsu_id:
+        return f"from RSU {adv.rsu_id!r}, not {rsu_id!r}"
+    if adv.t > now_wall + MAX_ADVISORY_SKEW_S:
+        return f"dated {adv.t - now_wall:.1f} s in the future"
+    if adv.valid_until - adv.t > MAX_ADVISORY_VALID_S:
+        return f"claims {adv.valid_until - adv.t:.1f} s of validity"
+    return ""
 
 
 @runtime_checkable

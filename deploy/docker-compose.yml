@@ -39,6 +39,9 @@ services:
 
   redis:
     image: redis:7.2.12-alpine
+    # no value over 1 MB (Redis's least bound; a state is at most 8 KB, a plan ~100 KB):
+    # the one entry the RSU's reader may take unbounded, on waking, is bounded here
+    command: ["redis-server", "--proto-max-bulk-len", "1mb"]
     ports:
       # Loopback only: Redis has no password here. To let vehicles use Redis over the
       # network, add ACLs or requirepass and TLS first (docs/deploy.md).

@@ -380,6 +380,24 @@ class RegistrySettings(_Section):
         description="States a transport holds for the registry; when full the oldest are "
         "dropped, and counted [states].",
     )
+    max_tracked: int = Field(
+        default=256,
+        ge=1,
+        description="Vehicles the RSU keeps track of; when full a new one nearer the box "
+        "takes the place of the farthest, else it is rejected (capacity) [vehicles].",
+    )
+    max_planned: int = Field(
+        default=32,
+        ge=1,
+        description="Vehicles planned in one tick, nearest the box first; the rest get "
+        "fallback advisories, counted (unplanned) [vehicles].",
+    )
+    max_rate_hz: float = Field(
+        default=50.0,
+        gt=0.0,
+        description="States one vehicle id may send per second on average (bursts of "
+        "max(10, rate) allowed); beyond it they are rejected (rate_limited) [1/s].",
+    )
 
 
 class _EnvSource(PydanticBaseSettingsSource):

@@ -35,6 +35,9 @@ RejectReason = Literal[
     "off_map",  # the pose matches no route of its entry/exit intent on the map
     "implausible",  # a time, seq or motion no real vehicle could report (misbehaviour)
     "quarantined",  # from a vehicle held out for repeated implausible states
+    "wrong_sender",  # a state under another id than the one its transport vouches for
+    "rate_limited",  # more states from one vehicle id than --registry-max-rate-hz allows
+    "capacity",  # a new vehicle while the RSU tracks --registry-max-tracked farther ones
 ]
 """Why a message was rejected: a small fixed set, usable as a metrics label."""
 

@@ -49,6 +49,7 @@ BUS_COUNTERS: dict[str, str] = {
     "states_dropped": "State payloads the transport's full inbox dropped (oldest first)",
     "advisories_sent": "Advisories the transport sent",
     "plans_sent": "Plans the transport sent",
+    "states_oversized": "State payloads over the size limit, never copied or queued",
     "errors": "Transport failures (failed sends, read retries) and handler exceptions",
 }
 """Each transport's counters (:class:`service.bus.BusStats`), with their meaning."""
@@ -79,6 +80,7 @@ class Metrics:
         self._bus_seen: dict[str, tuple[int, int]] = {}  # transport -> (errors, dropped)
         self._planner: Callable[[], PlannerStatus] | None = None
         self._quarantine: Callable[[], dict[str, float]] = dict
+        self._evicted: Callable[[], int] = lambda: 0
         # the ticker
         self.ticks = 0
         self.overruns = 0
@@ -87,6 +89,8 @@ class Metrics:
         self.skipped_slots = 0
         self.fallback_causes: dict[str, int] = {}
         self.vehicles: dict[str, int] = dict.fromkeys(KINDS, 0)
+        self.unplanned = 0  # vehicles the last tick left to fallback, over max_planned
+        self.unplanned_total = 0
         self.deadline_margin_s = 0.0
         self.windows: dict[Window, deque[float]] = {
             "tick_ms": deque(maxlen=window),
@@ -129,12 +133,28 @@ class Metrics:
         """Read the planner's supervision from ``status`` from now on."""
         self._planner = status
 
-    def attach_quarantine(self, quarantine: Callable[[], dict[str, float]]) -> None:
-        """Read the quarantined vehicles (id: seconds left) from ``quarantine``."""
+    def attach_quarantine(
+        self, quarantine: Callable[[], dict[str, float]], evicted: Callable[[], int] = lambda: 0
+    ) -> None:
+        """Read the quarantined vehicles (id: seconds left) from ``quarantine``, and the
+        count of vehicles evicted for capacity from ``evicted``."""
         self._quarantine = quarantine
+        self._evicted = evicted
 
     def quarantined(self) -> dict[str, float]:
         return self._quarantine()
+
+    def evicted(self) -> int:
+        return self._evicted()
+
+    def reject_counts(self) -> dict[str, int]:
+        """Messages rejected, by reason: the RSU's own, and the states the transports
+        refused unread for their size (``oversized``)."""
+        counts = dict(self.rejects)
+        unread = self.bus_total().states_oversized
+        if unread:
+            counts["oversized"] = counts.get("oversized", 0) + unread
+        return dict(sorted(counts.items()))
 
     def note(self, condition: str) -> None:
         """``condition`` (a fault, by name) happened now: degraded for a while."""
@@ -245,12 +265,16 @@ class _Collector(Collector):
              m.publish_errors),
             ("apg_ws_clients_dropped", "WebSocket clients dropped for falling behind",
              m.ws_dropped),
+            ("apg_unplanned_vehicle_ticks", "Vehicle-ticks left to fallback over the planned cap",
+             m.unplanned_total),
+            ("apg_evicted_vehicles", "Tracked vehicles pushed out by a nearer one while full",
+             m.evicted()),
         ):  # fmt: skip
             yield CounterMetricFamily(name, help_text, value=value)
         for name, help_text, label, counts in (
             ("apg_fallback_ticks", "Ticks that sent fallback advisories, by cause", "cause",
              m.fallback_causes),
-            ("apg_rejects", "Messages rejected, by reason", "reason", m.rejects),
+            ("apg_rejects", "Messages rejected, by reason", "reason", m.reject_counts()),
             ("apg_advisories", "Advisories published, by mode", "mode", m.advisories),
             ("apg_publish_dropped", "Ticks dropped unsent by a sink that did not keep up, by "
              "sink", "sink", m.publish_dropped),
@@ -281,6 +305,10 @@ class _Collector(Collector):
             value=1e3 * m.deadline_margin_s,
         )
         yield GaugeMetricFamily("apg_ws_clients", "WebSocket clients connected", value=m.ws_clients)
+        yield GaugeMetricFamily(
+            "apg_unplanned_vehicles", "Vehicles the last tick left to fallback over the planned "
+            "cap", value=m.unplanned,
+        )  # fmt: skip
         yield GaugeMetricFamily(
             "apg_quarantined_vehicles", "Vehicle ids held out for repeated implausible states",
             value=len(m.quarantined()),

@@ -24,6 +24,11 @@
   every state under its id is rejected as ``quarantined`` until then. So a spoofed state
   either fits the real vehicle's motion, or it changes nobody's advisory, at worst
   putting that one id on fallback.
+* **Capacity**: at most ``max_tracked`` vehicles are kept.  A new one that finds the
+  registry full (stale ones forgotten first) takes the place of the vehicle farthest
+  from the junction box (:func:`box_distance`) if it is nearer, else it is rejected as
+  ``capacity``: a flood of far-away ids cannot push out the vehicles about to cross.
+  Evictions are counted (``evicted``).
 * **Staleness**: the snapshot leaves out a vehicle not heard from for ``stale_after_s``;
   :meth:`Registry.prune` forgets it.
 * **Cooperation zone**: the snapshot holds the vehicles within the map's cooperation
@@ -50,7 +55,15 @@ from service.messages import VehicleState
 from solver.geometry import IntersectionMap
 from solver.planning import VehicleSnapshot
 
-__all__ = ["Plausibility", "Registry", "Tracked"]
+__all__ = ["Plausibility", "Registry", "Tracked", "box_distance"]
+
+
+def box_distance(imap: IntersectionMap, path_index: int, s_m: float) -> float:
+    """How far a vehicle at ``s_m`` on path ``path_index`` is from entering the junction
+    box [m]: negative inside it, infinite once it has left it (it conflicts with nobody
+    any more)."""
+    path = imap.paths[path_index]
+    return math.inf if s_m >= path.box_exit_s else path.box_entry_s - s_m
 
 
 @dataclass(frozen=True)
@@ -102,6 +115,7 @@ class Registry:
         stale_after_s: float = 1.0,
         max_lateral_m: float = 5.0,
         max_heading_error_rad: float = math.pi,
+        max_tracked: int = 256,
         plausibility: Plausibility | None = None,
         clock: Callable[[], float] = time.monotonic,
         wall: Callable[[], float] = time.time,
@@ -110,6 +124,8 @@ class Registry:
         self.stale_after_s = stale_after_s
         self.max_lateral_m = max_lateral_m
         self.max_heading_error_rad = max_heading_error_rad
+        self.max_tracked = max_tracked
+        self.evicted = 0  # vehicles pushed out by a nearer one while full
         self.plausibility = Plausibility() if plausibility is None else plausibility
         self.clock = clock
         self.wall = wall
@@ -130,7 +146,7 @@ class Registry:
 
     def ingest(self, state: VehicleState, now_s: float | None = None) -> Tracked:
         """Accept ``state`` or raise :class:`Rejected` (``quarantined``, ``stale_seq``,
-        ``implausible``, ``off_map``)."""
+        ``implausible``, ``off_map``, ``capacity``)."""
         now = self.clock() if now_s is None else now_s
         vid = state.vehicle_id
         until = self.quarantined.get(vid)
@@ -189,8 +205,27 @@ class Registry:
             if why:
                 self._flag(vid, now)
                 raise Rejected("implausible", why, vid)
+        if old is None and len(self._vehicles) >= self.max_tracked:
+            self._make_room(tracked, now)
         self._vehicles[state.vehicle_id] = tracked
         return tracked
+
+    def _distance(self, tracked: Tracked) -> float:
+        return box_distance(self.imap, tracked.path_index, tracked.s_m)
+
+    def _make_room(self, new: Tracked, now: float) -> None:
+        """Room for ``new`` in a full registry: the stale forgotten, else the farthest
+        vehicle evicted if ``new`` is nearer the box; else :class:`Rejected` capacity."""
+        for k in [k for k, tr in self._vehicles.items() if self.is_stale(tr, now)]:
+            del self._vehicles[k]
+        if len(self._vehicles) < self.max_tracked:
+            return
+        far_id, far = max(self._vehicles.items(), key=lambda kv: self._distance(kv[1]))
+        if self._distance(new) >= self._distance(far):
+            raise Rejected("capacity", f"{self.max_tracked} vehicles tracked, none farther "
+                           "from the box than this one", new.state.vehicle_id)  # fmt: skip
+        del self._vehicles[far_id]
+        self.evicted += 1
 
     def _implausible_why(self, state: VehicleState, old: Tracked | None, now: float) -> str:
         """What makes ``state`` implausible after ``old`` (its fresh last state), or ""."""

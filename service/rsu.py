@@ -4,7 +4,10 @@
 lifespan starts and stops.  It ingests every state, from any transport or
 ``POST /v1/states``: a good one goes to the registry, a bad one is counted by reason
 and logged once per sender and reason per ``log_interval_s``, never raised into the
-transport.  It builds nothing that connects: :meth:`start` opens the bus.
+transport.  Before the registry sees a state: its id must be the one its transport
+vouches for (``wrong_sender``), and its id's rate limit must allow it
+(``rate_limited``, :class:`service.limits.SenderLimits`).  It builds nothing that
+connects: :meth:`start` opens the bus.
 """
 
 from __future__ import annotations
@@ -20,6 +23,7 @@ from service.bus import Bus
 from service.config import Settings
 from service.errors import Rejected
 from service.hub import WebSocketHub
+from service.limits import SenderLimits
 from service.metrics import Metrics
 from service.registry import Plausibility, Registry, Tracked
 from service.ticker import Ticker
@@ -60,12 +64,14 @@ class Rsu:
             stale_after_s=reg.stale_after_s,
             max_lateral_m=reg.max_lateral_m,
             max_heading_error_rad=math.radians(reg.max_heading_error_deg),
+            max_tracked=reg.max_tracked,
             plausibility=Plausibility(
                 max_clock_skew_s=reg.max_clock_skew_s or math.inf,
                 quarantine_s=reg.quarantine_s,
             ),
         )
-        self.metrics.attach_quarantine(self.registry.quarantine)
+        self.metrics.attach_quarantine(self.registry.quarantine, lambda: self.registry.evicted)
+        self.limits = SenderLimits(reg.max_rate_hz, max_senders=16 * reg.max_tracked)
         if planner is None:
             path = str(settings.map) if settings.map else None
             self.solver: Solver = ProcessSolver(
@@ -94,22 +100,32 @@ class Rsu:
             max_violation=tick.max_violation,
             mutual_wait_s=tick.mutual_wait_s,
             return_margin_s=None if margin is None else margin / 1e3,
+            max_planned=reg.max_planned,
         )
         self._warned: dict[tuple[str, str], float] = {}
         self._stop = asyncio.Event()
         self._task: asyncio.Task[None] | None = None
 
     # -- ingestion (every transport and POST /v1/states) ----------------------------
-    def on_state(self, raw: bytes) -> None:
-        """A raw state payload from a transport: decode, map-match, keep; a bad one is
-        counted and logged, never raised."""
+    def on_state(self, raw: bytes, sender: str | None = None) -> None:
+        """A raw state payload from a transport, and the vehicle id the transport vouches
+        for (None: it cannot tell): decode, check, map-match, keep; a bad one is counted
+        and logged, never raised."""
         try:
-            self.accept(msg.decode_state(raw, max_bytes=self.settings.max_message_bytes))
+            state = msg.decode_state(raw, max_bytes=self.settings.max_message_bytes)
+            if sender is not None and sender != state.vehicle_id:
+                raise Rejected("wrong_sender", f"a state of {state.vehicle_id!r} on the key of "
+                               f"{sender!r}", sender)  # fmt: skip
+            self.accept(state)
         except Rejected as exc:
             self.reject(exc)
 
     def accept(self, state: msg.VehicleState) -> Tracked:
-        """Keep ``state`` or raise :class:`Rejected` (an old ``seq``, off the map)."""
+        """Keep ``state`` or raise :class:`Rejected` (over its rate, an old ``seq``, off
+        the map, implausible...)."""
+        if not self.limits.allow(state.vehicle_id):
+            raise Rejected("rate_limited", f"more than {self.limits.rate_hz:g} states/s on "
+                           "average", state.vehicle_id)  # fmt: skip
         tracked = self.registry.ingest(state)
         self.metrics.states_accepted += 1
         return tracked
@@ -160,6 +176,7 @@ class Rsu:
             with contextlib.suppress(TimeoutError):
                 await asyncio.wait_for(stop.wait(), timeout=interval)
             self.registry.prune()
+            self.limits.prune()
             now = time.monotonic()
             rate = (m.ticks - last_ticks) / max(now - last_t, 1e-9)
             last_ticks, last_t = m.ticks, now
@@ -168,5 +185,5 @@ class Rsu:
                 "states %d, dropped %d, rejects %s",
                 rate, sum(m.vehicles.values()), m.percentile("solve_ms", 50),
                 m.percentile("solve_ms", 99), m.overruns, m.states_accepted,
-                m.bus_total().states_dropped, dict(sorted(m.rejects.items())) or 0,
+                m.bus_total().states_dropped, m.reject_counts() or 0,
             )  # fmt: skip

@@ -45,6 +45,7 @@ def make_bus(settings: Settings) -> Bus:
                 connect=z.connect,
                 mode=z.mode,
                 inbox_max=inbox_max,
+                max_bytes=settings.max_message_bytes,
                 max_publishers=z.max_publishers,
             )
         )
@@ -60,6 +61,7 @@ def make_bus(settings: Settings) -> Bus:
                 plan_history=settings.plan_history,
                 block_ms=r.block_ms,
                 inbox_max=inbox_max,
+                max_bytes=settings.max_message_bytes,
                 retry_for_s=r.retry_for_s,
                 approximate_trim=r.approximate_trim,
             )

@@ -29,6 +29,11 @@
   worker, which is killed).  While the worker is dead or restarting, ``submit`` fails
   at once and the tick sends fallback advisories (cause ``planner_down``) without
   waiting for the budget; once a new worker is up, plans come again by themselves.
+* **Capped**: at most ``max_planned`` vehicles are planned, those nearest the box
+  (:func:`service.registry.box_distance`); the rest, which cannot reach a conflict
+  zone before the planned ones, get fallback advisories of their own (stop before the
+  next zone), counted by the tick (``unplanned``) and marking health degraded
+  (``over_capacity``).  So a flood of vehicles costs the planned ones nothing.
 * **One encoding**: each advisory and the plan are encoded once and the same bytes go
   to every sink (each transport of the bus, the WebSocket hub).
 * **Never blocked by a sink**: each sink has an outbox of its own, a queue of whole
@@ -53,12 +58,12 @@ import time
 from collections import deque
 from collections.abc import Callable, Sequence
 from concurrent.futures import BrokenExecutor, Future
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 from service import messages as msg
 from service.bus import Bus, Sink, transports
 from service.metrics import KINDS, Metrics
-from service.registry import Registry
+from service.registry import Registry, box_distance
 from service.worker import PlannerDown, Solver
 from solver.advice import AdviceConfig, Decision, WaitWatch, decide
 from solver.geometry import IntersectionMap
@@ -98,6 +103,7 @@ class Ticker:
         return_margin_s: float | None = None,
         outbox_ticks: int = 5,
         send_timeout_s: float = 1.0,
+        max_planned: int = 32,
         clock: Callable[[], float] = time.monotonic,
         wall: Callable[[], float] = time.time,
     ) -> None:
@@ -107,7 +113,8 @@ class Ticker:
         mutual wait before it is let go (0: never); ``return_margin_s`` [s] the least
         deadline margin; ``outbox_ticks`` how many ticks a sink that does not keep up may
         fall behind before its oldest is dropped, ``send_timeout_s`` [s] how long one
-        tick's sends to one sink may take."""
+        tick's sends to one sink may take; ``max_planned`` how many vehicles one tick
+        plans (nearest the box first)."""
         self.rsu_id = rsu_id
         self.imap = imap
         self.registry = registry
@@ -119,6 +126,7 @@ class Ticker:
             for sink in self.sinks
         ]
         self.metrics = metrics
+        self.max_planned = max_planned
         self.period_s = period_s
         self.budget_s = budget_s
         self.advisory_valid_s = advisory_valid_s
@@ -172,7 +180,7 @@ class Ticker:
         """One tick: snapshot, solve within the budget (or fall back), publish."""
         t0 = self.clock()
         now_wall = self.wall()
-        snap = self.registry.snapshot(t0)
+        snap, unplanned = self._capped(self.registry.snapshot(t0))
         self.tick_no += 1
         m = self.metrics
         plan: Plan | None = None
@@ -200,6 +208,12 @@ class Ticker:
         waits = self.watch.waits(t0, snap)
         decision = decide(self.imap, snap, plan, config=self.advice, cause=cause, waits=waits)
         self.watch.record(decision)
+        if unplanned:
+            rest = decide(self.imap, unplanned, None, config=self.advice, cause="capacity")
+            decision = replace(decision, advice=decision.advice + rest.advice)
+            m.unplanned_total += len(unplanned)
+            m.note("over_capacity")
+        m.unplanned = len(unplanned)
         message = plan_message(
             self.rsu_id, self.tick_no, decision, now_wall, valid_s=self.advisory_valid_s
         )
@@ -215,8 +229,22 @@ class Ticker:
             m.long_ticks += 1
             m.note("long_ticks")
         m.sample_bus()
-        m.vehicles = {kind: sum(v.kind == kind for v in snap) for kind in KINDS}
+        m.vehicles = {kind: sum(v.kind == kind for v in (*snap, *unplanned)) for kind in KINDS}
         return message
+
+    def _capped(
+        self, snap: list[VehicleSnapshot]
+    ) -> tuple[list[VehicleSnapshot], list[VehicleSnapshot]]:
+        """The snapshot split into the vehicles to plan (the ``max_planned`` nearest the
+        box, in the snapshot's order) and the rest."""
+        if len(snap) <= self.max_planned:
+            return snap, []
+        imap = self.imap
+        distance = [box_distance(imap, v.path_index, v.s_m) for v in snap]
+        order = sorted(range(len(snap)), key=distance.__getitem__)
+        keep = set(order[: self.max_planned])
+        return ([v for k, v in enumerate(snap) if k in keep],
+                [v for k, v in enumerate(snap) if k not in keep])  # fmt: skip
 
     async def _solve(self, snap: list[VehicleSnapshot], t0: float) -> Plan:
         """Hand ``snap`` to the solver and wait for the plan within the budget."""

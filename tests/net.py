@@ -47,14 +47,17 @@ def new_rsu_id() -> str:
 
 
 class Collector:
-    """A handler that records payloads and wakes waiters on each one."""
+    """A handler that records payloads (and, for states, the sender each came with) and
+    wakes waiters on each one."""
 
     def __init__(self) -> None:
         self.items: list[bytes] = []
+        self.senders: list[str | None] = []
         self._event = asyncio.Event()
 
-    def __call__(self, payload: bytes) -> None:
+    def __call__(self, payload: bytes, sender: str | None = None) -> None:
         self.items.append(payload)
+        self.senders.append(sender)
         self._event.set()
 
     async def wait(self, predicate: Callable[[list[bytes]], bool], timeout: float) -> bool:
@@ -87,9 +90,10 @@ def pings(url: str) -> bool:
 class RedisServer:
     """A private ``redis-server`` on a fixed port, which a test may kill and restart."""
 
-    def __init__(self, executable: str, port: int) -> None:
+    def __init__(self, executable: str, port: int, extra: list[str] | None = None) -> None:
         self.executable = executable
         self.port = port
+        self.extra = list(extra or [])
         self.url = f"redis://127.0.0.1:{port}/0"
         self.proc: subprocess.Popen[bytes] | None = None
 
@@ -105,6 +109,7 @@ class RedisServer:
                 "",
                 "--appendonly",
                 "no",
+                *self.extra,
             ],
             stdout=subprocess.DEVNULL,
             stderr=subprocess.DEVNULL,

@@ -62,7 +62,7 @@ class Snapshot:
 def _ticker_advisories(snap: list[VehicleSnapshot], planner: Fixed) -> msg.Plan:
     async def one_tick() -> msg.Plan:
         bus = MemoryBus(MemoryHub(), "rsu1")
-        await bus.start(lambda _: None)
+        await bus.start(lambda *_: None)
         ticker = Ticker(rsu_id="rsu1", imap=MAP, registry=Snapshot(snap),  # type: ignore[arg-type]
                         solver=ThreadSolver(planner), bus=bus, metrics=Metrics(),
                         budget_s=30.0)  # fmt: skip
@@ -192,7 +192,7 @@ def test_the_ticker_breaks_a_mutual_wait_it_has_watched_for_3_s() -> None:
 
     async def ticks() -> tuple[list[str], Metrics]:
         bus = MemoryBus(MemoryHub(), "rsu1")
-        await bus.start(lambda _: None)
+        await bus.start(lambda *_: None)
         metrics = Metrics()
         ticker = Ticker(rsu_id="rsu1", imap=MAP, registry=Snapshot(snap),  # type: ignore[arg-type]
                         solver=ThreadSolver(Fixed()), bus=bus, metrics=metrics, budget_s=30.0,

@@ -17,7 +17,15 @@ not import the others' libraries::
 Every adapter's state path goes through a `StateInbox`: a bounded, thread-safe deque
 that drops the *oldest* payload when full (the newest state is the one worth having) and
 counts the drop, drained by one asyncio task that calls the handler on the event loop.
-A flood therefore never blocks a transport thread and never grows memory.
+A flood therefore never blocks a transport thread and never grows memory.  A payload
+larger than the inbox's ``max_bytes`` is never queued (counted in ``states_oversized``):
+each adapter asks for the size before it copies a payload out of its transport, so the
+inbox holds at most ``maxlen * max_bytes`` bytes.
+
+Each payload comes with its *sender*: the vehicle id the transport itself vouches for
+(the last chunk of the Zenoh key it was put on, which the Zenoh access rules tie to the
+vehicle's certificate), or None where the transport carries no identity (one Redis
+stream for every vehicle).  The RSU rejects a state whose id is not its sender's.
 """
 
 from __future__ import annotations
@@ -33,9 +41,11 @@ from dataclasses import dataclass, fields
 from typing import Protocol, runtime_checkable
 
 from service.errors import TransportError
+from service.messages import MAX_MESSAGE_BYTES
 
 __all__ = [
     "DEFAULT_INBOX_MAX",
+    "DEFAULT_MAX_BYTES",
     "AdvisoryHandler",
     "Bus",
     "BusStats",
@@ -54,9 +64,12 @@ log = logging.getLogger("apg.bus")
 
 DEFAULT_INBOX_MAX = 10_000
 """Default bound of a bus's state inbox [payloads]."""
+DEFAULT_MAX_BYTES = MAX_MESSAGE_BYTES
+"""Default size limit of one state payload [bytes] (``--max-message-bytes``)."""
 
-StateHandler = Callable[[bytes], None]
-"""Called on the event loop thread with one raw state payload."""
+StateHandler = Callable[[bytes, str | None], None]
+"""Called on the event loop thread with one raw state payload and its sender (the
+vehicle id the transport vouches for, or None)."""
 AdvisoryHandler = Callable[[bytes], None]
 """Called on the event loop thread with one raw advisory payload."""
 PlanHandler = Callable[[bytes], None]
@@ -69,12 +82,14 @@ class BusStats:
 
     ``states_received`` counts payloads that arrived at the adapter, including those
     later dropped; ``states_dropped`` counts those the full inbox discarded (oldest
-    first).  ``errors`` counts transport failures (failed publishes, read retries) and
-    handler exceptions.
+    first); ``states_oversized`` those over the size limit, never copied or queued.
+    ``errors`` counts transport failures (failed publishes, read retries) and handler
+    exceptions.
     """
 
     states_received: int = 0
     states_dropped: int = 0
+    states_oversized: int = 0
     advisories_sent: int = 0
     plans_sent: int = 0
     errors: int = 0
@@ -193,7 +208,9 @@ class StateInbox:
     consumer with ``loop.call_soon_threadsafe`` only when no wake-up is pending, so a
     flood schedules one callback per drain rather than one per payload (the loop's own
     ready queue is unbounded).  The consumer calls the handler on the event loop thread,
-    yielding to the loop every ``batch`` payloads so a flood cannot starve it.
+    yielding to the loop every ``batch`` payloads so a flood cannot starve it.  A payload
+    over ``max_bytes`` is counted and dropped (`oversized` for one whose size is known
+    before it is copied).
     """
 
     def __init__(
@@ -203,12 +220,14 @@ class StateInbox:
         *,
         name: str = "bus",
         batch: int = 256,
+        max_bytes: int = DEFAULT_MAX_BYTES,
     ) -> None:
-        if maxlen < 1:
-            raise ValueError(f"inbox maxlen must be >= 1, got {maxlen}")
+        if maxlen < 1 or max_bytes < 1:
+            raise ValueError(f"inbox maxlen and max_bytes must be >= 1, got {maxlen}, {max_bytes}")
         self.stats = stats
         self.name = name
-        self._items: deque[bytes] = deque(maxlen=maxlen)
+        self.max_bytes = max_bytes
+        self._items: deque[tuple[bytes, str | None]] = deque(maxlen=maxlen)
         self._lock = threading.Lock()
         self._batch = batch
         self._loop: asyncio.AbstractEventLoop | None = None
@@ -227,13 +246,17 @@ class StateInbox:
     def __len__(self) -> int:
         return len(self._items)
 
-    def put(self, payload: bytes) -> None:
-        """Queue one payload; never blocks, never raises.  Safe from any thread."""
+    def put(self, payload: bytes, sender: str | None = None) -> None:
+        """Queue one payload from ``sender``; never blocks, never raises.  Safe from any
+        thread."""
+        if len(payload) > self.max_bytes:
+            self.oversized(len(payload))
+            return
         with self._lock:
             self.stats.states_received += 1
             if len(self._items) == self._items.maxlen:
                 self.stats.states_dropped += 1
-            self._items.append(payload)
+            self._items.append((payload, sender))
             loop = self._loop
             wake = loop is not None and not self._wake_pending
             if wake:
@@ -241,6 +264,17 @@ class StateInbox:
         if wake and loop is not None:
             with contextlib.suppress(RuntimeError):  # the loop closed under us: shutting down
                 loop.call_soon_threadsafe(self._wake)
+
+    def oversized(self, size: int) -> None:
+        """Count one payload of ``size`` bytes over the limit, not queued; logged once
+        per interval.  Safe from any thread."""
+        with self._lock:
+            self.stats.states_received += 1
+            self.stats.states_oversized += 1
+        suppressed = self._throttle.allow("oversized")
+        if suppressed is not None:
+            log.warning("%s: a %d-byte state dropped unread (limit %d bytes; %d more "
+                        "suppressed)", self.name, size, self.max_bytes, suppressed)  # fmt: skip
 
     def _wake(self) -> None:
         if self._event is not None:
@@ -269,7 +303,7 @@ class StateInbox:
         with self._lock:
             self._items.clear()
 
-    def _pop(self) -> bytes | None:
+    def _pop(self) -> tuple[bytes, str | None] | None:
         with self._lock:
             return self._items.popleft() if self._items else None
 
@@ -282,10 +316,21 @@ class StateInbox:
             with self._lock:
                 self._wake_pending = False  # a put from now on schedules a new wake-up
             delivered = 0
-            while (payload := self._pop()) is not None:
-                what = f"{self.name}: state handler"
-                if not call_handler(on_state, payload, what=what, throttle=self._throttle):
+            while (item := self._pop()) is not None:
+                if not self._deliver(on_state, *item):
                     self.stats.errors += 1
                 delivered += 1
                 if delivered % self._batch == 0:
                     await asyncio.sleep(0)
+
+    def _deliver(self, on_state: StateHandler, payload: bytes, sender: str | None) -> bool:
+        """``on_state(payload, sender)``; False (logged, throttled) if it raised."""
+        try:
+            on_state(payload, sender)
+        except Exception:
+            suppressed = self._throttle.allow("handler")
+            if suppressed is not None:
+                log.exception("%s: state handler raised (%d more suppressed)", self.name,
+                              suppressed)  # fmt: skip
+            return False
+        return True

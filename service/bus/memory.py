@@ -21,6 +21,7 @@ from dataclasses import dataclass
 from service import keys
 from service.bus import (
     DEFAULT_INBOX_MAX,
+    DEFAULT_MAX_BYTES,
     AdvisoryHandler,
     BusStats,
     LinkStats,
@@ -47,7 +48,7 @@ def _matches(pattern: str, key: str) -> bool:
 class _Subscription:
     token: int
     key_expr: str
-    deliver: Callable[[bytes], None]
+    deliver: Callable[[str, bytes], None]
 
 
 class MemoryHub:
@@ -58,11 +59,12 @@ class MemoryHub:
         self._subs: dict[int, _Subscription] = {}
         self._tokens = itertools.count(1)
 
-    def subscribe(self, key_expr: str, deliver: Callable[[bytes], None]) -> int:
-        """Register ``deliver`` for keys matching ``key_expr``; returns a token.
+    def subscribe(self, key_expr: str, deliver: Callable[[str, bytes], None]) -> int:
+        """Register ``deliver(key, payload)`` for keys matching ``key_expr``; returns a
+        token.
 
         ``deliver`` is called on the publisher's thread and must not block (the ends
-        pass ``StateInbox.put`` or a ``call_soon_threadsafe`` wrapper).
+        pass a `StateInbox` or a ``call_soon_threadsafe`` wrapper).
         """
         with self._lock:
             token = next(self._tokens)
@@ -79,7 +81,7 @@ class MemoryHub:
         with self._lock:
             targets = [s for s in self._subs.values() if _matches(s.key_expr, key)]
         for sub in targets:
-            sub.deliver(payload)
+            sub.deliver(key, payload)
         return len(targets)
 
     def subscriber_count(self, key: str) -> int:
@@ -90,10 +92,10 @@ class MemoryHub:
 
 def _on_loop(
     loop: asyncio.AbstractEventLoop, handler: Callable[[bytes], None]
-) -> Callable[[bytes], None]:
+) -> Callable[[str, bytes], None]:
     """Wrap ``handler`` so it runs later on ``loop``, whichever thread publishes."""
 
-    def deliver(payload: bytes) -> None:
+    def deliver(_key: str, payload: bytes) -> None:
         with contextlib.suppress(RuntimeError):  # the subscriber's loop is closed
             loop.call_soon_threadsafe(handler, payload)
 
@@ -105,11 +107,18 @@ class MemoryBus:
 
     name = "memory"
 
-    def __init__(self, hub: MemoryHub, rsu_id: str, *, inbox_max: int = DEFAULT_INBOX_MAX) -> None:
+    def __init__(
+        self,
+        hub: MemoryHub,
+        rsu_id: str,
+        *,
+        inbox_max: int = DEFAULT_INBOX_MAX,
+        max_bytes: int = DEFAULT_MAX_BYTES,
+    ) -> None:
         self.rsu_id = keys.check_id(rsu_id, "rsu_id")
         self._hub = hub
         self._stats = BusStats()
-        self._inbox = StateInbox(self._stats, inbox_max, name="memory")
+        self._inbox = StateInbox(self._stats, inbox_max, name="memory", max_bytes=max_bytes)
         self._token: int | None = None
 
     @property
@@ -126,7 +135,12 @@ class MemoryBus:
         if self._token is not None:
             raise RuntimeError("memory: bus already started")
         await self._inbox.start(on_state)
-        self._token = self._hub.subscribe(keys.state_keys(self.rsu_id), self._inbox.put)
+        inbox = self._inbox
+
+        def deliver(key: str, payload: bytes) -> None:  # the key's vehicle is the sender
+            inbox.put(payload, key.rpartition("/")[2])
+
+        self._token = self._hub.subscribe(keys.state_keys(self.rsu_id), deliver)
 
     def _check_started(self) -> None:
         if self._token is None:

@@ -10,6 +10,10 @@ Readers start at the stream's last entry id read when they start, which means "o
 entries" like ``$``, without ``$``'s race: an entry added between ``start()`` returning
 and the first ``XREAD`` reaching the server is still delivered.
 
+Reads are bounded in bytes (`_StreamReader`): a state over the size limit is skipped
+on the server and counted (``states_oversized``), never sent to the RSU, so a poison
+entry neither fills memory nor wedges the reader.
+
 Connection trouble: each reader retries with exponential backoff (up to 1 s), counts
 every failure in ``stats.errors`` and logs once per interval.  The RSU's bus never
 gives up once it has started: an RSU outlives its Redis being restarted, and says so
@@ -45,6 +49,7 @@ from redis.exceptions import RedisError
 from service import keys
 from service.bus import (
     DEFAULT_INBOX_MAX,
+    DEFAULT_MAX_BYTES,
     AdvisoryHandler,
     BusStats,
     LinkStats,
@@ -64,6 +69,8 @@ DATA_FIELD = b"data"
 """The stream entry field that holds the payload."""
 
 _READ_COUNT = 1000
+_READ_BUDGET_BYTES = 1 << 20  # payload bytes one bounded read returns at most
+_PLAN_MAX_BYTES = 4 << 20  # a plan larger than this is skipped by a link
 _LOG_INTERVAL_S = 5.0
 _BACKOFF_FIRST_S = 0.05
 _BACKOFF_MAX_S = 1.0
@@ -223,8 +230,53 @@ async def _cancel(task: asyncio.Task[Any] | None, what: str) -> None:
         task.exception()  # retrieved (and already logged by _watch)
 
 
+_BOUNDED_READ = """
+local last = ARGV[1]
+local count = tonumber(ARGV[2])
+local max_bytes = tonumber(ARGV[3])
+local budget = tonumber(ARGV[4])
+local out = {}
+local used = 0
+for _ = 1, count do
+  local entry = redis.call('XRANGE', KEYS[1], '(' .. last, '+', 'COUNT', 1)[1]
+  if entry == nil then break end
+  local fields, data = entry[2], nil
+  for j = 1, #fields, 2 do
+    if fields[j] == ARGV[5] then data = fields[j + 1] end
+  end
+  if data == nil then
+    out[#out + 1] = {entry[1], -1}
+  elseif #data > max_bytes then
+    out[#out + 1] = {entry[1], #data}
+  else
+    if used + #data > budget and #out > 0 then break end
+    used = used + #data
+    out[#out + 1] = {entry[1], data}
+  end
+  last = entry[1]
+end
+return out
+"""
+"""Up to ARGV[2] entries of KEYS[1] after id ARGV[1], each ``{id, payload}``, or
+``{id, size}`` (an integer) for a payload over ARGV[3] bytes, or ``{id, -1}`` for an
+entry without the field ARGV[5]; at most ARGV[4] bytes of payloads in all.  It takes
+the entries one ``XRANGE`` at a time, so that the server holds one oversized payload at
+most while it runs, and none of them crosses the network."""
+
+
 class _StreamReader:
-    """Reads one stream from a start id with blocking ``XREAD``, retrying on trouble."""
+    """Reads one stream from a start id, bounded in bytes, retrying on trouble.
+
+    Each pass first drains what is there through `_BOUNDED_READ` (a server-side script:
+    a payload over ``max_bytes`` is skipped there, reported by its size, and never sent),
+    at most ``_READ_COUNT`` entries and ``budget_bytes`` per call; only when nothing is
+    left does it block on ``XREAD ... COUNT 1`` for the next entry.  So the client holds
+    at most one batch within the budget, or one entry of any size when that entry is the
+    first to arrive after a quiet spell (the server's ``proto-max-bulk-len`` bounds that
+    one: deploy/ sets it).  An entry too large to read within the socket timeout fails
+    the ``XREAD``; the retry drains it through the script, so no entry can wedge the
+    reader.
+    """
 
     def __init__(
         self,
@@ -234,7 +286,9 @@ class _StreamReader:
         *,
         block_ms: int,
         outage: _Outage,
-        on_entry: Callable[[bytes | None], None],
+        max_bytes: int,
+        on_entry: Callable[[bytes], None],
+        on_skip: Callable[[int], None],
         on_error: Callable[[], None],
         after_batch: Callable[[], Awaitable[None]] | None = None,
     ) -> None:
@@ -243,23 +297,28 @@ class _StreamReader:
         self.last_id = start_id
         self.block_ms = block_ms
         self.outage = outage
+        self.max_bytes = max_bytes
+        self.budget_bytes = max(max_bytes, _READ_BUDGET_BYTES)
         self.on_entry = on_entry
+        self.on_skip = on_skip
         self.on_error = on_error
         self.after_batch = after_batch
         self.failure: TransportError | None = None
+        self._read = client.register_script(_BOUNDED_READ)
 
     async def run(self) -> None:
         """Loop until cancelled or given up (then ``failure`` is set and it returns)."""
         while True:
             _check_cancelled()
             try:
-                response = await self.client.xread(
-                    {self.stream: self.last_id}, count=_READ_COUNT, block=self.block_ms
-                )
-                if response:
-                    self._deliver(response)
-                    if self.after_batch is not None:
-                        await self.after_batch()
+                if not await self._drain():
+                    response = await self.client.xread(
+                        {self.stream: self.last_id}, count=1, block=self.block_ms
+                    )
+                    if response:
+                        self._deliver(response)
+                if self.after_batch is not None:
+                    await self.after_batch()
             except _Errors as exc:
                 self.on_error()
                 delay = self.outage.failed(exc)
@@ -270,12 +329,32 @@ class _StreamReader:
             else:
                 self.outage.recovered()
 
+    async def _drain(self) -> bool:
+        """One bounded read of what is there; whether it found anything."""
+        entries = await self._read(
+            keys=[self.stream],
+            args=[self.last_id, _READ_COUNT, self.max_bytes, self.budget_bytes, DATA_FIELD],
+        )
+        for entry_id, data in entries:
+            self.last_id = entry_id
+            if isinstance(data, bytes):
+                self.on_entry(data)
+            else:
+                self.on_skip(int(data))
+        return bool(entries)
+
     def _deliver(self, response: Any) -> None:
         streams = response.items() if isinstance(response, dict) else response
         for _stream, entries in streams:
             for entry_id, fields in entries:
                 self.last_id = entry_id
-                self.on_entry(fields.get(DATA_FIELD) if isinstance(fields, dict) else None)
+                data = fields.get(DATA_FIELD) if isinstance(fields, dict) else None
+                if data is None:
+                    self.on_skip(-1)
+                elif len(data) > self.max_bytes:
+                    self.on_skip(len(data))
+                else:
+                    self.on_entry(data)
 
 
 class RedisBus:
@@ -292,6 +371,7 @@ class RedisBus:
         plan_history: int = 600,
         block_ms: int = 100,
         inbox_max: int = DEFAULT_INBOX_MAX,
+        max_bytes: int = DEFAULT_MAX_BYTES,
         retry_for_s: float = 10.0,
         approximate_trim: bool = True,
     ) -> None:
@@ -310,7 +390,7 @@ class RedisBus:
         self.approximate_trim = approximate_trim
         self._where = redact(url)
         self._stats = BusStats()
-        self._inbox = StateInbox(self._stats, inbox_max, name="redis")
+        self._inbox = StateInbox(self._stats, inbox_max, name="redis", max_bytes=max_bytes)
         self._throttle = LogThrottle(_LOG_INTERVAL_S)
         self._client: aioredis.Redis | None = None
         self._reader: _StreamReader | None = None
@@ -358,7 +438,9 @@ class RedisBus:
             start_id,
             block_ms=self.block_ms,
             outage=_Outage(f"state reader of {stream}", self._where, math.inf),
+            max_bytes=self._inbox.max_bytes,
             on_entry=self._on_entry,
+            on_skip=self._on_skip,
             on_error=self._count_error,
             after_batch=self._maybe_trim,
         )
@@ -370,18 +452,23 @@ class RedisBus:
     def _count_error(self) -> None:
         self._stats.errors += 1
 
-    def _on_entry(self, data: bytes | None) -> None:
-        if data is None:
-            self._stats.errors += 1
-            suppressed = self._throttle.allow("no-data")
-            if suppressed is not None:
-                log.warning(
-                    "redis: state entry without field %r dropped (%d more suppressed)",
-                    DATA_FIELD.decode(),
-                    suppressed,
-                )
+    def _on_entry(self, data: bytes) -> None:
+        self._inbox.put(data)  # one stream for every vehicle: no sender to vouch for
+
+    def _on_skip(self, size: int) -> None:
+        """An entry the reader did not take: over the size limit (counted as such), or
+        without the ``data`` field (an error)."""
+        if size >= 0:
+            self._inbox.oversized(size)
             return
-        self._inbox.put(data)
+        self._stats.errors += 1
+        suppressed = self._throttle.allow("no-data")
+        if suppressed is not None:
+            log.warning(
+                "redis: state entry without field %r dropped (%d more suppressed)",
+                DATA_FIELD.decode(),
+                suppressed,
+            )
 
     async def _maybe_trim(self) -> None:
         now = time.monotonic()
@@ -612,7 +699,9 @@ class RedisLink:
             start_id,
             block_ms=_LINK_BLOCK_MS,
             outage=_Outage(f"plan reader of {stream}", self._where, self.retry_for_s),
+            max_bytes=_PLAN_MAX_BYTES,
             on_entry=self._on_plan,
+            on_skip=self._skip_plan,
             on_error=self._count_error,
         )
         self._plan_task = asyncio.create_task(
@@ -623,10 +712,14 @@ class RedisLink:
     def _count_error(self) -> None:
         self.stats.errors += 1
 
-    def _on_plan(self, data: bytes | None) -> None:
-        if data is None:
-            self.stats.errors += 1
-            return
+    def _skip_plan(self, size: int) -> None:
+        self.stats.errors += 1
+        suppressed = self._throttle.allow("plan-skipped")
+        if suppressed is not None:
+            what = "without data" if size < 0 else f"of {size} bytes"
+            log.warning("redis: a plan entry %s skipped (%d more suppressed)", what, suppressed)
+
+    def _on_plan(self, data: bytes) -> None:
         for handler in list(self._plan_handlers):
             self.stats.plans_received += 1
             if not call_handler(handler, data, what="redis: plan handler", throttle=self._throttle):

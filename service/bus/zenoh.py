@@ -7,8 +7,9 @@ so an RSU never discovers a neighbour's traffic by accident.  ``zenoh.open`` and
 default congestion control drops under back-pressure) and runs on the event loop.
 
 Zenoh callbacks run on Zenoh's threads.  They only copy the payload out of the sample
-and hand it to asyncio — states into the bus's bounded `StateInbox`, advisories and
-plans via ``loop.call_soon_threadsafe`` — and never block or call Zenoh.
+(a state over the size limit is counted and never copied) and hand it to asyncio —
+states into the bus's bounded `StateInbox` with the key's vehicle id as their sender,
+advisories and plans via ``loop.call_soon_threadsafe`` — and never block or call Zenoh.
 """
 
 from __future__ import annotations
@@ -26,6 +27,7 @@ import zenoh
 from service import keys
 from service.bus import (
     DEFAULT_INBOX_MAX,
+    DEFAULT_MAX_BYTES,
     AdvisoryHandler,
     BusStats,
     LinkStats,
@@ -156,6 +158,7 @@ class ZenohBus:
         connect: Sequence[str] = (),
         mode: str = "peer",
         inbox_max: int = DEFAULT_INBOX_MAX,
+        max_bytes: int = DEFAULT_MAX_BYTES,
         max_publishers: int = DEFAULT_MAX_PUBLISHERS,
     ) -> None:
         _check_endpoints(mode, listen, connect)
@@ -166,7 +169,7 @@ class ZenohBus:
         self._max_publishers = max_publishers
         self._where = _describe(mode, self.listen, self.connect)
         self._stats = BusStats()
-        self._inbox = StateInbox(self._stats, inbox_max, name="zenoh")
+        self._inbox = StateInbox(self._stats, inbox_max, name="zenoh", max_bytes=max_bytes)
         self._session: zenoh.Session | None = None
         self._subscriber: zenoh.Subscriber[None] | None = None
         self._plan_publisher: zenoh.Publisher | None = None
@@ -186,9 +189,15 @@ class ZenohBus:
         if self._session is not None:
             raise RuntimeError("zenoh: bus already started")
         inbox = self._inbox
+        max_bytes = inbox.max_bytes
 
         def on_sample(sample: zenoh.Sample) -> None:  # on a Zenoh thread
-            inbox.put(sample.payload.to_bytes())
+            size = len(sample.payload)
+            if size > max_bytes:  # never copied out of Zenoh's buffer
+                inbox.oversized(size)
+                return
+            # the key's last chunk: the vehicle the key (and the access rules) vouch for
+            inbox.put(sample.payload.to_bytes(), str(sample.key_expr).rpartition("/")[2])
 
         def open_and_declare() -> tuple[zenoh.Session, zenoh.Subscriber[None], zenoh.Publisher]:
             session = _open_session(make_config(self.mode, self.listen, self.connect), self._where)

@@ -27,6 +27,7 @@ class BusCounts(BaseModel):
     state: str = Field(description="up, or down (an outage it is retrying)")
     states_received: int = Field(description="state payloads that reached it, dropped included")
     states_dropped: int = Field(description="state payloads its full inbox dropped, oldest first")
+    states_oversized: int = Field(description="state payloads over the size limit, never read")
     advisories_sent: int
     plans_sent: int
     errors: int = Field(description="failed sends, read retries and handler exceptions")
@@ -37,6 +38,7 @@ class BusCounts(BaseModel):
             state=state,
             states_received=stats.states_received,
             states_dropped=stats.states_dropped,
+            states_oversized=stats.states_oversized,
             advisories_sent=stats.advisories_sent,
             plans_sent=stats.plans_sent,
             errors=stats.errors,
@@ -71,7 +73,7 @@ class Health(BaseModel):
         description="what is wrong now: planner_down or planner_starting, and each fault "
         "seen within the degraded window (fallback_<cause>, late_ticks, long_ticks, "
         "skipped_slots, publish_errors, <sink>_publish_backlog, <transport>_down, "
-        "<transport>_errors, <transport>_inbox_drops, ws_dropped)"
+        "<transport>_errors, <transport>_inbox_drops, ws_dropped, over_capacity)"
     )
     planner: PlannerHealth
     rsu_id: str
@@ -93,7 +95,17 @@ class Health(BaseModel):
         description="how long before the budget's end the planner is told to be done [ms]"
     )
     states_accepted: int
-    rejects: dict[str, int] = Field(description="rejected messages by reason")
+    rejects: dict[str, int] = Field(
+        description="rejected messages by reason (oversized includes the states a transport "
+        "refused unread)"
+    )
+    unplanned: int = Field(
+        description="vehicles the last tick left to fallback advisories, over the planned cap"
+    )
+    unplanned_ticks: int = Field(description="those vehicles summed over every tick")
+    evicted: int = Field(
+        description="tracked vehicles pushed out by a nearer one while the registry was full"
+    )
     quarantined: dict[str, float] = Field(
         description="vehicle ids held out of the plan for repeated implausible states, with "
         "the seconds each stays so"
@@ -145,7 +157,10 @@ class Health(BaseModel):
             fallback_causes=dict(m.fallback_causes),
             deadline_margin_ms=1e3 * m.deadline_margin_s,
             states_accepted=m.states_accepted,
-            rejects=dict(m.rejects),
+            rejects=m.reject_counts(),
+            unplanned=m.unplanned,
+            unplanned_ticks=m.unplanned_total,
+            evicted=m.evicted(),
             quarantined=m.quarantined(),
             states_received=total.states_received,
             states_dropped=total.states_dropped,

@@ -6,7 +6,8 @@ body with no ``Content-Length`` is cut off at the limit as well, not read to its
 and decoded by the very decoder the buses use (:func:`service.messages.decode_states`),
 so HTTP refuses exactly what Zenoh and Redis refuse: ``"5.0"`` or ``true`` for a
 number, ``5.0`` for an integer, NaN, unknown fields.  A batch takes its good items
-and reports each bad one; a single bad state is a 422 (413 when oversized).
+and reports each bad one; a single bad state is a 422 (413 when oversized: one state
+is held to ``--max-message-bytes``, as on the buses).
 """
 
 from __future__ import annotations
@@ -79,11 +80,13 @@ async def post_states(request: Request, rsu: RsuDep) -> StatesAccepted:
     limit = rsu.settings.http.max_body_bytes
     try:
         raw = await read_body(request, limit)
-        decoded = msg.decode_states(raw, max_bytes=limit)
+        single = raw.lstrip()[:1] == b"{"
+        # one state is held to the buses' limit; a batch to the body's
+        decoded = msg.decode_states(raw, max_bytes=rsu.settings.max_message_bytes if single
+                                    else limit)  # fmt: skip
     except Rejected as exc:
         rsu.reject(exc)
         raise
-    single = raw.lstrip()[:1] == b"{"
     out = StatesAccepted(accepted=0)
     for k, item in enumerate(decoded):
         try:

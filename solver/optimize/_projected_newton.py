@@ -391,8 +391,11 @@ class _BfgsModel:
 
 
 def _out_of_time(deadline: float | None, nit: int, t_iter: float, t_last: float) -> bool:
-    """Whether an iteration as long as the last would end past the hard ``deadline``."""
-    return deadline is not None and nit > 1 and t_iter + (t_iter - t_last) >= deadline
+    """Whether the hard ``deadline`` has passed, or an iteration as long as the last
+    would end past it (from the second on: the first has no last to go by)."""
+    if deadline is None:
+        return False
+    return t_iter >= deadline or (nit > 1 and t_iter + (t_iter - t_last) >= deadline)
 
 
 def _working_set(x: np.ndarray, g: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:

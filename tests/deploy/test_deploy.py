@@ -180,6 +180,33 @@ def test_redis_is_7_2() -> None:
     assert re.fullmatch(r"redis:7\.2\.\d+-alpine", _service("redis")["image"])
 
 
+def test_the_compose_files_redis_refuses_values_over_1_mb() -> None:
+    """The compose file's redis-server arguments, given to a real redis-server: a state
+    of 8 KB and a plan of 500 KB go in; a client sending a 2 MB value is cut off."""
+    import redis as redis_py
+
+    from tests.net import RedisServer, free_port, redis_server_executable
+
+    command = _service("redis")["command"]
+    assert command[0] == "redis-server"
+    server = RedisServer(redis_server_executable(), free_port(), extra=command[1:])
+    server.start()
+    try:
+        client = redis_py.Redis.from_url(server.url)
+        assert client.config_get("proto-max-bulk-len") == {"proto-max-bulk-len": "1048576"}
+        client.xadd("apg:t:state", {"data": b"s" * 8192})
+        client.set("apg:t:plan", b"p" * 500_000)
+        # the server refuses the length and drops such a client (which redis-py reports
+        # as either, by who notices first)
+        with pytest.raises((redis_py.ResponseError, redis_py.ConnectionError)):
+            client.xadd("apg:t:state", {"data": b"x" * 2_000_000})
+        client = redis_py.Redis.from_url(server.url)
+        assert client.xlen("apg:t:state") == 1  # still up, and nothing was added
+        client.close()
+    finally:
+        server.stop()
+
+
 @pytest.mark.parametrize("name", APG_SERVICES)
 def test_apg_services_build_the_project_image(name: str) -> None:
     service = _service(name)

@@ -70,9 +70,11 @@ def _call(app: Any, *requests: tuple[str, str, dict[str, Any]]) -> list[httpx.Re
 
 def test_every_error_has_its_status_code_and_rejects_are_counted() -> None:
     # a vehicle stays fresh for the test's length, however loaded the machine
-    app = _app(http={"max_body_bytes": 4096}, registry={"stale_after_s": 60.0})
+    app = _app(http={"max_body_bytes": 4096}, registry={"stale_after_s": 60.0},
+               max_message_bytes=1024)  # fmt: skip
     good = json.loads(msg.encode(state("a", S_N, 50.0, 8.0, 1)))
-    no_plan, unknown, ok, again, u_turn, batch, huge = _call(
+    padded = json.dumps(good)[:-1].encode() + b" " * 1200 + b"}"  # valid, but over 1 KB
+    no_plan, unknown, ok, again, u_turn, batch, huge, fat = _call(
         app,
         ("GET", "/v1/plan", {}),
         ("GET", "/v1/vehicles/nobody", {}),
@@ -82,6 +84,9 @@ def test_every_error_has_its_status_code_and_rejects_are_counted() -> None:
         ("POST", "/v1/states", {"json": [{**good, "seq": 2}, {**good, "seq": 2}]}),
         ("POST", "/v1/states", {"content": b"[" + b" " * 5000 + b"]",
                                 "headers": {"content-type": "application/json"}}),
+        # one state is held to --max-message-bytes, as on the buses
+        ("POST", "/v1/states", {"content": padded,
+                                "headers": {"content-type": "application/json"}}),
     )  # fmt: skip
     assert (no_plan.status_code, unknown.status_code) == (503, 404)
     assert ok.status_code == 200 and ok.json() == {"accepted": 1, "rejected": []}
@@ -89,9 +94,9 @@ def test_every_error_has_its_status_code_and_rejects_are_counted() -> None:
     assert u_turn.status_code == 422
     assert batch.status_code == 200 and batch.json()["accepted"] == 1
     assert batch.json()["rejected"][0]["reason"] == "stale_seq"
-    assert huge.status_code == 413
+    assert huge.status_code == 413 and fat.status_code == 413
     rsu = app.state.rsu
-    assert rsu.metrics.rejects == {"stale_seq": 2, "invalid": 1, "oversized": 1}
+    assert rsu.metrics.rejects == {"stale_seq": 2, "invalid": 1, "oversized": 2}
     assert rsu.metrics.states_accepted == 2
 
 

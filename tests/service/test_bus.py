@@ -14,6 +14,7 @@ import socket
 import threading
 import time
 from collections.abc import AsyncIterator, Awaitable, Callable, Iterator
+from typing import Any
 
 import pytest
 import redis
@@ -35,7 +36,7 @@ from tests.net import (
     redis_server_executable,
 )
 
-BINARY = b'{"vehicle_id": "v1", "x": 1.5}\x00\xff\xfe' + bytes(range(256)) * 64
+BINARY = b'{"vehicle_id": "v1", "x": 1.5}\x00\xff\xfe' + bytes(range(256)) * 16
 
 
 # --- helpers ---------------------------------------------------------------------------
@@ -72,7 +73,9 @@ async def wait_until(
 
 
 @contextlib.asynccontextmanager
-async def running(bus: Bus, on_state: Callable[[bytes], None], *links: Link) -> AsyncIterator[None]:
+async def running(
+    bus: Bus, on_state: Callable[[bytes, str | None], None], *links: Link
+) -> AsyncIterator[None]:
     """Start the bus, then the links; close all of them at the end."""
     try:
         await bus.start(on_state)
@@ -141,6 +144,35 @@ def test_state_reaches_the_bus_byte_identical(make_pair: Callable[[], Pair]) -> 
             assert set(states.items) == {BINARY}
             assert bus.stats.states_received >= 1
             assert bus.stats.states_dropped == 0
+            # Zenoh (and the in-memory hub) vouch for the key's vehicle; one Redis stream
+            # for every vehicle cannot
+            assert set(states.senders) == ({None} if bus.name == "redis" else {"v1"})
+
+    asyncio.run(body())
+
+
+def test_a_state_over_the_size_limit_is_counted_and_never_delivered(
+    make_pair: Callable[[], Pair],
+) -> None:
+    """Payloads of 8 MB and of one byte over the limit between good ones: every good
+    one arrives, in order, and each oversized one is counted, never handed over."""
+
+    async def body() -> None:
+        bus, link = make_pair()
+        states = Collector()
+        async with running(bus, states, link):
+            await send_until(lambda: link.publish_state("v1", b"warm-up"), states, bool,
+                             what=f"{bus.name} state")  # fmt: skip
+            for k, payload in enumerate([b"x" * 8_000_000, b"y" * 8193, b"z" * 8192]):
+                await link.publish_state("v1", payload)
+                await link.publish_state("v1", b"good-%d" % k)
+            last = b"good-2"
+            assert await states.wait(lambda items: last in items, DEADLINE_S), bus.name
+            good = [p for p in states.items if p.startswith(b"good")]
+            assert good == [b"good-0", b"good-1", b"good-2"]
+            assert b"z" * 8192 in states.items  # the limit itself is allowed
+            assert not [p for p in states.items if len(p) > 8192]
+            assert bus.stats.states_oversized == 2
 
     asyncio.run(body())
 
@@ -262,7 +294,7 @@ def test_inbox_survives_a_raising_handler() -> None:
         inbox = StateInbox(stats, maxlen=10)
         got = Collector()
 
-        def handler(payload: bytes) -> None:
+        def handler(payload: bytes, _sender: str | None) -> None:
             if payload == b"bad":
                 raise ValueError("boom")
             got(payload)
@@ -497,6 +529,48 @@ def test_the_rsus_redis_reader_never_gives_up_and_says_when_it_is_down(
         assert bus.state == "down"  # closed
 
     asyncio.run(body())
+
+
+def test_forty_poison_entries_of_8_mb_neither_wedge_nor_flood_the_rsus_reader(
+    private_redis: RedisServer,
+) -> None:
+    """The probe's 40 entries of 8 MB (320 MB), with a good state after each, added in
+    one transaction: the good ones arrive in order and the 40 are counted. The reader's
+    wake-up (``XREAD ... COUNT 1``) may bring the first of them over the network; the
+    other 39 are skipped on the server and none of their bytes crosses."""
+    import redis.asyncio as aioredis
+
+    from service.keys import redis_state_stream
+
+    async def body() -> None:
+        rsu_id = new_rsu_id()
+        bus = RedisBus(rsu_id, private_redis.url, block_ms=50)
+        link = RedisLink(rsu_id, private_redis.url)
+        states = Collector()
+        client = aioredis.Redis.from_url(private_redis.url)
+        async with running(bus, states, link):
+            await send_until(lambda: link.publish_state("v1", b"warm-up"), states, bool,
+                             what="redis state")  # fmt: skip
+            before = await _net_output_bytes(client)
+            async with client.pipeline(transaction=True) as pipe:
+                for k in range(40):
+                    pipe.xadd(redis_state_stream(rsu_id), {b"data": b"p" * 8_000_000})
+                    pipe.xadd(redis_state_stream(rsu_id), {b"data": b"good-%d" % k})
+                await pipe.execute()
+            assert await states.wait(lambda items: b"good-39" in items, 30.0)
+            good = [p for p in states.items if p.startswith(b"good")]
+            assert good == [b"good-%d" % k for k in range(40)]
+            assert bus.stats.states_oversized == 40 and bus.state == "up"
+            sent_out = await _net_output_bytes(client) - before
+            assert sent_out < 9_000_000, sent_out  # at most the first one went out
+        await client.aclose()
+
+    asyncio.run(body())
+
+
+async def _net_output_bytes(client: Any) -> int:
+    """What the Redis server has sent to all its clients [bytes] (``INFO stats``)."""
+    return int((await client.info("stats"))["total_net_output_bytes"])
 
 
 # --- fan-out -------------------------------------------------------------------------

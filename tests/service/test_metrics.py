@@ -30,10 +30,13 @@ COUNTERS = {
     "publish_errors": "apg_publish_errors",
     "publish_dropped": "apg_publish_dropped",
     "ws_dropped": "apg_ws_clients_dropped",
+    "unplanned_ticks": "apg_unplanned_vehicle_ticks",
+    "evicted": "apg_evicted_vehicles",
 }
 GAUGES = {
     "vehicles_by_kind": "apg_vehicles",
     "ws_clients": "apg_ws_clients",
+    "unplanned": "apg_unplanned_vehicles",
     "deadline_margin_ms": "apg_deadline_margin_ms",
     "uptime_s": "apg_uptime_seconds",
 }

@@ -191,3 +191,27 @@ def test_a_real_vehicle_at_10_hz_with_sensor_noise_is_never_refused(
         v = max(v + a * 0.1, 0.0)
         if s > MAP.paths[S_N].length_m - 5.0:
             break
+
+
+def test_a_full_registry_keeps_the_vehicles_nearest_the_box() -> None:
+    """Four slots, taken by vehicles 60-90 m before the box: a nearer newcomer pushes
+    out the farthest (counted), a farther one is refused as capacity, and a stale
+    vehicle's slot is free again."""
+    reg = Registry(MAP, max_tracked=4)
+    box = MAP.paths[S_N].box_entry_s
+    for k, gap in enumerate((60.0, 70.0, 80.0, 90.0)):
+        reg.ingest(state(f"v{k}", S_N if k % 2 else W_E, box - gap, 8.0, 1), now_s=0.0)
+    reg.ingest(state("near", S_N, box - 20.0, 8.0, 1), now_s=0.1)
+    assert reg.get("v3") is None and reg.get("near") is not None and reg.evicted == 1
+    with pytest.raises(Rejected) as full:
+        reg.ingest(state("far", W_E, box - 95.0, 8.0, 1), now_s=0.2)
+    assert full.value.reason == "capacity" and full.value.vehicle_id == "far"
+    assert len(reg) == 4
+    # a known vehicle is never refused for capacity; a stale one makes room
+    reg.ingest(state("v0", W_E, box - 59.0, 8.0, 2), now_s=0.3)
+    for k in ("v1", "v2", "near"):
+        tr = reg.get(k)
+        assert tr is not None
+        reg.ingest(tr.state.model_copy(update={"seq": 2}), now_s=1.2)
+    reg.ingest(state("far", W_E, box - 95.0, 8.0, 1), now_s=1.35)  # v0 went stale at 1.3
+    assert reg.get("v0") is None and reg.get("far") is not None and reg.evicted == 1

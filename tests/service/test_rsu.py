@@ -22,6 +22,8 @@ def test_states_in_advisories_out_and_bad_messages_counted_on_the_tick(
     rsu, hub = memory_rsu()
     got: dict[str, list[msg.Advisory]] = {"a": [], "b": []}
 
+    rounds = [0]
+
     async def body(link: MemoryLink) -> None:
         for vid in got:
             await link.subscribe_advisories(
@@ -43,14 +45,16 @@ def test_states_in_advisories_out_and_bad_messages_counted_on_the_tick(
             await link.publish_state("x", bad[seq % len(bad)])
             await asyncio.sleep(0.1)  # the vehicles' own 10 Hz
             assert seq < 50, "no advisories after 5 s"
+        rounds[0] = seq
 
     run_rsu(rsu, hub, body)
     modes = [a.mode for a in got["a"] + got["b"]]
     assert all(a.rsu_id == "t1" for a in got["a"] + got["b"])
     assert modes.count("optimal") == len(modes), modes
     m = rsu.metrics
-    assert {"malformed_json", "invalid", "oversized", "stale_seq"} <= set(m.rejects)
-    assert m.ticks >= 5 and m.overruns == 0 and m.states_accepted >= 10
+    assert {"malformed_json", "invalid", "oversized", "stale_seq"} <= set(m.reject_counts())
+    # every good state taken (the last round's perhaps not yet when the RSU stopped)
+    assert m.ticks >= 5 and m.overruns == 0 and m.states_accepted >= 2 * (rounds[0] - 1)
     assert m.bus_total().states_received >= m.states_accepted and m.advisories["optimal"] >= 10
     plan = rsu.ticker.current
     assert plan is not None and {a.vehicle_id for a in plan.advisories} == {"a", "b"}
@@ -74,3 +78,29 @@ def test_the_registry_takes_its_tolerances_from_the_settings(memory_rsu: MemoryR
     rsu.on_state(msg.encode(off.model_copy(update={"x": off.x + 3.0})))
     rsu.on_state(msg.encode(off.model_copy(update={"heading": off.heading + 1.0, "seq": 2})))
     assert rsu.metrics.rejects == {"off_map": 2}
+
+
+def test_a_state_under_another_vehicles_id_than_its_key_is_refused(memory_rsu: MemoryRsu) -> None:
+    """A publisher on vehicle a's key sending b's state (the probe's spoof): refused as
+    wrong_sender, and b untouched; a transport that vouches for nobody (None) is let
+    through to the other checks."""
+    rsu, _ = memory_rsu()
+    rsu.on_state(msg.encode(state("b", S_N, 50, 8, 1)), "a")
+    assert rsu.metrics.rejects == {"wrong_sender": 1} and rsu.registry.get("b") is None
+    rsu.on_state(msg.encode(state("b", S_N, 50, 8, 1)), "b")
+    rsu.on_state(msg.encode(state("c", W_E, 50, 8, 1)), None)
+    assert rsu.metrics.states_accepted == 2
+
+
+def test_a_flooding_id_is_held_to_its_rate(memory_rsu: MemoryRsu) -> None:
+    """500 states of one id at once: the burst is taken, the rest refused as
+    rate_limited; another vehicle at the same moment is not affected."""
+    rsu, _ = memory_rsu(registry={"max_rate_hz": 20.0})
+    first = state("a", S_N, 50, 8, 1)
+    for seq in range(1, 501):
+        rsu.on_state(msg.encode(first.model_copy(update={"seq": seq})))
+    limited = rsu.metrics.rejects.get("rate_limited", 0)
+    assert rsu.metrics.states_accepted + limited == 500
+    assert 20 <= rsu.metrics.states_accepted <= 22  # the burst of 20, and what refilled
+    rsu.on_state(msg.encode(state("b", W_E, 50, 8, 1)))
+    assert rsu.registry.get("b") is not None

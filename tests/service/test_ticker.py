@@ -192,3 +192,35 @@ def test_a_stalled_sink_holds_up_neither_the_tick_nor_the_other_sinks() -> None:
     dropped = metrics.publish_dropped["stuck"]
     assert dropped > 0 and len(ticks) <= 30 - dropped
     assert metrics.publish_errors >= 1  # the sends stuck past the timeout
+
+
+def test_over_the_planned_cap_the_nearest_are_planned_and_the_rest_fall_back() -> None:
+    """Twelve vehicles, a cap of four: the plan holds the four nearest the box, the
+    others' CAVs get fallback advisories of their own in the same tick (braking before
+    their zone), counted and marked in health."""
+    box = MAP.paths[S_N].box_entry_s
+    snap = [VehicleSnapshot(f"v{k:02d}", "cav", S_N if k % 2 else W_E, box - 10.0 - 9.0 * k,
+                            8.0, seq=1) for k in range(12)]  # fmt: skip
+    metrics = Metrics()
+    sink = Recorder("bus")
+
+    async def main() -> msg.Plan:
+        ticker = Ticker(rsu_id="t1", imap=MAP, registry=Snapshot(snap),  # type: ignore[arg-type]
+                        solver=ThreadSolver(APGPlanner(MAP)), bus=sink, metrics=metrics,
+                        budget_s=30.0, max_planned=4)  # fmt: skip
+        try:
+            plan = await ticker.tick()
+            assert await ticker.flush()
+        finally:
+            await ticker.aclose()
+        return plan
+
+    plan = asyncio.run(main())
+    modes = {a.vehicle_id: a.mode for a in plan.advisories}
+    assert set(modes) == {v.vehicle_id for v in snap}  # everyone is advised
+    assert set(plan.phi) == {"v00", "v01", "v02", "v03"}  # the nearest four planned
+    assert {k for k, m in modes.items() if m == "fallback"} == {f"v{k:02d}" for k in range(4, 12)}
+    assert all(a.acceleration < 0 for a in plan.advisories if a.mode == "fallback")
+    assert metrics.unplanned == 8 and metrics.unplanned_total == 8
+    assert "over_capacity" in metrics.degraded()
+    assert sum(metrics.vehicles.values()) == 12

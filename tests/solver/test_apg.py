@@ -113,15 +113,16 @@ def test_a_wall_clock_budget_still_returns_a_plan() -> None:
     assert plan.result.status in (0, 2, 3, 4)
 
 
-def test_a_deadline_already_passed_stops_the_solve_after_one_iteration() -> None:
-    """A deadline in the past: the first tick's one start (free flow) gets a single
-    iteration and the plan is still whole; the same tick without a deadline runs on."""
+def test_a_deadline_already_passed_stops_the_solve_before_its_first_iteration() -> None:
+    """A deadline in the past: the first tick's one start (free flow) is returned as it
+    is, not iterated on (a first iteration of a large problem can outlast the whole
+    budget), and the plan is still whole; the same tick without a deadline runs on."""
     vehicles = [snap("s", "S-N", 80, 8), snap("e", "E-W", 80, 8), snap("n", "N-S", 78, 9)]
     free = APGPlanner(MAP).plan(vehicles, 0.0)
     late = APGPlanner(MAP).plan(vehicles, 0.0, deadline_s=time.monotonic() - 1.0)
     assert free.n_zone_pairs > 0 and late.accel.shape == free.accel.shape
     assert np.all(np.isfinite(late.accel))
-    assert late.result.status == 2 and late.result.nit == 1
+    assert late.result.status == 2 and late.result.nit == 0
     assert free.result.nit > 1
 
 

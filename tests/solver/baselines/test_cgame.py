@@ -95,15 +95,15 @@ def test_hdv_rows_are_taken_as_commands_followed() -> None:
     np.testing.assert_array_equal(second.accel, relabelled.accel)
 
 
-def test_a_deadline_already_passed_stops_the_solve_after_one_iteration() -> None:
+def test_a_deadline_already_passed_stops_the_solve_before_its_first_iteration() -> None:
     """The tick's deadline reaches the solver as the APG passes it: a deadline in the
-    past still gives a whole plan, after one iteration of the one start."""
+    past still gives a whole plan, the one start returned without an iteration."""
     vehicles = [snap("s", "S-N", 80, 8), snap("e", "E-W", 80, 8), snap("n", "N-S", 78, 9)]
     free = CgamePlanner(MAP).plan(vehicles, 0.0)
     late = CgamePlanner(MAP).plan(vehicles, 0.0, deadline_s=time.monotonic() - 1.0)
     assert free.n_zone_pairs > 0 and late.accel.shape == free.accel.shape
     assert np.all(np.isfinite(late.accel))
-    assert late.result.status == 2 and late.result.nit == 1
+    assert late.result.status == 2 and late.result.nit == 0
     assert free.result.nit > 1
 
 
