@@ -7,7 +7,8 @@ and a route intent, as a real vehicle would (:func:`clients.wire.state_message`)
 the link it was given (Zenoh or Redis).  CAVs and connected HDVs apply the latest
 advisory addressed to them while it is valid (``valid_until``, the RSU's wall clock),
 refusing one from another RSU, dated in the future or claiming too long a validity
-(:func:`clients.wire.advisory_problem`);
+(:func:`clients.wire.advisory_problem`), and dropping every advisory the moment the
+link sees the RSU vanish (Zenoh's liveliness);
 without one a CAV brakes to stop before its next conflict zone
 (:meth:`clients.drivers.CavDriver.fallback`) and a connected HDV drives as its human
 would.  HDVs drive with the models of :mod:`clients.drivers`.
@@ -68,6 +69,7 @@ class _Counts:
     fallback_mode: int = 0
     own_fallbacks: int = 0
     late_steps: int = 0  # steps that started more than a step late
+    rsu_lost: int = 0  # times the link saw the RSU vanish (its advisories then dropped)
 
 
 @dataclass
@@ -124,6 +126,14 @@ class Fleet:
         if old is None or adv.t >= old.t:
             self._latest[k] = adv
 
+    def on_rsu(self, alive: bool) -> None:
+        """The link saw the RSU come or go: once it has gone, no advisory of it is acted
+        on any more (each CAV falls back at once, not when its last advisory expires)."""
+        if not alive:
+            self.counts.rsu_lost += 1
+            self._latest.clear()
+            log.warning("the RSU has gone: every CAV on its own fallback until it is back")
+
     def _advice(self, now_wall: float) -> dict[int, float]:
         out: dict[int, float] = {}
         for k, adv in self._latest.items():
@@ -138,6 +148,7 @@ class Fleet:
         for k, vid in enumerate(world.ids):
             if world.kinds[k] != "hdv":
                 await self.link.subscribe_advisories(vid, self.on_advisory)
+        await self.link.watch_rsu(self.on_rsu)
         start = time.monotonic()
         step = 0
         await self._publish()

@@ -66,6 +66,7 @@ class Obu:
         self.received = 0
         self.rejected = 0
         self.reconnects = 0
+        self.rsu_lost = 0
 
     def _take(self, raw: bytes | str, on_advisory: Callable[[msg.Advisory], None]) -> None:
         try:
@@ -107,10 +108,19 @@ class Obu:
             await link.start()
             try:
                 await link.subscribe_advisories(self.vehicle_id, lambda raw: self._take(raw, take))
+                await link.watch_rsu(self._on_rsu)
                 await done.wait()
             finally:
                 await link.close()
         return self.received
+
+    def _on_rsu(self, alive: bool) -> None:
+        if not alive:
+            self.rsu_lost += 1
+            log.warning("the RSU has gone: its last advisory is not to be acted on; stop "
+                        "before the next conflict zone")  # fmt: skip
+        else:
+            log.info("the RSU is there")
 
     async def _run_ws(self, take: Callable[[msg.Advisory], None], done: asyncio.Event) -> None:
         import websockets

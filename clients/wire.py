@@ -71,6 +71,11 @@ class Link(Protocol):
         """Call ``on_plan`` for each plan published from now on."""
         ...
 
+    async def watch_rsu(self, on_change: Callable[[bool], None]) -> bool:
+        """Call ``on_change(alive)`` as the RSU comes and goes (Zenoh's liveliness);
+        False, never calling it, on a transport that cannot tell."""
+        ...
+
     async def close(self) -> None:
         """Release the transport (idempotent)."""
         ...

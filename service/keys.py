@@ -18,8 +18,11 @@ __all__ = [
     "redis_plan_key",
     "redis_plan_stream",
     "redis_state_stream",
+    "rsu_alive_key",
     "state_key",
     "state_keys",
+    "vehicle_alive_key",
+    "vehicle_alive_keys",
 ]
 
 ID_PATTERN = re.compile(r"[A-Za-z0-9_-]{1,32}")
@@ -54,6 +57,21 @@ def advisory_key(rsu_id: str, vehicle_id: str) -> str:
 def plan_key(rsu_id: str) -> str:
     """Zenoh key on which RSU ``rsu_id`` publishes each tick's whole plan."""
     return f"apg/{check_id(rsu_id, 'rsu_id')}/plan"
+
+
+def rsu_alive_key(rsu_id: str) -> str:
+    """Zenoh liveliness token of RSU ``rsu_id``: there while its session is."""
+    return f"apg/{check_id(rsu_id, 'rsu_id')}/alive"
+
+
+def vehicle_alive_key(rsu_id: str, vehicle_id: str) -> str:
+    """Zenoh liveliness token of vehicle ``vehicle_id`` talking to RSU ``rsu_id``."""
+    return f"apg/{check_id(rsu_id, 'rsu_id')}/alive/{check_id(vehicle_id, 'vehicle_id')}"
+
+
+def vehicle_alive_keys(rsu_id: str) -> str:
+    """Zenoh key expression matching every vehicle's liveliness token of RSU ``rsu_id``."""
+    return f"apg/{check_id(rsu_id, 'rsu_id')}/alive/*"
 
 
 # --- Redis keys ----------------------------------------------------------------------

@@ -99,6 +99,7 @@ class Metrics:
         }
         # ingestion and publishing
         self.states_accepted = 0
+        self.vehicles_gone = 0  # dropped when their liveliness token vanished
         self.rejects: dict[str, int] = {}
         self.advisories: dict[str, int] = {}
         self.publish_errors = 0
@@ -261,6 +262,8 @@ class _Collector(Collector):
             ("apg_skipped_slots", "Tick slots that passed while a late tick ran",
              m.skipped_slots),
             ("apg_states_accepted", "Vehicle states accepted", m.states_accepted),
+            ("apg_vehicles_gone", "Vehicles dropped when their liveliness token vanished",
+             m.vehicles_gone),
             ("apg_publish_errors", "Advisories or plans a sink failed to send",
              m.publish_errors),
             ("apg_ws_clients_dropped", "WebSocket clients dropped for falling behind",

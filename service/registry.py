@@ -283,6 +283,10 @@ class Registry:
         now = self.clock() if now_s is None else now_s
         return {k: until - now for k, until in sorted(self.quarantined.items()) if until > now}
 
+    def forget(self, vehicle_id: str) -> bool:
+        """Drop ``vehicle_id`` at once (its transport saw it go); whether it was known."""
+        return self._vehicles.pop(vehicle_id, None) is not None
+
     def get(self, vehicle_id: str) -> Tracked | None:
         return self._vehicles.get(vehicle_id)
 

@@ -120,6 +120,13 @@ class Rsu:
         except Rejected as exc:
             self.reject(exc)
 
+    def on_gone(self, vehicle_id: str) -> None:
+        """A vehicle's transport saw it vanish (its liveliness token went): out of the
+        plan at once, rather than after ``stale_after_s``."""
+        if self.registry.forget(vehicle_id):
+            self.metrics.vehicles_gone += 1
+            log.info("vehicle %s gone (its liveliness token vanished)", vehicle_id)
+
     def accept(self, state: msg.VehicleState) -> Tracked:
         """Keep ``state`` or raise :class:`Rejected` (over its rate, an old ``seq``, off
         the map, implausible...)."""
@@ -145,7 +152,7 @@ class Rsu:
         took = await asyncio.to_thread(self.solver.prepare)
         log.info("solver ready in %.1f s", took)
         await asyncio.to_thread(self.registry.warm_up)
-        await self.bus.start(self.on_state)
+        await self.bus.start(self.on_state, self.on_gone)
         self._stop.clear()
         self._task = asyncio.create_task(self.run(self._stop), name="apg-rsu")
         s = self.settings

@@ -49,6 +49,7 @@ __all__ = [
     "AdvisoryHandler",
     "Bus",
     "BusStats",
+    "GoneHandler",
     "LinkStats",
     "LogThrottle",
     "PlanHandler",
@@ -70,6 +71,9 @@ DEFAULT_MAX_BYTES = MAX_MESSAGE_BYTES
 StateHandler = Callable[[bytes, str | None], None]
 """Called on the event loop thread with one raw state payload and its sender (the
 vehicle id the transport vouches for, or None)."""
+GoneHandler = Callable[[str], None]
+"""Called on the event loop thread with the id of a vehicle whose transport says it has
+gone (its Zenoh liveliness token vanished: its session closed or was cut off)."""
 AdvisoryHandler = Callable[[bytes], None]
 """Called on the event loop thread with one raw advisory payload."""
 PlanHandler = Callable[[bytes], None]
@@ -145,8 +149,10 @@ class Bus(Sink, Protocol):
         outage it is retrying) otherwise."""
         ...
 
-    async def start(self, on_state: StateHandler) -> None:
-        """Open the transport, subscribe to states and begin delivering to ``on_state``."""
+    async def start(self, on_state: StateHandler, on_gone: GoneHandler | None = None) -> None:
+        """Open the transport, subscribe to states and begin delivering to ``on_state``;
+        ``on_gone`` hears of each vehicle the transport sees vanish (Zenoh's liveliness;
+        a transport that cannot tell never calls it)."""
         ...
 
     async def close(self) -> None:

@@ -16,7 +16,7 @@ from collections.abc import Awaitable, Callable, Sequence
 from functools import reduce
 from operator import add
 
-from service.bus import Bus, BusStats, StateHandler, TransportError
+from service.bus import Bus, BusStats, GoneHandler, StateHandler, TransportError
 
 __all__ = ["FanoutBus"]
 
@@ -51,13 +51,14 @@ class FanoutBus:
             return "up"
         return ", ".join(f"{bus.name} {s}" for bus, s in zip(self.buses, states, strict=True))
 
-    async def start(self, on_state: StateHandler) -> None:
-        """Start every child with ``on_state``; if one fails, close those started and raise."""
+    async def start(self, on_state: StateHandler, on_gone: GoneHandler | None = None) -> None:
+        """Start every child with ``on_state`` and ``on_gone``; if one fails, close those
+        started and raise."""
         if self._started:
             raise RuntimeError(f"{self.name}: bus already started")
         for bus in self.buses:
             try:
-                await bus.start(on_state)
+                await bus.start(on_state, on_gone)
             except BaseException:
                 await self.close()
                 raise

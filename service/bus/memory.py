@@ -24,6 +24,7 @@ from service.bus import (
     DEFAULT_MAX_BYTES,
     AdvisoryHandler,
     BusStats,
+    GoneHandler,
     LinkStats,
     LogThrottle,
     PlanHandler,
@@ -130,8 +131,9 @@ class MemoryBus:
     def state(self) -> str:
         return "up" if self._token is not None else "down"
 
-    async def start(self, on_state: StateHandler) -> None:
-        """Subscribe to every vehicle's state of this RSU."""
+    async def start(self, on_state: StateHandler, on_gone: GoneHandler | None = None) -> None:
+        """Subscribe to every vehicle's state of this RSU (the hub has no presence:
+        ``on_gone`` is never called)."""
         if self._token is not None:
             raise RuntimeError("memory: bus already started")
         await self._inbox.start(on_state)
@@ -209,6 +211,10 @@ class MemoryLink:
                 self.stats.errors += 1
 
         self._tokens.append(self._hub.subscribe(key, _on_loop(loop, received)))
+
+    async def watch_rsu(self, on_change: Callable[[bool], None]) -> bool:
+        """The hub has no presence: False, and ``on_change`` is never called."""
+        return False
 
     async def subscribe_plans(self, on_plan: PlanHandler) -> None:
         """Call ``on_plan`` for each plan."""

@@ -52,6 +52,7 @@ from service.bus import (
     DEFAULT_MAX_BYTES,
     AdvisoryHandler,
     BusStats,
+    GoneHandler,
     LinkStats,
     LogThrottle,
     PlanHandler,
@@ -417,8 +418,9 @@ class RedisBus:
             return "down"
         return "up"
 
-    async def start(self, on_state: StateHandler) -> None:
-        """Connect (retrying up to ``retry_for_s``) and start reading new states."""
+    async def start(self, on_state: StateHandler, on_gone: GoneHandler | None = None) -> None:
+        """Connect (retrying up to ``retry_for_s``) and start reading new states (Redis
+        has no presence: ``on_gone`` is never called)."""
         if self._client is not None:
             raise RuntimeError("redis: bus already started")
         client = _make_client(self.url, read_timeout_s=1.0 + self.block_ms / 1000)
@@ -680,6 +682,11 @@ class RedisLink:
                     what = "redis: advisory handler"
                     if not call_handler(handler, data, what=what, throttle=self._throttle):
                         self.stats.errors += 1
+
+    async def watch_rsu(self, on_change: Callable[[bool], None]) -> bool:
+        """Redis has no presence: False, and ``on_change`` is never called (a vehicle
+        here learns of a silent RSU from its advisories expiring)."""
+        return False
 
     async def subscribe_plans(self, on_plan: PlanHandler) -> None:
         """Deliver every plan added to ``apg:{rsu_id}:plans`` from now on."""

@@ -30,6 +30,7 @@ from service.bus import (
     DEFAULT_MAX_BYTES,
     AdvisoryHandler,
     BusStats,
+    GoneHandler,
     LinkStats,
     LogThrottle,
     PlanHandler,
@@ -145,7 +146,9 @@ class ZenohBus:
 
     Subscribes to ``apg/{rsu_id}/state/*``; publishes plans on ``apg/{rsu_id}/plan`` and
     advisories on ``apg/{rsu_id}/advisory/{vehicle_id}`` through publishers declared on
-    first use and cached (bounded by ``max_publishers``).
+    first use and cached (bounded by ``max_publishers``).  Declares the liveliness token
+    ``apg/{rsu_id}/alive`` (a vehicle sees the RSU vanish the moment its session does)
+    and watches the vehicles' tokens ``apg/{rsu_id}/alive/*`` (``on_gone``).
     """
 
     name = "zenoh"
@@ -171,7 +174,7 @@ class ZenohBus:
         self._stats = BusStats()
         self._inbox = StateInbox(self._stats, inbox_max, name="zenoh", max_bytes=max_bytes)
         self._session: zenoh.Session | None = None
-        self._subscriber: zenoh.Subscriber[None] | None = None
+        self._declared: list[Any] = []  # the state and presence subscribers, the token
         self._plan_publisher: zenoh.Publisher | None = None
         self._publishers: _Publishers | None = None
 
@@ -184,12 +187,20 @@ class ZenohBus:
         """Live counters of this bus."""
         return self._stats
 
-    async def start(self, on_state: StateHandler) -> None:
-        """Open the session, subscribe to states and declare the plan publisher."""
+    async def start(self, on_state: StateHandler, on_gone: GoneHandler | None = None) -> None:
+        """Open the session, subscribe to states, declare the plan publisher and the
+        RSU's liveliness token, and watch the vehicles' tokens (``on_gone``)."""
         if self._session is not None:
             raise RuntimeError("zenoh: bus already started")
         inbox = self._inbox
         max_bytes = inbox.max_bytes
+        loop = asyncio.get_running_loop()
+
+        def on_presence(sample: zenoh.Sample) -> None:  # on a Zenoh thread
+            if on_gone is not None and sample.kind == zenoh.SampleKind.DELETE:
+                vid = str(sample.key_expr).rpartition("/")[2]
+                with contextlib.suppress(RuntimeError):  # the loop closed: shutting down
+                    loop.call_soon_threadsafe(on_gone, vid)
 
         def on_sample(sample: zenoh.Sample) -> None:  # on a Zenoh thread
             size = len(sample.payload)
@@ -199,23 +210,29 @@ class ZenohBus:
             # the key's last chunk: the vehicle the key (and the access rules) vouch for
             inbox.put(sample.payload.to_bytes(), str(sample.key_expr).rpartition("/")[2])
 
-        def open_and_declare() -> tuple[zenoh.Session, zenoh.Subscriber[None], zenoh.Publisher]:
+        def open_and_declare() -> tuple[zenoh.Session, list[Any], zenoh.Publisher]:
             session = _open_session(make_config(self.mode, self.listen, self.connect), self._where)
             try:
-                subscriber = session.declare_subscriber(keys.state_keys(self.rsu_id), on_sample)
-                publisher = session.declare_publisher(keys.plan_key(self.rsu_id))
+                rid = self.rsu_id
+                entities: list[Any] = [
+                    session.declare_subscriber(keys.state_keys(rid), on_sample),
+                    session.liveliness().declare_subscriber(keys.vehicle_alive_keys(rid),
+                                                            on_presence),
+                    session.liveliness().declare_token(keys.rsu_alive_key(rid)),
+                ]  # fmt: skip
+                publisher = session.declare_publisher(keys.plan_key(rid))
             except zenoh.ZError as exc:
                 _close_session(session, ())
                 raise TransportError(f"zenoh: cannot declare ({self._where}): {exc}") from exc
-            return session, subscriber, publisher
+            return session, entities, publisher
 
         await inbox.start(on_state)
         try:
-            session, subscriber, publisher = await asyncio.to_thread(open_and_declare)
+            session, declared, publisher = await asyncio.to_thread(open_and_declare)
         except BaseException:
             await inbox.stop()
             raise
-        self._session, self._subscriber, self._plan_publisher = session, subscriber, publisher
+        self._session, self._declared, self._plan_publisher = session, declared, publisher
         self._publishers = _Publishers(session, self._max_publishers)
         log.info("zenoh: RSU %s up (%s)", self.rsu_id, self._where)
 
@@ -247,14 +264,13 @@ class ZenohBus:
     async def close(self) -> None:
         """Undeclare everything and close the session (idempotent)."""
         session, self._session = self._session, None
-        entities: list[Any] = []
-        if self._subscriber is not None:
-            entities.append(self._subscriber)
+        entities: list[Any] = list(self._declared)
         if self._plan_publisher is not None:
             entities.append(self._plan_publisher)
         if self._publishers is not None:
             entities.extend(self._publishers.take_all())
-        self._subscriber = self._plan_publisher = self._publishers = None
+        self._declared = []
+        self._plan_publisher = self._publishers = None
         await self._inbox.stop()
         if session is not None:
             await asyncio.to_thread(_close_session, session, entities)
@@ -289,6 +305,7 @@ class ZenohLink:
         self._session: zenoh.Session | None = None
         self._publishers: _Publishers | None = None
         self._subscribers: list[zenoh.Subscriber[None]] = []
+        self._tokens: dict[str, zenoh.LivelinessToken] = {}
         self._throttle = LogThrottle()
 
     async def start(self) -> None:
@@ -308,11 +325,15 @@ class ZenohLink:
         return self._session, self._loop
 
     async def publish_state(self, vehicle_id: str, payload: bytes) -> None:
-        """Put one state on ``apg/{rsu_id}/state/{vehicle_id}``."""
+        """Put one state on ``apg/{rsu_id}/state/{vehicle_id}`` (the vehicle's first also
+        declares its liveliness token, there until the session closes)."""
         key = keys.state_key(self.rsu_id, vehicle_id)
-        self._require_session("publish state")
+        session, _ = self._require_session("publish state")
         assert self._publishers is not None
         try:
+            if vehicle_id not in self._tokens:
+                token_key = keys.vehicle_alive_key(self.rsu_id, vehicle_id)
+                self._tokens[vehicle_id] = session.liveliness().declare_token(token_key)
             self._publishers.get(key).put(payload)
         except zenoh.ZError as exc:
             self.stats.errors += 1
@@ -339,6 +360,26 @@ class ZenohLink:
 
         self._subscribe(key, received)
 
+    async def watch_rsu(self, on_change: Callable[[bool], None]) -> bool:
+        """Call ``on_change(True)`` when the RSU's liveliness token is (or comes) there,
+        ``on_change(False)`` the moment it goes (the RSU's session closed, or the link
+        to it was lost); True: this transport can tell."""
+        session, loop = self._require_session("watch the RSU")
+
+        def on_presence(sample: zenoh.Sample) -> None:  # on a Zenoh thread
+            alive = sample.kind == zenoh.SampleKind.PUT
+            with contextlib.suppress(RuntimeError):
+                loop.call_soon_threadsafe(on_change, alive)
+
+        key = keys.rsu_alive_key(self.rsu_id)
+        try:
+            sub = session.liveliness().declare_subscriber(key, on_presence, history=True)
+        except zenoh.ZError as exc:
+            self.stats.errors += 1
+            raise TransportError(f"zenoh: watch {key} failed ({self._where}): {exc}") from exc
+        self._subscribers.append(sub)
+        return True
+
     async def subscribe_plans(self, on_plan: PlanHandler) -> None:
         """Call ``on_plan`` for each plan on ``apg/{rsu_id}/plan``."""
 
@@ -353,8 +394,9 @@ class ZenohLink:
     async def close(self) -> None:
         """Undeclare everything and close the session (idempotent)."""
         session, self._session = self._session, None
-        entities: list[Any] = list(self._subscribers)
+        entities: list[Any] = [*self._subscribers, *self._tokens.values()]
         self._subscribers = []
+        self._tokens = {}
         if self._publishers is not None:
             entities.extend(self._publishers.take_all())
         self._publishers = None

@@ -95,6 +95,9 @@ class Health(BaseModel):
         description="how long before the budget's end the planner is told to be done [ms]"
     )
     states_accepted: int
+    vehicles_gone: int = Field(
+        description="vehicles dropped at once when their Zenoh liveliness token vanished"
+    )
     rejects: dict[str, int] = Field(
         description="rejected messages by reason (oversized includes the states a transport "
         "refused unread)"
@@ -157,6 +160,7 @@ class Health(BaseModel):
             fallback_causes=dict(m.fallback_causes),
             deadline_margin_ms=1e3 * m.deadline_margin_s,
             states_accepted=m.states_accepted,
+            vehicles_gone=m.vehicles_gone,
             rejects=m.reject_counts(),
             unplanned=m.unplanned,
             unplanned_ticks=m.unplanned_total,

@@ -19,11 +19,19 @@ MAP = default_map()
 
 
 class TimedLink:
-    """A link that notes when each advisory arrived (the fleet's own link inside)."""
+    """A link that notes when each advisory arrived, and when the RSU came (True) or
+    went (False) as the link saw it (the fleet's own link inside)."""
 
-    def __init__(self, link: ZenohLink, arrivals: list[float]) -> None:
+    def __init__(
+        self,
+        link: ZenohLink,
+        arrivals: list[float],
+        presence: list[tuple[float, bool]] | None = None,
+    ) -> None:
         self.link = link
         self.arrivals = arrivals
+        self.presence = [] if presence is None else presence
+        self.rsu_id = link.rsu_id
 
     async def start(self) -> None:
         await self.link.start()
@@ -41,6 +49,13 @@ class TimedLink:
     async def subscribe_plans(self, on_plan) -> None:  # type: ignore[no-untyped-def]
         await self.link.subscribe_plans(on_plan)
 
+    async def watch_rsu(self, on_change) -> bool:  # type: ignore[no-untyped-def]
+        def noted(alive: bool) -> None:
+            self.presence.append((time.time(), alive))
+            on_change(alive)
+
+        return await self.link.watch_rsu(noted)
+
     async def close(self) -> None:
         await self.link.close()
 
@@ -54,10 +69,12 @@ def drive_with_fault(
     duration_s: float,
     fault: Callable[[], None],
     after: Callable[[], Awaitable[Any]] | None = None,
+    presence: list[tuple[float, bool]] | None = None,
 ) -> tuple[Fleet, list[float], Any]:
     """Drive ``scenario`` over Zenoh against the RSU at ``endpoint`` while ``fault``
     runs in a thread; once it has, ``after`` (if given) runs beside the fleet. Returns
-    the fleet, when each advisory arrived, and what ``after`` returned."""
+    the fleet, when each advisory arrived, and what ``after`` returned; ``presence``
+    (if given) gets when the fleet saw the RSU come and go."""
     arrivals: list[float] = []
 
     async def run() -> tuple[Fleet, Any]:
@@ -65,7 +82,7 @@ def drive_with_fault(
         thread = threading.Thread(target=fault, daemon=True)
         thread.start()
         driving = asyncio.create_task(drive_fleet(
-            MAP, scenario, TimedLink(link, arrivals), seed=seed, duration_s=duration_s,
+            MAP, scenario, TimedLink(link, arrivals, presence), seed=seed, duration_s=duration_s,
             progress=False,
         ))  # fmt: skip
         await asyncio.to_thread(thread.join, 180.0)

@@ -107,7 +107,8 @@ def test_fleet_rsu_and_obu_as_three_processes(bus: str, redis_url: str) -> None:
 def test_an_rsu_killed_mid_run_leaves_nothing_behind_and_a_new_one_takes_over() -> None:
     """The RSU is killed (SIGKILL) 1.5 s into the run and a new one started on the same
     ports: the killed one's planner worker and resource tracker go with it (no orphans),
-    the CAVs drive on their own fallback while no RSU is there, advisories come again
+    the fleet sees the RSU's liveliness token vanish at once and its CAVs drive on their
+    own fallback while no RSU is there, advisories come again
     once the new one is up (to the fleet over Zenoh and to an OBU over the WebSocket,
     which reconnects), nobody collides and the new RSU exits cleanly on SIGTERM."""
     http_port, zenoh_port = free_port(), free_port()
@@ -117,12 +118,15 @@ def test_an_rsu_killed_mid_run_leaves_nothing_behind_and_a_new_one_takes_over() 
     first.wait_ready()
     second = RsuProcess(rsu_id, http_port=http_port, zenoh_port=zenoh_port)
     back_at: list[float] = []
+    killed_at: list[float] = []
+    presence: list[tuple[float, bool]] = []
     orphans: list[int] = []
 
     def bounce() -> None:
         time.sleep(1.5)
         assert first.proc is not None
         children = child_pids(first.proc.pid)
+        killed_at.append(time.time())
         first.proc.kill()
         first.proc.wait()
         deadline = time.monotonic() + 5.0
@@ -157,7 +161,7 @@ def test_an_rsu_killed_mid_run_leaves_nothing_behind_and_a_new_one_takes_over() 
     try:
         fleet, arrivals, _ = drive_with_fault(
             first.zenoh_endpoint, rsu_id, sample_scenario(MAP, 2, 4, penetration=1.0),
-            seed=2, duration_s=25.0, fault=bounce,
+            seed=2, duration_s=25.0, fault=bounce, presence=presence,
         )  # fmt: skip
         time.sleep(1.0)
     finally:
@@ -171,6 +175,12 @@ def test_an_rsu_killed_mid_run_leaves_nothing_behind_and_a_new_one_takes_over() 
     assert code == 0  # SIGTERM: a clean exit
     assert fleet.world.n_collisions == 0
     assert fleet.counts.own_fallbacks > 0  # CAVs braked on their own while it was gone
+    # the fleet saw the RSU's liveliness token go with it, long before its last
+    # advisories expired (0.5 s), and come back with the new one
+    assert [alive for _, alive in presence] == [True, False, True], presence
+    lost_after = presence[1][0] - killed_at[0]
+    assert 0 <= lost_after < 0.5, lost_after
+    assert presence[2][0] >= killed_at[0] and fleet.counts.rsu_lost == 1
     after = [t for t in arrivals if t > back_at[0]]
     assert len(after) > 10  # and drove on advisories again once it was back
     lines = [json.loads(line) for line in out.splitlines()]

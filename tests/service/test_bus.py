@@ -241,6 +241,41 @@ def test_publishing_before_start_or_after_close_raises() -> None:
     asyncio.run(body())
 
 
+def test_zenoh_liveliness_the_rsu_sees_vehicles_go_and_vehicles_see_the_rsu_go() -> None:
+    """Each vehicle a link has published for holds a liveliness token: when the link's
+    session closes the RSU's bus hears that both went. A link watching the RSU hears it
+    is there, and the moment its bus closes that it has gone. Redis and the in-memory
+    hub cannot tell, and say so."""
+
+    async def body() -> None:
+        rsu_id = new_rsu_id()
+        endpoint = f"tcp/127.0.0.1:{free_port()}"
+        bus = ZenohBus(rsu_id, listen=[endpoint])
+        link, watcher = ZenohLink(rsu_id, connect=[endpoint]), ZenohLink(rsu_id, connect=[endpoint])
+        gone: list[str] = []
+        seen: list[bool] = []
+        states = Collector()
+        await bus.start(states, gone.append)
+        try:
+            await link.start()
+            await watcher.start()
+            assert await watcher.watch_rsu(seen.append)
+            await wait_until(lambda: seen == [True], what="the RSU's token seen")
+            for vid, wanted in (("v1", 1), ("v2", 2)):
+                await send_until(lambda vid=vid: link.publish_state(vid, b"s"), states,
+                                 lambda items, n=wanted: len(items) >= n, what=vid)  # fmt: skip
+            await link.close()
+            await wait_until(lambda: sorted(gone) == ["v1", "v2"], what="the vehicles gone")
+        finally:
+            await bus.close()
+        await wait_until(lambda: seen == [True, False], what="the RSU gone")
+        await watcher.close()
+        for other in (MemoryLink(MemoryHub(), rsu_id), RedisLink(rsu_id, "redis://127.0.0.1:1")):
+            assert not await other.watch_rsu(seen.append)
+
+    asyncio.run(body())
+
+
 # --- the bounded inbox ---------------------------------------------------------------
 
 

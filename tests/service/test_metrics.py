@@ -25,6 +25,7 @@ COUNTERS = {
     "skipped_slots": "apg_skipped_slots",
     "fallback_causes": "apg_fallback_ticks",
     "states_accepted": "apg_states_accepted",
+    "vehicles_gone": "apg_vehicles_gone",
     "rejects": "apg_rejects",
     "advisories": "apg_advisories",
     "publish_errors": "apg_publish_errors",

@@ -104,3 +104,11 @@ def test_a_flooding_id_is_held_to_its_rate(memory_rsu: MemoryRsu) -> None:
     assert 20 <= rsu.metrics.states_accepted <= 22  # the burst of 20, and what refilled
     rsu.on_state(msg.encode(state("b", W_E, 50, 8, 1)))
     assert rsu.registry.get("b") is not None
+
+
+def test_a_vehicle_whose_transport_saw_it_go_leaves_at_once(memory_rsu: MemoryRsu) -> None:
+    rsu, _ = memory_rsu()
+    rsu.on_state(msg.encode(state("a", S_N, 50, 8, 1)), "a")
+    rsu.on_gone("a")
+    rsu.on_gone("never-seen")  # nothing to drop, nothing counted
+    assert rsu.registry.get("a") is None and rsu.metrics.vehicles_gone == 1
