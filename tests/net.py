@@ -10,6 +10,7 @@ import contextlib
 import os
 import shutil
 import subprocess
+import sys
 import time
 import uuid
 from collections.abc import Callable, Iterator
@@ -158,3 +159,41 @@ def redis_url() -> Iterator[str]:
         yield server.url
     finally:
         server.stop()
+
+
+_ROUTER = """
+import json, sys, time, zenoh
+config = zenoh.Config()
+config.insert_json5("mode", '"router"')
+config.insert_json5("scouting/multicast/enabled", "false")
+config.insert_json5("listen/endpoints", json.dumps([sys.argv[1]]))
+session = zenoh.open(config)
+print("up", flush=True)
+time.sleep(3600)
+"""
+
+
+class ZenohRouter:
+    """A Zenoh router in a process of its own on a fixed loopback port, which a test may
+    kill and start again (the zenoh-python wheel has no ``zenohd``; a router-mode
+    session routes as one does)."""
+
+    def __init__(self, port: int) -> None:
+        self.endpoint = f"tcp/127.0.0.1:{port}"
+        self.proc: subprocess.Popen[str] | None = None
+
+    def start(self) -> None:
+        self.proc = subprocess.Popen([sys.executable, "-c", _ROUTER, self.endpoint],
+                                     stdout=subprocess.PIPE, text=True)  # fmt: skip
+        assert self.proc.stdout is not None
+        if self.proc.stdout.readline().strip() != "up":
+            self.kill()
+            raise RuntimeError("the Zenoh router did not come up")
+
+    def kill(self) -> None:
+        proc, self.proc = self.proc, None
+        if proc is not None:
+            proc.kill()
+            proc.wait(timeout=DEADLINE_S)
+            if proc.stdout is not None:
+                proc.stdout.close()

@@ -180,7 +180,22 @@ class ZenohBus:
 
     @property
     def state(self) -> str:
-        return "up" if self._session is not None else "down"
+        """``"up"`` while the session is open and, when it was told to connect somewhere,
+        while it is connected to at least one router or peer (Zenoh itself reconnects
+        to its ``connect`` endpoints after a loss); else ``"down"``.  A session that only
+        listens cannot tell an empty network from a cut one: up while it is open."""
+        session = self._session
+        if session is None:
+            return "down"
+        if not self.connect:
+            return "up"
+        try:
+            linked = any(True for _ in session.info.routers_zid()) or any(
+                True for _ in session.info.peers_zid()
+            )
+        except zenoh.ZError:
+            return "down"
+        return "up" if linked else "down"
 
     @property
     def stats(self) -> BusStats:

@@ -70,15 +70,17 @@ def drive_with_fault(
     fault: Callable[[], None],
     after: Callable[[], Awaitable[Any]] | None = None,
     presence: list[tuple[float, bool]] | None = None,
+    mode: str = "peer",
 ) -> tuple[Fleet, list[float], Any]:
     """Drive ``scenario`` over Zenoh against the RSU at ``endpoint`` while ``fault``
     runs in a thread; once it has, ``after`` (if given) runs beside the fleet. Returns
     the fleet, when each advisory arrived, and what ``after`` returned; ``presence``
-    (if given) gets when the fleet saw the RSU come and go."""
+    (if given) gets when the fleet saw the RSU come and go; ``mode`` is the fleet's
+    Zenoh session mode (``client``: it talks through its router alone)."""
     arrivals: list[float] = []
 
     async def run() -> tuple[Fleet, Any]:
-        link = ZenohLink(rsu_id, connect=[endpoint])
+        link = ZenohLink(rsu_id, connect=[endpoint], mode=mode)
         thread = threading.Thread(target=fault, daemon=True)
         thread.start()
         driving = asyncio.create_task(drive_fleet(

@@ -181,3 +181,57 @@ def test_redis_frozen_then_killed_and_restarted_mid_run() -> None:
     assert not [r for r in final["degraded"] if r.startswith("redis")], final["degraded"]
     assert final["publish_errors"] > 0  # the sends Redis failed were counted
     assert code == 0, log
+
+
+def test_the_zenoh_router_between_the_rsu_and_the_fleet_killed_and_restarted() -> None:
+    """The RSU and the fleet meet only through a Zenoh router (as across a city: the
+    fleet a client of it, as docs/deploy.md has vehicles), which is killed 2 s in and
+    started again 3 s later on the same port. The fleet sees the
+    RSU's token vanish at once and its CAVs fall back; the RSU's health says its Zenoh
+    transport is down while it has nobody to talk to; once the router is back both
+    sessions reconnect by themselves and advisories come again."""
+    from tests.net import ZenohRouter
+
+    router = ZenohRouter(free_port())
+    router.start()
+    rsu = RsuProcess(new_rsu_id(), http_port=free_port(), zenoh_port=free_port(),
+                     extra=["--zenoh-connect", router.endpoint,
+                            "--tick-degraded-window-s", "1"])  # fmt: skip
+    rsu.start()
+    marks: dict[str, float] = {}
+    presence: list[tuple[float, bool]] = []
+
+    def fault() -> None:
+        time.sleep(2.0)
+        router.kill()
+        marks["killed"] = time.time()
+        time.sleep(3.0)
+        router.start()
+        marks["back"] = time.time()
+
+    try:
+        rsu.wait_ready()
+        with HealthLog(rsu.url) as health:
+            fleet, arrivals, _ = drive_with_fault(
+                router.endpoint, rsu.rsu_id, sample_scenario(MAP, 5, 6, penetration=1.0),
+                seed=5, duration_s=25.0, fault=fault, presence=presence, mode="client",
+            )  # fmt: skip
+            time.sleep(2.0)
+            final = rsu.health()
+    finally:
+        code = rsu.stop()
+        log = rsu.log_tail(4000)
+        rsu.close()
+        router.kill()
+    assert set(marks) == {"killed", "back"}
+    assert fleet.world.n_collisions == 0, log
+    assert [alive for _, alive in presence][:3] == [True, False, True], presence
+    lost, found = presence[1][0], presence[2][0]
+    assert 0 <= lost - marks["killed"] < 1.0 and found >= marks["back"], (marks, presence)
+    during = [d for t, d in health.samples if marks["killed"] + 0.5 < t < marks["back"]]
+    assert during and all(d["bus"]["zenoh"]["state"] == "down" for d in during)
+    assert all("zenoh_down" in d["degraded"] for d in during)
+    assert not [t for t in arrivals if marks["killed"] + 0.2 < t < marks["back"]]
+    assert sum(t > found for t in arrivals) > 10  # advisories came again by themselves
+    assert final["bus"]["zenoh"]["state"] == "up"
+    assert code == 0, log
