@@ -1,4 +1,4 @@
-"""``apg bench solver|planners|tick``: benchmarks (bench/), not tests."""
+"""``apg bench solver|planners|tick|fuzz``: benchmarks (bench/), not tests."""
 
 from __future__ import annotations
 
@@ -63,6 +63,29 @@ def add_parser(sub: Any) -> None:
     tick.add_argument("--seed", type=int, default=0)
     tick.add_argument("--no-ingestion", action="store_true", help="skip the ingestion ramp")
     tick.add_argument("--json", action="store_true", help="print one JSON document on stdout")
+    fuzz = bench_sub.add_parser(
+        "fuzz",
+        help="hostile messages over Zenoh, Redis and HTTP while virtual vehicles drive",
+        description=(
+            "Starts apg rsu on loopback, drives --cases scenarios of --vehicles CAVs over "
+            "Zenoh alone, then again while a second process sends --messages hostile "
+            "messages at --rate-hz; reports crashes, overruns, every message accounted for "
+            "by reason, memory, and the vehicles' outcomes against the baseline."
+        ),
+    )
+    fuzz.add_argument("--messages", type=int, default=100_000)
+    fuzz.add_argument("--vehicles", type=int, default=16)
+    fuzz.add_argument("--cases", type=int, default=3, help="baseline cases (seeds)")
+    fuzz.add_argument("--rate-hz", type=float, default=1500.0, help="hostile messages/s")
+    fuzz.add_argument(
+        "--redis-url",
+        default="redis://127.0.0.1:6379/0",
+        help="a Redis for the RSU and the hostile sender ('none': Zenoh and HTTP)",
+    )
+    fuzz.add_argument("--seed", type=int, default=0)
+    fuzz.add_argument("--json", action="store_true", help="print one JSON document on stdout")
+    fuzz.add_argument("--plot", metavar="PNG", help="also write memory and rejects as a PNG")
+    fuzz.set_defaults(run=_fuzz)
     solver.set_defaults(run=_solver)
     pls.set_defaults(run=_planners)
     tick.set_defaults(run=_tick)
@@ -135,3 +158,31 @@ def _tick(args: argparse.Namespace) -> int:
         )
     print(json.dumps(doc, indent=2) if args.json else format_table(doc))
     return 0
+
+
+def _fuzz(args: argparse.Namespace) -> int:
+
+    from bench.fuzz import bench_fuzz, format_table, plot_doc
+
+    if args.messages < 1 or args.cases < 1 or args.rate_hz <= 0:
+        print("apg: --messages, --cases and --rate-hz must be positive", file=sys.stderr)
+        return 2
+    url = None if args.redis_url.lower() == "none" else args.redis_url
+    with stderr().status("apg bench fuzz") as status:
+        doc = bench_fuzz(
+            args.messages,
+            vehicles=args.vehicles,
+            cases=args.cases,
+            rate_hz=args.rate_hz,
+            seed=args.seed,
+            redis_url=url,
+            progress=lambda what: status.update(f"apg bench fuzz: {what}"),
+        )
+    if args.plot:
+        plot_doc(doc, args.plot)
+    if args.json:
+        print(json.dumps({k: v for k, v in doc.items() if k != "rss_mb"}, indent=2))
+    else:
+        print(format_table(doc), end="")
+    ok = doc["rsu_alive"] and doc["exit_code"] == 0 and doc["accounted"] == doc["reached"]
+    return 0 if ok else 1

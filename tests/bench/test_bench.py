@@ -8,6 +8,7 @@ import pathlib
 import pytest
 
 from apg.cli import main
+from tests.net import redis_url as redis_url  # the fixture
 
 
 def test_bench_solver_json_document(
@@ -74,3 +75,27 @@ def test_bench_planners_times_every_tick_of_each_methods_runs(
     assert rows["apg"]["median_vs_apg"] == pytest.approx(1.0)
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert main(["bench", "planners", "--methods", "apg,nope"]) == 2
+
+
+def test_bench_fuzz_survives_and_accounts_for_every_message(
+    redis_url: str, tmp_path: pathlib.Path
+) -> None:
+    """A short run: 2,000 hostile messages of every kind over Zenoh, Redis and HTTP
+    while four CAVs drive. The RSU lives and exits 0, every message that reached it is
+    accepted, rejected by reason or dropped (none vanishes), no HTTP request is a 5xx,
+    and the vehicles clear without a collision, as they did alone."""
+    from bench.fuzz import bench_fuzz, format_table, plot_doc
+
+    doc = bench_fuzz(2000, vehicles=4, cases=1, rate_hz=800.0, redis_url=redis_url, case_s=40.0)
+    assert doc["rsu_alive"] and doc["exit_code"] == 0, doc["log_tail"]
+    assert doc["offered"] == 2000 and doc["accounted"] == doc["reached"]
+    assert not [c for c in doc["http_codes"] if c.startswith("5") or not c.isdigit()]
+    expected = {"malformed_json", "invalid", "oversized", "unsupported_version",
+                "implausible", "wrong_sender", "stale_seq", "rate_limited"}  # fmt: skip
+    assert expected <= set(doc["rejects"]), doc["rejects"]
+    (alone,), attacked = doc["baseline"], doc["attacked"]
+    assert alone["collisions"] == 0 and all(c["collisions"] == 0 for c in attacked)
+    assert attacked[0]["cleared"] == alone["cleared"] == 4
+    assert doc["rss_peak_mb"] > 0 and "| reject reason |" in format_table(doc)
+    plot_doc(doc, str(tmp_path / "fuzz.png"))
+    assert (tmp_path / "fuzz.png").stat().st_size > 10_000
