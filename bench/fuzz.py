@@ -19,7 +19,9 @@ SIGTERM); no tick overruns while the hostile messages flow; every message is acc
 for (the transports' received counts against accepted, rejected by reason, dropped);
 the RSU's memory (its resident set, and its planner worker's) sampled each second; and
 the real vehicles' outcomes under attack against the baseline, case for case
-(cleared, collisions, mean delay, the advisories they got and how many were fallbacks).
+(cleared, collisions, mean delay, the advisories they got and how many were fallbacks),
+with the baseline run twice: a fleet in real time is not deterministic, and the
+difference between two runs alone is the yardstick for the difference under attack.
 
 Spoofing a real vehicle on its own Zenoh key, or on the single Redis stream, is not in
 the mix: only authentication tells that sender apart (docs/service.md, "Bad input").
@@ -305,11 +307,16 @@ def _rss_mb(pid: int) -> float:
 
 
 def _children(pid: int) -> list[int]:
+    """The children of ``pid``, from every thread of it (the planner's worker is
+    started from a thread)."""
+    out: list[int] = []
     try:
-        with open(f"/proc/{pid}/task/{pid}/children") as f:
-            return [int(x) for x in f.read().split()]
+        for task in os.listdir(f"/proc/{pid}/task"):
+            with open(f"/proc/{pid}/task/{task}/children") as f:
+                out += [int(x) for x in f.read().split()]
     except OSError:
-        return []
+        pass
+    return out
 
 
 @dataclass
@@ -389,6 +396,7 @@ def bench_fuzz(
         sampler.start()
         start = _health(rsu.url)
         baseline = drive_all("baseline")
+        again = drive_all("baseline again")  # what real time alone changes between runs
         before = _health(rsu.url)
         real_ids = sorted(
             {
@@ -418,8 +426,26 @@ def bench_fuzz(
         code = rsu.stop()
         log = rsu.log_tail(3000)
         rsu.close()
-    doc = _document(messages, vehicles, rate_hz, seeds, baseline, attacked, before, after,
-                    report, rss, alive, code, log)  # fmt: skip
+    doc = _document(
+        messages,
+        vehicles,
+        rate_hz,
+        seeds,
+        baseline,
+        attacked,
+        before,
+        after,
+        report,
+        rss,
+        alive,
+        code,
+        log,
+    )
+    doc["again"] = [vars(c) for c in again]
+    for p, a in zip(doc["paired"], again, strict=True):
+        p["alone_again"] = {"cleared": a.cleared, "collisions": a.collisions,
+                            "mean_delay_s": a.mean_delay_s,
+                            "fallback_advisories": a.fallback_advisories}  # fmt: skip  # fmt: skip
     doc["baseline_fallback_causes"] = {k: v - start["fallback_causes"].get(k, 0)
                                        for k, v in before["fallback_causes"].items()
                                        if v != start["fallback_causes"].get(k, 0)}  # fmt: skip
@@ -496,16 +522,19 @@ def format_table(doc: dict[str, Any]) -> str:
         f"Memory (RSU + worker, after warm-up): first {doc['rss_first_mb']:.0f} MB, peak "
         f"{doc['rss_peak_mb']:.0f} MB, last {doc['rss_last_mb']:.0f} MB.",
         "",
-        "| case | cleared (alone / attacked) | collisions | mean delay [s] | fallback advisories |",
+        "Each case alone, alone again, and under attack:",
+        "",
+        "| case | cleared | collisions | mean delay [s] | fallback advisories |",
         "|---|---|---|---|---|",
     ]
     for p in doc["paired"]:
-        d = [f"{x:.2f}" if x is not None else "-" for x in p["mean_delay_s"]]
-        lines.append(
-            f"| {p['seed']} | {p['cleared'][0]} / {p['cleared'][1]} | "
-            f"{p['collisions'][0]} / {p['collisions'][1]} | {d[0]} / {d[1]} | "
-            f"{p['fallback_advisories'][0]} / {p['fallback_advisories'][1]} |"
-        )
+        again = p.get("alone_again")
+        cols = []
+        for field, fmt in (("cleared", "{}"), ("collisions", "{}"),
+                           ("mean_delay_s", "{:.2f}"), ("fallback_advisories", "{}")):  # fmt: skip
+            seq = [p[field][0], *([again[field]] if again else []), p[field][1]]
+            cols.append(" / ".join("-" if x is None else fmt.format(x) for x in seq))
+        lines.append(f"| {p['seed']} | " + " | ".join(cols) + " |")
     return "\n".join(lines) + "\n"
 
 

@@ -146,6 +146,13 @@ class Rsu:
             self._warned[key] = now
             log.warning("rejected a state from %s: %s", key[0], exc)
 
+    def _forget_warnings(self) -> None:
+        """Forget the senders whose last warning is older than the interval (10,000
+        distinct ids must not leave 10,000 entries behind)."""
+        since = time.monotonic() - self.settings.log_interval_s
+        for key in [k for k, t in self._warned.items() if t < since]:
+            del self._warned[key]
+
     # -- the background work ----------------------------------------------------------
     async def start(self) -> None:
         """Warm the planner and the map matching up, open the bus, start ticking."""
@@ -184,6 +191,7 @@ class Rsu:
                 await asyncio.wait_for(stop.wait(), timeout=interval)
             self.registry.prune()
             self.limits.prune()
+            self._forget_warnings()
             now = time.monotonic()
             rate = (m.ticks - last_ticks) / max(now - last_t, 1e-9)
             last_ticks, last_t = m.ticks, now

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import asyncio
 import json
+import time
 from collections.abc import Callable
 from typing import Any
 
@@ -112,3 +113,17 @@ def test_a_vehicle_whose_transport_saw_it_go_leaves_at_once(memory_rsu: MemoryRs
     rsu.on_gone("a")
     rsu.on_gone("never-seen")  # nothing to drop, nothing counted
     assert rsu.registry.get("a") is None and rsu.metrics.vehicles_gone == 1
+
+
+def test_the_per_sender_warnings_are_forgotten_after_their_interval(
+    memory_rsu: MemoryRsu,
+) -> None:
+    """10,000 distinct ids rejected leave no 10,000 entries behind once their log
+    interval has passed (the fuzz benchmark's ghosts)."""
+    rsu, _ = memory_rsu(log_interval_s=0.05)
+    for k in range(10_000):
+        rsu.on_state(msg.encode(state(f"g{k}", S_N, 50, 8, 1).model_copy(update={"t": 1.0})))
+    assert rsu.metrics.rejects == {"implausible": 10_000} and len(rsu._warned) == 10_000
+    time.sleep(0.06)
+    rsu._forget_warnings()
+    assert rsu._warned == {}
