@@ -449,6 +449,9 @@ def bench_fuzz(
     doc["baseline_fallback_causes"] = {k: v - start["fallback_causes"].get(k, 0)
                                        for k, v in before["fallback_causes"].items()
                                        if v != start["fallback_causes"].get(k, 0)}  # fmt: skip
+    # the same figures over the two baseline passes, for comparison
+    doc["baseline_ticks"] = {k: before[k] - start[k]
+                             for k in ("tick", "overruns", "late_ticks", "long_ticks")}  # fmt: skip
     return doc
 
 
@@ -509,7 +512,15 @@ def format_table(doc: dict[str, Any]) -> str:
         "while "
         f"{doc['vehicles']} vehicles drove; RSU alive: {doc['rsu_alive']}, exit code "
         f"{doc['exit_code']}; overruns {doc['overruns']}, late ticks {doc['late_ticks']}, "
-        f"long ticks {doc['long_ticks']} over {doc['ticks']} ticks.",
+        f"long ticks {doc['long_ticks']} over {doc['ticks']} ticks"
+        + (
+            " (the two passes alone: {overruns}, {late_ticks}, {long_ticks} over {tick})".format(
+                **doc["baseline_ticks"]
+            )
+            if "baseline_ticks" in doc
+            else ""
+        )
+        + ".",
         "",
         f"Accounted for: {doc['accounted']:,} of {doc['reached']:,} that reached a transport "
         f"(accepted {doc['accepted']:,}, dropped by a full inbox {doc['dropped']:,}); "

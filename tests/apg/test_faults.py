@@ -203,8 +203,8 @@ def test_the_zenoh_router_between_the_rsu_and_the_fleet_killed_and_restarted() -
 
     def fault() -> None:
         time.sleep(2.0)
+        marks["killed"] = time.time()  # taken before the kill: nothing can see it earlier
         router.kill()
-        marks["killed"] = time.time()
         time.sleep(3.0)
         router.start()
         marks["back"] = time.time()
