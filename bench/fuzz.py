@@ -14,7 +14,8 @@ hostile messages at a fixed rate over all three transports:
   rate limit);
 * the real vehicles' ids put on other vehicles' Zenoh keys (``wrong_sender``).
 
-What it checks and reports: the RSU never crashes (alive throughout, exit 0 on
+The hostile process runs at the lowest CPU priority, standing for senders on other
+hosts.  What it checks and reports: the RSU never crashes (alive throughout, exit 0 on
 SIGTERM); no tick overruns while the hostile messages flow; every message is accounted
 for (the transports' received counts against accepted, rejected by reason, dropped);
 the RSU's memory (its resident set, and its planner worker's) sampled each second; and
@@ -243,7 +244,10 @@ def _send_http(msgs: list[Message], url: str, rate: float, stop: threading.Event
 
 def _hostile_main(conn: Any, spec: dict[str, Any]) -> None:
     """The hostile process: every message of ``spec``, paced per transport, then the
-    counts sent down ``conn``."""
+    counts sent down ``conn``.  It runs at the lowest CPU priority: it stands for
+    senders on other hosts, and on a machine of two cores it would otherwise take the
+    RSU's planner's core (the RSU's host is the RSU's)."""
+    os.nice(19)
     imap = default_map()
     msgs = hostile_messages(spec["messages"], spec["seed"], imap, spec["real_ids"], time.time())
     by: dict[str, list[Message]] = {"zenoh": [], "redis": [], "http": []}
