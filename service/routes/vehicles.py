@@ -64,7 +64,12 @@ async def vehicles(rsu: RsuDep) -> list[VehicleView]:
     return [VehicleView.of(rsu.registry, tr) for tr in rsu.registry.vehicles()]
 
 
-@router.get("/vehicles/{vehicle_id}", response_model=VehicleView, summary="One vehicle")
+@router.get(
+    "/vehicles/{vehicle_id}",
+    response_model=VehicleView,
+    summary="One vehicle",
+    responses={404: {"description": "no vehicle of that id is known to this RSU"}},
+)
 async def vehicle(rsu: RsuDep, vehicle_id: str) -> VehicleView:
     tr = rsu.registry.get(vehicle_id)
     if tr is None:
