@@ -83,6 +83,7 @@ def add_parsers(sub: Any) -> None:
     )
     obu.add_argument("--redis-url", default=DEFAULT_REDIS_URL, metavar="URL")
     obu.add_argument("--url", default=DEFAULT_HTTP_URL, help="the RSU's HTTP API (ws)")
+    obu.add_argument("--token", help="a bearer token of the RSU's (read scope), for ws")
     obu.add_argument("--count", type=int, metavar="N", help="exit after N advisories")
     obu.set_defaults(run=run_obu)
 
@@ -175,7 +176,7 @@ def run_fleet(args: argparse.Namespace) -> int:
 def run_obu(args: argparse.Namespace) -> int:
     logging.basicConfig(level=logging.WARNING, stream=sys.stderr)
     if args.via == "ws":
-        obu = Obu(args.vehicle_id, url=args.url)
+        obu = Obu(args.vehicle_id, url=args.url, token=args.token)
     else:
         link = make_link(args.via, args.rsu_id, zenoh_connect=args.zenoh_connect,
                          redis_url=args.redis_url)  # fmt: skip

@@ -55,14 +55,21 @@ class Obu:
     """Subscribes to ``vehicle_id``'s advisories over one transport."""
 
     def __init__(
-        self, vehicle_id: str, *, link: Link | None = None, url: str | None = None
+        self,
+        vehicle_id: str,
+        *,
+        link: Link | None = None,
+        url: str | None = None,
+        token: str | None = None,
     ) -> None:
-        """Over ``link`` (Zenoh or Redis), or over the WebSocket of the RSU at ``url``."""
+        """Over ``link`` (Zenoh or Redis), or over the WebSocket of the RSU at ``url``
+        (with ``token``, a bearer token of the RSU's, if it asks for one)."""
         if (link is None) == (url is None):
             raise ValueError("give either a link (zenoh, redis) or the RSU's url (ws)")
         self.vehicle_id = vehicle_id
         self.link = link
         self.url = url.rstrip("/") if url is not None else None
+        self.token = token
         self.received = 0
         self.rejected = 0
         self.reconnects = 0
@@ -131,7 +138,10 @@ class Obu:
         backoff = 0.2
         while not done.is_set():
             try:
-                async with websockets.connect(target, open_timeout=5.0) as conn:
+                headers = {"Authorization": f"Bearer {self.token}"} if self.token else None
+                async with websockets.connect(
+                    target, open_timeout=5.0, additional_headers=headers
+                ) as conn:
                     backoff = 0.2
                     log.info("connected to %s", target)
                     while not done.is_set():

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 from collections.abc import AsyncIterator, Awaitable, Callable
 from contextlib import asynccontextmanager
+from typing import Any
 
 from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
@@ -56,10 +57,29 @@ def create_app(
         lifespan=lifespan,
     )
     app.state.rsu = rsu
+    _truthful_openapi(app, rsu)
     app.include_router(api.api_router, prefix=api.API_PREFIX)
     app.include_router(metrics.router)
     _install_handlers(app, max_body_bytes=settings.http.max_body_bytes)
     return app
+
+
+def _truthful_openapi(app: FastAPI, rsu: Rsu) -> None:
+    """The OpenAPI document declares the bearer scheme only while tokens are required:
+    an RSU without a token file lets everyone in, and its document says so."""
+    build = app.openapi
+
+    def openapi() -> dict[str, Any]:
+        schema = build()
+        if rsu.tokens is None:
+            schema.get("components", {}).pop("securitySchemes", None)
+            for path in schema.get("paths", {}).values():
+                for operation in path.values():
+                    if isinstance(operation, dict):
+                        operation.pop("security", None)
+        return schema
+
+    app.openapi = openapi  # type: ignore[method-assign]
 
 
 def error_response(exc: Exception) -> JSONResponse:

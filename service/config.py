@@ -236,6 +236,11 @@ class HttpSettings(_Section):
     ws_max_bytes: int = Field(
         default=1 << 20, ge=1024, description="Largest message a WebSocket client may send [bytes]."
     )
+    tokens_file: Path | None = Field(
+        default=None,
+        description="JSON file of bearer tokens (their SHA-256) with scopes read, vehicle, "
+        "admin; unset: the API is open to anyone who reaches it (service/auth.py).",
+    )
 
 
 class TickSettings(_Section):

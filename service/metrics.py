@@ -106,6 +106,7 @@ class Metrics:
         self.publish_dropped: dict[str, int] = {}  # ticks a sink's full outbox dropped
         self.ws_clients = 0
         self.ws_dropped = 0
+        self.auth_failures: dict[str, int] = {}  # refused requests by status (401, 403)
         self._bus: Bus | None = None
 
         self.registry = CollectorRegistry(auto_describe=True)
@@ -188,6 +189,10 @@ class Metrics:
 
     def reject(self, reason: str) -> None:
         self.rejects[reason] = self.rejects.get(reason, 0) + 1
+
+    def auth_failure(self, status: int) -> None:
+        key = str(status)
+        self.auth_failures[key] = self.auth_failures.get(key, 0) + 1
 
     def advisory(self, mode: str) -> None:
         self.advisories[mode] = self.advisories.get(mode, 0) + 1
@@ -281,6 +286,8 @@ class _Collector(Collector):
             ("apg_advisories", "Advisories published, by mode", "mode", m.advisories),
             ("apg_publish_dropped", "Ticks dropped unsent by a sink that did not keep up, by "
              "sink", "sink", m.publish_dropped),
+            ("apg_auth_failures", "HTTP and WebSocket requests refused for their token, by "
+             "status (401, 403)", "status", m.auth_failures),
         ):  # fmt: skip
             family = CounterMetricFamily(name, help_text, labels=[label])
             for key, count in sorted(counts.items()):

@@ -19,9 +19,10 @@ import math
 import time
 
 from service import messages as msg
+from service.auth import TokenStore
 from service.bus import Bus
 from service.config import Settings
-from service.errors import Rejected
+from service.errors import Fatal, Rejected
 from service.hub import WebSocketHub
 from service.limits import SenderLimits
 from service.metrics import Metrics
@@ -102,6 +103,7 @@ class Rsu:
             return_margin_s=None if margin is None else margin / 1e3,
             max_planned=reg.max_planned,
         )
+        self.tokens = _load_tokens(settings)
         self._warned: dict[tuple[str, str], float] = {}
         self._stop = asyncio.Event()
         self._task: asyncio.Task[None] | None = None
@@ -156,6 +158,12 @@ class Rsu:
     # -- the background work ----------------------------------------------------------
     async def start(self) -> None:
         """Warm the planner and the map matching up, open the bus, start ticking."""
+        if self.tokens is None:
+            log.warning("HTTP API OPEN: no --http-tokens-file, so anyone who reaches port %d "
+                        "may post states and read every plan", self.settings.http.port)  # fmt: skip
+        else:
+            log.info("HTTP API: %d bearer token(s) from %s", len(self.tokens),
+                     self.settings.http.tokens_file)  # fmt: skip
         took = await asyncio.to_thread(self.solver.prepare)
         log.info("solver ready in %.1f s", took)
         await asyncio.to_thread(self.registry.warm_up)
@@ -202,3 +210,14 @@ class Rsu:
                 m.percentile("solve_ms", 99), m.overruns, m.states_accepted,
                 m.bus_total().states_dropped, m.reject_counts() or 0,
             )  # fmt: skip
+
+
+def _load_tokens(settings: Settings) -> TokenStore | None:
+    """The token file's tokens, or None without one; a bad file is :class:`Fatal`."""
+    path = settings.http.tokens_file
+    if path is None:
+        return None
+    try:
+        return TokenStore.load(path)
+    except ValueError as exc:
+        raise Fatal(str(exc)) from None

@@ -78,7 +78,11 @@ def make_bus(settings: Settings) -> Bus:
 def serve(settings: Settings) -> int:
     """Run the RSU until SIGINT/SIGTERM; the exit code."""
     bus = make_bus(settings)
-    app = create_app(settings, bus)
+    try:
+        app = create_app(settings, bus)
+    except Fatal as exc:  # e.g. an unreadable token file: one clear line
+        log.error("%s", exc)
+        return 1
     config = uvicorn.Config(
         app,
         host=settings.http.host,

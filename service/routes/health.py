@@ -125,6 +125,9 @@ class Health(BaseModel):
         description="ticks dropped unsent by a sink that did not keep up (its outbox full), by sink"
     )
     bus: dict[str, BusCounts] = Field(description="each transport's own counters")
+    auth_failures: dict[str, int] = Field(
+        description="requests refused for their bearer token, by status (401, 403)"
+    )
     ws_clients: int = Field(description="WebSocket clients connected")
     ws_dropped: int = Field(description="WebSocket clients dropped for falling behind")
     tick_ms_p50: float = Field(description="tick duration, median of the recent window [ms]")
@@ -172,6 +175,7 @@ class Health(BaseModel):
             publish_errors=m.publish_errors,
             publish_dropped=dict(m.publish_dropped),
             bus={name: BusCounts.of(stats, states[name]) for name, stats in per_bus.items()},
+            auth_failures=dict(m.auth_failures),
             ws_clients=m.ws_clients,
             ws_dropped=m.ws_dropped,
             tick_ms_p50=m.percentile("tick_ms", 50),

@@ -4,13 +4,13 @@ from __future__ import annotations
 
 from typing import Any
 
-from fastapi import APIRouter
+from fastapi import APIRouter, Depends
 
-from service.deps import RsuDep
+from service.deps import AUTH_RESPONSES, RsuDep, require
 
 __all__ = ["intersection", "router"]
 
-router = APIRouter()
+router = APIRouter(dependencies=[Depends(require("read"))], responses=AUTH_RESPONSES)
 
 
 @router.get("/intersection", summary="The map as the RSU uses it")

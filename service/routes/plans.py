@@ -4,15 +4,15 @@ from __future__ import annotations
 
 from typing import Annotated
 
-from fastapi import APIRouter, Query
+from fastapi import APIRouter, Depends, Query
 
 from service import messages as msg
-from service.deps import RsuDep
+from service.deps import AUTH_RESPONSES, RsuDep, require
 from service.errors import NoPlanYet
 
 __all__ = ["plan", "plan_history", "router"]
 
-router = APIRouter()
+router = APIRouter(dependencies=[Depends(require("read"))], responses=AUTH_RESPONSES)
 
 
 @router.get("/plan", response_model=msg.Plan, summary="The current plan")

@@ -12,13 +12,14 @@ is held to ``--max-message-bytes``, as on the buses).
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Annotated, Any
 
-from fastapi import APIRouter, Request
+from fastapi import APIRouter, Depends, Request
 from pydantic import BaseModel, Field
 
 from service import messages as msg
-from service.deps import RsuDep
+from service.auth import Principal
+from service.deps import AUTH_RESPONSES, RsuDep, require
 from service.errors import Rejected
 
 __all__ = ["StatesAccepted", "post_states", "read_body", "router"]
@@ -70,13 +71,17 @@ _BODY = {
     responses={
         422: {"description": "a malformed or rejected state, with its reason and detail"},
         413: {"description": "a body over the size limit, or a batch of too many items"},
+        **AUTH_RESPONSES,
     },
     openapi_extra={"requestBody": _BODY},
 )
-async def post_states(request: Request, rsu: RsuDep) -> StatesAccepted:
+async def post_states(
+    request: Request, rsu: RsuDep, who: Annotated[Principal, Depends(require("vehicle"))]
+) -> StatesAccepted:
     """A state the schema accepts can still be rejected by the registry (an old
     ``seq``, a position off every route of its intent): a single state is then a 422,
-    a batch reports each rejected item and keeps the others."""
+    a batch reports each rejected item and keeps the others. A vehicle's token posts
+    its own vehicle's states only (another's is rejected as ``wrong_sender``)."""
     limit = rsu.settings.http.max_body_bytes
     try:
         raw = await read_body(request, limit)
@@ -92,6 +97,10 @@ async def post_states(request: Request, rsu: RsuDep) -> StatesAccepted:
         try:
             if isinstance(item, Rejected):
                 raise item
+            own = who.vehicle_id
+            if own is not None and not who.may("admin") and item.vehicle_id != own:
+                raise Rejected("wrong_sender", f"a state of {item.vehicle_id!r} under the "
+                               f"token of {own!r}", own)  # fmt: skip
             rsu.accept(item)
             out.accepted += 1
         except Rejected as exc:

@@ -5,17 +5,17 @@ from __future__ import annotations
 
 import time
 
-from fastapi import APIRouter
+from fastapi import APIRouter, Depends
 from pydantic import BaseModel, ConfigDict, Field
 
 from service import messages as msg
-from service.deps import RsuDep
+from service.deps import AUTH_RESPONSES, RsuDep, require
 from service.errors import UnknownVehicle
 from service.registry import Registry, Tracked
 
 __all__ = ["VehicleView", "router", "vehicle", "vehicles"]
 
-router = APIRouter()
+router = APIRouter(dependencies=[Depends(require("read"))], responses=AUTH_RESPONSES)
 
 
 class VehicleView(BaseModel):

@@ -16,7 +16,8 @@ import contextlib
 
 from fastapi import APIRouter, WebSocket, WebSocketDisconnect
 
-from service.deps import RsuDep
+from service.auth import AuthError
+from service.deps import RsuDep, authorize
 from service.hub import DROPPED_CLOSE_CODE
 
 __all__ = ["CLOSE_TIMEOUT_S", "SEND_TIMEOUT_S", "router", "ws"]
@@ -33,7 +34,16 @@ CLOSE_TIMEOUT_S = 1.0
 async def ws(websocket: WebSocket, rsu: RsuDep, vehicle_id: str | None = None) -> None:
     """Every plan as it is made, or with ``?vehicle_id=`` that vehicle's advisories.
     A client that falls ``http.ws_queue`` messages behind, or does not take a message
-    within 2 s, is dropped (close code 1013)."""
+    within 2 s, is dropped (close code 1013). With a token file, the client needs a
+    ``read`` token, as ``Authorization: Bearer`` or ``?access_token=``; without one the
+    handshake is refused (close code 1008 before accepting: an HTTP 403)."""
+    header = websocket.headers.get("authorization", "")
+    token = header[7:] if header[:7].lower() == "bearer " else None
+    try:
+        authorize(rsu, token or websocket.query_params.get("access_token"), "read")
+    except AuthError as exc:
+        await websocket.close(code=1008, reason=exc.detail[:120])
+        return
     await websocket.accept()
     sub = rsu.hub.subscribe(vehicle_id)
 

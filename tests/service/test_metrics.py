@@ -33,6 +33,7 @@ COUNTERS = {
     "ws_dropped": "apg_ws_clients_dropped",
     "unplanned_ticks": "apg_unplanned_vehicle_ticks",
     "evicted": "apg_evicted_vehicles",
+    "auth_failures": "apg_auth_failures",
 }
 GAUGES = {
     "vehicles_by_kind": "apg_vehicles",

@@ -8,16 +8,32 @@ state the schema allows can still be refused by the registry (off the map, stale
 
 from __future__ import annotations
 
+import json
 import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
+from service.auth import new_token
 from service.process import RsuProcess
 from tests.net import free_port, new_rsu_id
 
 
-def test_schemathesis_finds_no_server_error_and_nothing_undocumented(tmp_path: Path) -> None:
-    rsu = RsuProcess(new_rsu_id(), http_port=free_port(), zenoh_port=free_port())
+@pytest.mark.parametrize("tokens", [False, True], ids=["open", "with-tokens"])
+def test_schemathesis_finds_no_server_error_and_nothing_undocumented(
+    tmp_path: Path, tokens: bool
+) -> None:
+    """Open, and with a token file (schemathesis then sends an admin token, and also
+    checks that a request without it, or with a wrong one, is refused)."""
+    extra: list[str] = []
+    header: list[str] = []
+    if tokens:
+        made = new_token("fuzzer", ["admin"])
+        (tmp_path / "tokens.json").write_text(json.dumps({"tokens": [made["entry"]]}))
+        extra = ["--http-tokens-file", str(tmp_path / "tokens.json")]
+        header = ["--header", f"Authorization: Bearer {made['token']}"]
+    rsu = RsuProcess(new_rsu_id(), http_port=free_port(), zenoh_port=free_port(), extra=extra)
     rsu.start()
     try:
         rsu.wait_ready()
@@ -25,7 +41,7 @@ def test_schemathesis_finds_no_server_error_and_nothing_undocumented(tmp_path: P
             [str(Path(sys.executable).parent / "schemathesis"), "--no-color", "run",
              f"{rsu.url}/openapi.json", "--checks", "all",
              "--exclude-checks", "negative_data_rejection,positive_data_acceptance",
-             "--max-examples", "60", "--generation-deterministic"],
+             "--max-examples", "60", "--generation-deterministic", *header],
             capture_output=True, text=True, timeout=300, cwd=tmp_path,
         )  # fmt: skip
         alive = rsu.proc is not None and rsu.proc.poll() is None
