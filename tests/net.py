@@ -81,9 +81,12 @@ def unavailable(reason: str) -> None:
 
 
 def pings(url: str) -> bool:
+    """Whether a Redis answers at ``url`` (one that asks for a password answers too)."""
     try:
         with redis.Redis.from_url(url, socket_connect_timeout=0.5, socket_timeout=0.5) as r:
             return bool(r.ping())
+    except redis.AuthenticationError:
+        return True
     except (redis.RedisError, OSError):
         return False
 

@@ -44,7 +44,7 @@ import redis.asyncio as aioredis
 from redis.asyncio.client import PubSub
 from redis.asyncio.retry import Retry
 from redis.backoff import ExponentialWithJitterBackoff
-from redis.exceptions import RedisError
+from redis.exceptions import NoScriptError, RedisError
 
 from service import keys
 from service.bus import (
@@ -305,7 +305,7 @@ class _StreamReader:
         self.on_error = on_error
         self.after_batch = after_batch
         self.failure: TransportError | None = None
-        self._read = client.register_script(_BOUNDED_READ)
+        self._sha: str | None = None
 
     async def run(self) -> None:
         """Loop until cancelled or given up (then ``failure`` is set and it returns)."""
@@ -331,11 +331,18 @@ class _StreamReader:
                 self.outage.recovered()
 
     async def _drain(self) -> bool:
-        """One bounded read of what is there; whether it found anything."""
-        entries = await self._read(
-            keys=[self.stream],
-            args=[self.last_id, _READ_COUNT, self.max_bytes, self.budget_bytes, DATA_FIELD],
-        )
+        """One bounded read of what is there; whether it found anything.  The script
+        runs as ``EVALSHA_RO``: it only reads, so a user with read-only access to the
+        stream may run it (deploy/redis/users.acl.template)."""
+        args: list[bytes | int] = [self.last_id, _READ_COUNT, self.max_bytes,
+                                   self.budget_bytes, DATA_FIELD]  # fmt: skip
+        if self._sha is None:
+            self._sha = await self.client.script_load(_BOUNDED_READ)
+        try:
+            entries = await self.client.evalsha_ro(self._sha, 1, self.stream, *args)
+        except NoScriptError:  # the server restarted, or flushed its scripts
+            self._sha = await self.client.script_load(_BOUNDED_READ)
+            entries = await self.client.evalsha_ro(self._sha, 1, self.stream, *args)
         for entry_id, data in entries:
             self.last_id = entry_id
             if isinstance(data, bytes):
