@@ -13,7 +13,7 @@ import os
 import sys
 from collections.abc import Sequence
 
-from apg import bench, demo, experiment, field, rsu, vehicles
+from apg import bench, demo, experiment, field, pki, rsu, vehicles
 from lab.numerics import is_reference, reference_env
 
 __all__ = ["main", "parser"]
@@ -32,6 +32,7 @@ def parser() -> argparse.ArgumentParser:
     experiment.add_parser(sub)
     field.add_parser(sub)
     demo.add_parser(sub)
+    pki.add_parser(sub)
     return top
 
 

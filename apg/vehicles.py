@@ -50,6 +50,7 @@ def add_parsers(sub: Any) -> None:
         "--zenoh-listen", action="append", metavar="ENDPOINT", help="Zenoh endpoint to listen on"
     )
     fleet.add_argument("--redis-url", default=DEFAULT_REDIS_URL, metavar="URL")
+    _tls_arguments(fleet)
     fleet.add_argument("--map", metavar="PATH", help="intersection map JSON (default built in)")
     scenario_arguments(fleet, duration=120.0)
     fleet.add_argument("--scenario", metavar="FILE", help="a scenario file instead of the sampler")
@@ -82,10 +83,24 @@ def add_parsers(sub: Any) -> None:
         help=f"repeatable (default {DEFAULT_ZENOH_CONNECT})",
     )
     obu.add_argument("--redis-url", default=DEFAULT_REDIS_URL, metavar="URL")
+    _tls_arguments(obu)
     obu.add_argument("--url", default=DEFAULT_HTTP_URL, help="the RSU's HTTP API (ws)")
     obu.add_argument("--token", help="a bearer token of the RSU's (read scope), for ws")
     obu.add_argument("--count", type=int, metavar="N", help="exit after N advisories")
     obu.set_defaults(run=run_obu)
+
+
+def _tls_arguments(parser: Any) -> None:
+    parser.add_argument("--zenoh-tls-ca", metavar="PEM", help="the deployment's CA (apg pki)")
+    parser.add_argument("--zenoh-tls-cert", metavar="PEM", help="this vehicle's certificate")
+    parser.add_argument("--zenoh-tls-key", metavar="PEM", help="this vehicle's private key")
+
+
+def _tls_files(args: argparse.Namespace) -> tuple[str, str, str] | None:
+    files = (args.zenoh_tls_ca, args.zenoh_tls_cert, args.zenoh_tls_key)
+    if any(files) and not all(files):
+        raise SystemExit("apg: give all of --zenoh-tls-ca, --zenoh-tls-cert and --zenoh-tls-key")
+    return files if all(files) else None
 
 
 def make_link(
@@ -95,14 +110,17 @@ def make_link(
     zenoh_connect: Sequence[str] | None = None,
     zenoh_listen: Sequence[str] | None = None,
     redis_url: str = DEFAULT_REDIS_URL,
+    tls: tuple[str, str, str] | None = None,
 ) -> Link:
     """A vehicle's transport to RSU ``rsu_id``: Zenoh (connecting to the default endpoint
-    unless told to listen or connect elsewhere) or Redis."""
+    unless told to listen or connect elsewhere; ``tls``: the CA, certificate and key
+    for mutual TLS) or Redis."""
     if bus == "zenoh":
-        from service.bus.zenoh import ZenohLink
+        from service.bus.zenoh import ZenohLink, ZenohTls
 
         connect = list(zenoh_connect or ([] if zenoh_listen else [DEFAULT_ZENOH_CONNECT]))
-        return ZenohLink(rsu_id, listen=list(zenoh_listen or []), connect=connect)
+        return ZenohLink(rsu_id, listen=list(zenoh_listen or []), connect=connect,
+                         tls=None if tls is None else ZenohTls(*tls))  # fmt: skip
     from service.bus.redis import RedisLink
 
     return RedisLink(rsu_id, redis_url)
@@ -160,7 +178,8 @@ def run_fleet(args: argparse.Namespace) -> int:
         print(f"apg fleet: {exc}", file=sys.stderr)
         return 2
     link = make_link(args.bus, args.rsu_id, zenoh_connect=args.zenoh_connect,
-                     zenoh_listen=args.zenoh_listen, redis_url=args.redis_url)  # fmt: skip
+                     zenoh_listen=args.zenoh_listen, redis_url=args.redis_url,
+                     tls=_tls_files(args))  # fmt: skip
     try:
         run = drive_fleet(imap, scenario, link, seed=args.seed, duration_s=args.duration,
                           leave_ids=args.leave_id)  # fmt: skip
@@ -179,7 +198,7 @@ def run_obu(args: argparse.Namespace) -> int:
         obu = Obu(args.vehicle_id, url=args.url, token=args.token)
     else:
         link = make_link(args.via, args.rsu_id, zenoh_connect=args.zenoh_connect,
-                         redis_url=args.redis_url)  # fmt: skip
+                         redis_url=args.redis_url, tls=_tls_files(args))  # fmt: skip
         obu = Obu(args.vehicle_id, link=link)
 
     def show(adv: Any) -> None:

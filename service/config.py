@@ -153,6 +153,28 @@ class ZenohSettings(_Section):
         description="Advisory publishers kept declared, one per vehicle; the least "
         "recently used go first [publishers].",
     )
+    tls_ca: Path | None = Field(
+        default=None,
+        description="The deployment's CA certificate (PEM): with --zenoh-tls-cert and "
+        "--zenoh-tls-key, tls/ endpoints use mutual TLS (apg pki).",
+    )
+    tls_cert: Path | None = Field(default=None, description="The RSU's certificate (PEM).")
+    tls_key: Path | None = Field(default=None, description="The RSU's private key (PEM).")
+    access_file: Path | None = Field(
+        default=None,
+        description="JSON of Zenoh access rules binding each vehicle's certificate to its "
+        "own keys (apg pki writes one); unset: no rules.",
+    )
+
+    @model_validator(mode="after")
+    def _tls_whole(self) -> ZenohSettings:
+        given = [f is not None for f in (self.tls_ca, self.tls_cert, self.tls_key)]
+        if any(given) and not all(given):
+            raise PydanticCustomError(
+                "tls_incomplete", "give all of --zenoh-tls-ca, --zenoh-tls-cert and "
+                "--zenoh-tls-key, or none",
+            )  # fmt: skip
+        return self
 
     @field_validator("listen", "connect", mode="before")
     @classmethod

@@ -47,10 +47,12 @@ class RsuProcess:
         zenoh_port: int,
         redis_url: str | None = None,
         extra: Sequence[str] = (),
+        zenoh_scheme: str = "tcp",
     ) -> None:
+        """``zenoh_scheme`` ``tls`` listens with TLS (give the files in ``extra``)."""
         self.rsu_id = rsu_id
         self.http_port = http_port
-        self.zenoh_endpoint = f"tcp/127.0.0.1:{zenoh_port}"
+        self.zenoh_endpoint = f"{zenoh_scheme}/127.0.0.1:{zenoh_port}"
         self.url = f"http://127.0.0.1:{http_port}"
         self._cmd = [sys.executable, "-m", "apg", "rsu", "--rsu-id", rsu_id,
                      "--zenoh-listen", self.zenoh_endpoint, "--redis-url", redis_url or "none",

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import json
 import logging
 import signal
 from collections.abc import Iterator
@@ -32,8 +33,18 @@ def make_bus(settings: Settings) -> Bus:
     inbox_max = settings.registry.inbox_max
     z = settings.zenoh
     if z.enabled:
-        from service.bus.zenoh import ZenohBus
+        from service.bus.zenoh import ZenohBus, ZenohTls
         from service.config import DEFAULT_ZENOH_LISTEN
+
+        tls = None
+        if z.tls_ca is not None and z.tls_cert is not None and z.tls_key is not None:
+            tls = ZenohTls(str(z.tls_ca), str(z.tls_cert), str(z.tls_key))
+        access = None
+        if z.access_file is not None:
+            try:
+                access = json.loads(z.access_file.read_text())
+            except (OSError, ValueError) as exc:
+                raise Fatal(f"zenoh access file {z.access_file}: {exc}") from None
 
         listen = z.listen
         if not listen and not z.connect:
@@ -47,6 +58,8 @@ def make_bus(settings: Settings) -> Bus:
                 inbox_max=inbox_max,
                 max_bytes=settings.max_message_bytes,
                 max_publishers=z.max_publishers,
+                tls=tls,
+                access=access,
             )
         )
     r = settings.redis
@@ -77,8 +90,8 @@ def make_bus(settings: Settings) -> Bus:
 
 def serve(settings: Settings) -> int:
     """Run the RSU until SIGINT/SIGTERM; the exit code."""
-    bus = make_bus(settings)
     try:
+        bus = make_bus(settings)
         app = create_app(settings, bus)
     except Fatal as exc:  # e.g. an unreadable token file: one clear line
         log.error("%s", exc)

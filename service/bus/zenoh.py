@@ -20,6 +20,7 @@ import json
 import logging
 from collections import OrderedDict
 from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from typing import Any
 
 import zenoh
@@ -40,7 +41,7 @@ from service.bus import (
     call_handler,
 )
 
-__all__ = ["MODES", "ZenohBus", "ZenohLink", "make_config"]
+__all__ = ["MODES", "ZenohBus", "ZenohLink", "ZenohTls", "access_control", "make_config"]
 
 log = logging.getLogger("apg.bus.zenoh")
 
@@ -51,8 +52,66 @@ DEFAULT_MAX_PUBLISHERS = 1024
 """Per-vehicle publishers kept declared per session; the least recently used go first."""
 
 
-def make_config(mode: str, listen: Sequence[str], connect: Sequence[str]) -> zenoh.Config:
-    """Build a session config with explicit endpoints only (multicast scouting off).
+@dataclass(frozen=True)
+class ZenohTls:
+    """A session's TLS files: the deployment's CA and this party's certificate and key
+    (PEM paths).  With them, ``tls/host:port`` endpoints use mutual TLS: each side
+    proves it holds a certificate of the CA, and the access rules (`access_control`)
+    know a vehicle by its certificate's common name."""
+
+    ca: str
+    certificate: str
+    private_key: str
+
+    def section(self) -> dict[str, Any]:
+        return {"root_ca_certificate": self.ca, "enable_mtls": True,
+                "listen_certificate": self.certificate, "listen_private_key": self.private_key,
+                "connect_certificate": self.certificate,
+                "connect_private_key": self.private_key,
+                "verify_name_on_connect": False}  # fmt: skip
+
+
+def access_control(rsu_id: str, vehicle_ids: Sequence[str]) -> dict[str, Any]:
+    """Zenoh access rules for RSU ``rsu_id``'s session: everything is denied but, for
+    each vehicle (known by its certificate's common name, its id), putting its own state,
+    holding its own liveliness token, and hearing its own advisories, the plan and the
+    RSU's token.  So a vehicle can neither speak for another nor forge an advisory."""
+    rid = keys.check_id(rsu_id, "rsu_id")
+    rules: list[dict[str, Any]] = []
+    policies: list[dict[str, Any]] = []
+    subjects: list[dict[str, Any]] = []
+    for vid in vehicle_ids:
+        keys.check_id(vid, "vehicle_id")
+        rules += [
+            {"id": f"{vid}-in", "flows": ["ingress"], "permission": "allow",
+             "messages": ["put", "declare_subscriber", "liveliness_token",
+                          "declare_liveliness_subscriber", "liveliness_query"],
+             "key_exprs": [keys.state_key(rid, vid), keys.advisory_key(rid, vid),
+                           keys.plan_key(rid), keys.vehicle_alive_key(rid, vid),
+                           keys.rsu_alive_key(rid)]},
+            {"id": f"{vid}-out", "flows": ["egress"], "permission": "allow",
+             "messages": ["put", "liveliness_token", "declare_subscriber",
+                          "declare_liveliness_subscriber", "liveliness_query"],
+             "key_exprs": [keys.advisory_key(rid, vid), keys.plan_key(rid),
+                           keys.rsu_alive_key(rid), keys.state_key(rid, vid),
+                           keys.vehicle_alive_key(rid, vid)]},
+        ]  # fmt: skip
+        subjects.append({"id": vid, "cert_common_names": [vid]})
+        policies.append({"rules": [f"{vid}-in", f"{vid}-out"], "subjects": [vid]})
+    return {"enabled": True, "default_permission": "deny", "rules": rules,
+            "subjects": subjects, "policies": policies}  # fmt: skip
+
+
+def make_config(
+    mode: str,
+    listen: Sequence[str],
+    connect: Sequence[str],
+    *,
+    tls: ZenohTls | None = None,
+    access: dict[str, Any] | None = None,
+) -> zenoh.Config:
+    """Build a session config with explicit endpoints only (multicast scouting off),
+    and, when given, mutual TLS and access rules.
 
     Both endpoint lists are always set, so ``listen=()`` means *no* listener rather than
     Zenoh's default of listening on every interface.  Raises ``zenoh.ZError`` on a
@@ -63,6 +122,10 @@ def make_config(mode: str, listen: Sequence[str], connect: Sequence[str]) -> zen
     config.insert_json5("scouting/multicast/enabled", "false")
     config.insert_json5("listen/endpoints", json.dumps(list(listen)))
     config.insert_json5("connect/endpoints", json.dumps(list(connect)))
+    if tls is not None:
+        config.insert_json5("transport/link/tls", json.dumps(tls.section()))
+    if access is not None:
+        config.insert_json5("access_control", json.dumps(access))
     return config
 
 
@@ -163,12 +226,16 @@ class ZenohBus:
         inbox_max: int = DEFAULT_INBOX_MAX,
         max_bytes: int = DEFAULT_MAX_BYTES,
         max_publishers: int = DEFAULT_MAX_PUBLISHERS,
+        tls: ZenohTls | None = None,
+        access: dict[str, Any] | None = None,
     ) -> None:
         _check_endpoints(mode, listen, connect)
         self.rsu_id = keys.check_id(rsu_id, "rsu_id")
         self.listen = tuple(listen)
         self.connect = tuple(connect)
         self.mode = mode
+        self.tls = tls
+        self.access = access
         self._max_publishers = max_publishers
         self._where = _describe(mode, self.listen, self.connect)
         self._stats = BusStats()
@@ -226,7 +293,9 @@ class ZenohBus:
             inbox.put(sample.payload.to_bytes(), str(sample.key_expr).rpartition("/")[2])
 
         def open_and_declare() -> tuple[zenoh.Session, list[Any], zenoh.Publisher]:
-            session = _open_session(make_config(self.mode, self.listen, self.connect), self._where)
+            config = make_config(self.mode, self.listen, self.connect, tls=self.tls,
+                                 access=self.access)  # fmt: skip
+            session = _open_session(config, self._where)
             try:
                 rid = self.rsu_id
                 entities: list[Any] = [
@@ -307,12 +376,14 @@ class ZenohLink:
         connect: Sequence[str] = (),
         mode: str = "peer",
         max_publishers: int = DEFAULT_MAX_PUBLISHERS,
+        tls: ZenohTls | None = None,
     ) -> None:
         _check_endpoints(mode, listen, connect)
         self.rsu_id = keys.check_id(rsu_id, "rsu_id")
         self.listen = tuple(listen)
         self.connect = tuple(connect)
         self.mode = mode
+        self.tls = tls
         self.stats = LinkStats()
         self._max_publishers = max_publishers
         self._where = _describe(mode, self.listen, self.connect)
@@ -327,7 +398,7 @@ class ZenohLink:
         """Open the session."""
         if self._session is not None:
             raise RuntimeError("zenoh: link already started")
-        config = make_config(self.mode, self.listen, self.connect)
+        config = make_config(self.mode, self.listen, self.connect, tls=self.tls)
         session = await asyncio.to_thread(_open_session, config, self._where)
         self._loop = asyncio.get_running_loop()
         self._session = session
