@@ -163,11 +163,14 @@ class Metrics:
         self._seen[condition] = self.clock()
 
     def sample_bus(self) -> None:
-        """Note each transport whose errors or inbox drops grew since the last call."""
-        for name, state in self.bus_states().items():
-            if state != "up":
+        """Note each transport that is down, or whose errors or inbox drops grew since
+        the last call (one walk over the transports)."""
+        if self._bus is None:
+            return
+        for bus in transports(self._bus):
+            name, stats = bus.name, bus.stats
+            if bus.state != "up":
                 self.note(f"{name}_down")
-        for name, stats in self.bus_stats().items():
             now = (stats.errors, stats.states_dropped)
             errors, dropped = self._bus_seen.get(name, (0, 0))
             if now[0] > errors:

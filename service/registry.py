@@ -163,10 +163,7 @@ class Registry:
                 f"seq {state.seq} is not after {old.state.seq} (a replayed or reordered message)",
                 vid,
             )
-        why = self._implausible_why(state, old if fresh else None, now)
-        if why:
-            self._flag(vid, now)
-            raise Rejected("implausible", why, vid)
+        self._refuse_if(self._implausible_why(state, old if fresh else None, now), vid, now)
         try:
             m = self.imap.match(
                 state.x,
@@ -201,10 +198,7 @@ class Registry:
             exited=m.s_m >= hi,
         )
         if (old is None or not fresh) and tracked.in_zone:
-            why = self._crowding(state, now)
-            if why:
-                self._flag(vid, now)
-                raise Rejected("implausible", why, vid)
+            self._refuse_if(self._crowding(state, now), vid, now)
         if old is None and len(self._vehicles) >= self.max_tracked:
             self._make_room(tracked, now)
         self._vehicles[state.vehicle_id] = tracked
@@ -266,6 +260,13 @@ class Registry:
             if gap < limit:
                 return f"{gap:.1f} m from vehicle {other.state.vehicle_id} (a ghost on it?)"
         return ""
+
+    def _refuse_if(self, why: str, vehicle_id: str, now: float) -> None:
+        """An implausible state (``why`` not empty): flagged against its id, and
+        :class:`Rejected`; else nothing."""
+        if why:
+            self._flag(vehicle_id, now)
+            raise Rejected("implausible", why, vehicle_id)
 
     def _flag(self, vehicle_id: str, now: float) -> None:
         """One implausible state; enough of them within the window quarantine the id."""
