@@ -10,6 +10,8 @@ import os
 import signal
 import threading
 import time
+from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -60,6 +62,35 @@ class HealthLog:
         self._thread.join(timeout=10)
 
 
+@dataclass
+class Watched:
+    """What a fleet run against an RSU process left: what ``drive`` returned, health
+    every 100 ms, health 2 s after it (the degraded window passed), the RSU's exit code
+    on SIGTERM and its log's tail."""
+
+    result: Any
+    samples: list[tuple[float, dict[str, Any]]]
+    final: dict[str, Any]
+    code: int | None
+    log: str
+
+
+def watched(rsu: RsuProcess, drive: Callable[[], Any]) -> Watched:
+    """Wait for the started ``rsu``, run ``drive`` while sampling its health, then stop
+    and close it (whatever happened)."""
+    try:
+        rsu.wait_ready()
+        with HealthLog(rsu.url) as health:
+            result = drive()
+            time.sleep(2.0)  # the degraded window after the last fallback passes
+            final = rsu.health()
+    finally:
+        code = rsu.stop()
+        log = rsu.log_tail(4000)
+        rsu.close()
+    return Watched(result, health.samples, final, code, log)
+
+
 def test_the_planner_killed_mid_run() -> None:
     """SIGKILL of the planner's worker 2 s in: the RSU sends fallback advisories at once
     (cause planner_down) and says degraded with the reason while the worker is gone,
@@ -75,32 +106,24 @@ def test_the_planner_killed_mid_run() -> None:
         os.kill(the_planner_worker(rsu.proc.pid), signal.SIGKILL)
         killed_at.append(time.time())
 
-    try:
-        rsu.wait_ready()
-        with HealthLog(rsu.url) as health:
-            fleet, arrivals, _ = drive_with_fault(
-                rsu.zenoh_endpoint, rsu.rsu_id, sample_scenario(MAP, 3, 6, penetration=1.0),
-                seed=3, duration_s=30.0, fault=kill,
-            )  # fmt: skip
-            time.sleep(2.0)  # the degraded window after the last fallback passes
-            final = rsu.health()
-    finally:
-        code = rsu.stop()
-        log = rsu.log_tail(4000)
-        rsu.close()
+    run = watched(rsu, lambda: drive_with_fault(
+        rsu.zenoh_endpoint, rsu.rsu_id, sample_scenario(MAP, 3, 6, penetration=1.0),
+        seed=3, duration_s=30.0, fault=kill,
+    ))  # fmt: skip
+    (fleet, arrivals, _), final, code, log = run.result, run.final, run.code, run.log
     assert killed_at, "the worker was not killed"
     assert fleet.world.n_collisions == 0, log
-    samples = [doc for t, doc in health.samples if t > killed_at[0]]
+    samples = [doc for t, doc in run.samples if t > killed_at[0]]
     down = [doc for doc in samples if doc.get("planner", {}).get("state") == "down"]
     assert down, "health never showed the planner down"
     assert all(d["status"] == "degraded" and "planner_down" in d["degraded"] for d in down)
-    assert all(d["status"] != "unreachable" for _, d in health.samples)  # the API kept serving
+    assert all(d["status"] != "unreachable" for _, d in run.samples)  # the API kept serving
     assert final["planner"]["state"] == "up" and final["planner"]["restarts"] == 1
     assert final["planner"]["failures"] == {"died": 1}
     assert final["fallback_causes"].get("planner_down", 0) > 0
     # ok again, or degraded only by what a loaded machine does (a late tick, an overrun)
     assert not [r for r in final["degraded"] if "planner" in r], final["degraded"]
-    back = max(t for t, doc in health.samples if doc.get("planner", {}).get("state") == "down")
+    back = max(t for t, doc in run.samples if doc.get("planner", {}).get("state") == "down")
     assert sum(t > back for t in arrivals) > 10  # advisories came again once it was back
     assert code == 0, log
 
@@ -153,29 +176,23 @@ def test_redis_frozen_then_killed_and_restarted_mid_run() -> None:
         return got
 
     try:
-        rsu.wait_ready()
-        with HealthLog(rsu.url) as health:
-            fleet, arrivals, redis_got = drive_with_fault(
-                rsu.zenoh_endpoint, rsu.rsu_id, sample_scenario(MAP, 4, 6, penetration=1.0),
-                seed=4, duration_s=25.0, fault=fault, after=on_redis_after,
-            )  # fmt: skip
-            time.sleep(2.0)
-            final = rsu.health()
+        run = watched(rsu, lambda: drive_with_fault(
+            rsu.zenoh_endpoint, rsu.rsu_id, sample_scenario(MAP, 4, 6, penetration=1.0),
+            seed=4, duration_s=25.0, fault=fault, after=on_redis_after,
+        ))  # fmt: skip
     finally:
-        code = rsu.stop()
-        log = rsu.log_tail(4000)
-        rsu.close()
         redis.stop()
+    (fleet, arrivals, redis_got), final, code, log = run.result, run.final, run.code, run.log
     assert set(marks) == {"frozen", "thawed", "killed", "back"}
     assert fleet.world.n_collisions == 0, log
     # Zenoh's advisories kept coming while Redis was frozen and while it was gone
     frozen = [t for t in arrivals if marks["frozen"] + 0.5 < t < marks["thawed"]]
     gone = [t for t in arrivals if marks["killed"] + 0.5 < t < marks["back"]]
     assert len(frozen) > 10 and len(gone) > 10, (len(frozen), len(gone))
-    during = [d for t, d in health.samples if marks["killed"] + 1.5 < t < marks["back"]]
+    during = [d for t, d in run.samples if marks["killed"] + 1.5 < t < marks["back"]]
     assert during and all(d["bus"]["redis"]["state"] == "down" for d in during)
     assert all("redis_down" in d["degraded"] and d["status"] == "degraded" for d in during)
-    assert all(d["bus"]["zenoh"]["state"] == "up" for _, d in health.samples)
+    assert all(d["bus"]["zenoh"]["state"] == "up" for _, d in run.samples)
     assert redis_got, "no plan on Redis after it came back"
     assert final["bus"]["redis"]["state"] == "up"
     assert not [r for r in final["degraded"] if r.startswith("redis")], final["degraded"]
@@ -210,25 +227,19 @@ def test_the_zenoh_router_between_the_rsu_and_the_fleet_killed_and_restarted() -
         marks["back"] = time.time()
 
     try:
-        rsu.wait_ready()
-        with HealthLog(rsu.url) as health:
-            fleet, arrivals, _ = drive_with_fault(
-                router.endpoint, rsu.rsu_id, sample_scenario(MAP, 5, 6, penetration=1.0),
-                seed=5, duration_s=25.0, fault=fault, presence=presence, mode="client",
-            )  # fmt: skip
-            time.sleep(2.0)
-            final = rsu.health()
+        run = watched(rsu, lambda: drive_with_fault(
+            router.endpoint, rsu.rsu_id, sample_scenario(MAP, 5, 6, penetration=1.0),
+            seed=5, duration_s=25.0, fault=fault, presence=presence, mode="client",
+        ))  # fmt: skip
     finally:
-        code = rsu.stop()
-        log = rsu.log_tail(4000)
-        rsu.close()
         router.kill()
+    (fleet, arrivals, _), final, code, log = run.result, run.final, run.code, run.log
     assert set(marks) == {"killed", "back"}
     assert fleet.world.n_collisions == 0, log
     assert [alive for _, alive in presence][:3] == [True, False, True], presence
     lost, found = presence[1][0], presence[2][0]
     assert 0 <= lost - marks["killed"] < 1.0 and found >= marks["back"], (marks, presence)
-    during = [d for t, d in health.samples if marks["killed"] + 0.5 < t < marks["back"]]
+    during = [d for t, d in run.samples if marks["killed"] + 0.5 < t < marks["back"]]
     assert during and all(d["bus"]["zenoh"]["state"] == "down" for d in during)
     assert all("zenoh_down" in d["degraded"] for d in during)
     assert not [t for t in arrivals if marks["killed"] + 0.2 < t < marks["back"]]
