@@ -114,11 +114,7 @@ class Rsu:
         for (None: it cannot tell): decode, check, map-match, keep; a bad one is counted
         and logged, never raised."""
         try:
-            state = msg.decode_state(raw, max_bytes=self.settings.max_message_bytes)
-            if sender is not None and sender != state.vehicle_id:
-                raise Rejected("wrong_sender", f"a state of {state.vehicle_id!r} on the key of "
-                               f"{sender!r}", sender)  # fmt: skip
-            self.accept(state)
+            self.accept(msg.decode_state(raw, max_bytes=self.settings.max_message_bytes), sender)
         except Rejected as exc:
             self.reject(exc)
 
@@ -129,9 +125,13 @@ class Rsu:
             self.metrics.vehicles_gone += 1
             log.info("vehicle %s gone (its liveliness token vanished)", vehicle_id)
 
-    def accept(self, state: msg.VehicleState) -> Tracked:
-        """Keep ``state`` or raise :class:`Rejected` (over its rate, an old ``seq``, off
-        the map, implausible...)."""
+    def accept(self, state: msg.VehicleState, sender: str | None = None) -> Tracked:
+        """Keep ``state`` or raise :class:`Rejected` (not its ``sender``'s, the vehicle
+        id its transport or token vouches for; over its rate, an old ``seq``, off the map,
+        implausible...).  ``sender`` None: nobody is vouched for, any id goes on."""
+        if sender is not None and sender != state.vehicle_id:
+            raise Rejected("wrong_sender", f"a state of {state.vehicle_id!r} from the sender "
+                           f"{sender!r}", sender)  # fmt: skip
         if not self.limits.allow(state.vehicle_id):
             raise Rejected("rate_limited", f"more than {self.limits.rate_hz:g} states/s on "
                            "average", state.vehicle_id)  # fmt: skip

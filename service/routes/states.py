@@ -93,15 +93,12 @@ async def post_states(
         rsu.reject(exc)
         raise
     out = StatesAccepted(accepted=0)
+    own = None if who.may("admin") else who.vehicle_id  # a vehicle's token: its own id only
     for k, item in enumerate(decoded):
         try:
             if isinstance(item, Rejected):
                 raise item
-            own = who.vehicle_id
-            if own is not None and not who.may("admin") and item.vehicle_id != own:
-                raise Rejected("wrong_sender", f"a state of {item.vehicle_id!r} under the "
-                               f"token of {own!r}", own)  # fmt: skip
-            rsu.accept(item)
+            rsu.accept(item, own)
             out.accepted += 1
         except Rejected as exc:
             rsu.reject(exc)
