@@ -38,7 +38,7 @@ import time
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, fields
-from typing import Protocol, runtime_checkable
+from typing import Any, Protocol, runtime_checkable
 
 from service.errors import TransportError
 from service.messages import MAX_MESSAGE_BYTES
@@ -190,14 +190,15 @@ class LogThrottle:
 
 
 def call_handler(
-    handler: Callable[[bytes], None], payload: bytes, *, what: str, throttle: LogThrottle
+    handler: Callable[..., None], *args: Any, what: str, throttle: LogThrottle
 ) -> bool:
-    """Call ``handler(payload)``; if it raises, log (throttled per ``what``) and return False.
+    """Call ``handler(*args)`` (a payload, and for a state its sender); if it raises,
+    log (throttled per ``what``) and return False.
 
     A handler's bug must not kill the task or thread that delivers to it.
     """
     try:
-        handler(payload)
+        handler(*args)
     except Exception:
         suppressed = throttle.allow(what)
         if suppressed is not None:
@@ -323,20 +324,9 @@ class StateInbox:
                 self._wake_pending = False  # a put from now on schedules a new wake-up
             delivered = 0
             while (item := self._pop()) is not None:
-                if not self._deliver(on_state, *item):
+                what = f"{self.name}: state handler"
+                if not call_handler(on_state, *item, what=what, throttle=self._throttle):
                     self.stats.errors += 1
                 delivered += 1
                 if delivered % self._batch == 0:
                     await asyncio.sleep(0)
-
-    def _deliver(self, on_state: StateHandler, payload: bytes, sender: str | None) -> bool:
-        """``on_state(payload, sender)``; False (logged, throttled) if it raised."""
-        try:
-            on_state(payload, sender)
-        except Exception:
-            suppressed = self._throttle.allow("handler")
-            if suppressed is not None:
-                log.exception("%s: state handler raised (%d more suppressed)", self.name,
-                              suppressed)  # fmt: skip
-            return False
-        return True
