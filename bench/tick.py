@@ -3,9 +3,9 @@
 For each vehicle count an ``apg rsu`` process starts on loopback (Zenoh only, HTTP on
 a free port); this process drives that many virtual CAVs at 10 Hz over a Zenoh
 session of its own: each vehicle publishes its state every 100 ms at its own phase and
-drives on the acceleration of its latest advisory; one that leaves the cooperation
-zone comes back at the zone's edge of its approach (when its lane is clear there), so
-the load stays at the count.  Measured:
+drives on the acceleration of its latest advisory; one that has left the cooperation
+zone goes (``Link.leave``) and comes back under a new id at the zone's edge of its
+approach (when its lane is clear there), so the load stays at the count.  Measured:
 
 * **state-to-advisory latency**: from a state's send to the arrival of the first
   advisory planned from it (the advisory's ``state_seq``).  It includes the wait for
@@ -119,6 +119,7 @@ async def _drive(
                 if not clear:
                     continue
                 fleet.serial += 1
+                await link.leave(veh.vid)  # gone: the RSU drops it, the link lets it go
                 veh.vid, veh.s, veh.v, veh.a, veh.seq = f"v{fleet.serial}", lo + 0.5, 9.0, 0.0, 0
                 fleet.respawns += 1
                 await link.subscribe_advisories(veh.vid, fleet.on_advisory)

@@ -67,6 +67,11 @@ class Link(Protocol):
         """Call ``on_advisory`` for each advisory to ``vehicle_id``."""
         ...
 
+    async def leave(self, vehicle_id: str) -> None:
+        """Vehicle ``vehicle_id`` has gone: release what the link holds for it (its
+        advisory subscriptions; on Zenoh also its publisher and liveliness token)."""
+        ...
+
     async def subscribe_plans(self, on_plan: Callable[[bytes], None]) -> None:
         """Call ``on_plan`` for each plan published from now on."""
         ...

@@ -179,6 +179,7 @@ class MemoryLink:
         self.stats = LinkStats()
         self._loop: asyncio.AbstractEventLoop | None = None
         self._tokens: list[int] = []
+        self._advisory_tokens: dict[str, list[int]] = {}
         self._throttle = LogThrottle()
 
     async def start(self) -> None:
@@ -210,7 +211,15 @@ class MemoryLink:
             ):
                 self.stats.errors += 1
 
-        self._tokens.append(self._hub.subscribe(key, _on_loop(loop, received)))
+        token = self._hub.subscribe(key, _on_loop(loop, received))
+        self._tokens.append(token)
+        self._advisory_tokens.setdefault(vehicle_id, []).append(token)
+
+    async def leave(self, vehicle_id: str) -> None:
+        """Vehicle ``vehicle_id`` has gone: drop its advisory subscriptions."""
+        for token in self._advisory_tokens.pop(vehicle_id, []):
+            self._hub.unsubscribe(token)
+            self._tokens.remove(token)
 
     async def watch_rsu(self, on_change: Callable[[bool], None]) -> bool:
         """The hub has no presence: False, and ``on_change`` is never called."""
@@ -233,6 +242,7 @@ class MemoryLink:
     async def close(self) -> None:
         """Drop every subscription (idempotent)."""
         tokens, self._tokens = self._tokens, []
+        self._advisory_tokens = {}
         for token in tokens:
             self._hub.unsubscribe(token)
         self._loop = None

@@ -658,6 +658,19 @@ class RedisLink:
         except TimeoutError as exc:
             raise self._fail(f"SUBSCRIBE {channel} (no confirmation)", exc) from exc
 
+    async def leave(self, vehicle_id: str) -> None:
+        """Vehicle ``vehicle_id`` has gone: unsubscribe its advisory channel (a fleet or
+        gateway whose vehicles come and go calls this for each)."""
+        channel = keys.redis_advisory_channel(self.rsu_id, vehicle_id)
+        key = channel.encode()
+        self._confirmations.pop(key, None)
+        if self._advisory_handlers.pop(key, None) is None or self._pubsub is None:
+            return
+        try:
+            await self._pubsub.unsubscribe(channel)
+        except _Errors as exc:
+            raise self._fail(f"UNSUBSCRIBE {channel}", exc) from exc
+
     async def _read_pubsub(self, pubsub: PubSub) -> None:
         outage = _Outage("advisory reader", self._where, self.retry_for_s)
         while True:

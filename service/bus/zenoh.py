@@ -184,6 +184,10 @@ class _Publishers:
                 old.undeclare()
         return publisher
 
+    def drop(self, key: str) -> zenoh.Publisher | None:
+        """Forget the publisher of ``key`` and return it (for undeclaring), if any."""
+        return self._items.pop(key, None)
+
     def take_all(self) -> list[zenoh.Publisher]:
         """Forget every publisher and return them (for undeclaring at close)."""
         items = list(self._items.values())
@@ -391,6 +395,7 @@ class ZenohLink:
         self._session: zenoh.Session | None = None
         self._publishers: _Publishers | None = None
         self._subscribers: list[zenoh.Subscriber[None]] = []
+        self._advisory_subscribers: dict[str, list[zenoh.Subscriber[None]]] = {}
         self._tokens: dict[str, zenoh.LivelinessToken] = {}
         self._throttle = LogThrottle()
 
@@ -426,10 +431,10 @@ class ZenohLink:
             raise TransportError(f"zenoh: put {key} failed ({self._where}): {exc}") from exc
         self.stats.states_sent += 1
 
-    def _subscribe(self, key: str, handler: Callable[[bytes], None]) -> None:
+    def _subscribe(self, key: str, handler: Callable[[bytes], None]) -> zenoh.Subscriber[None]:
         session, loop = self._require_session(f"subscribe {key}")
         try:
-            self._subscribers.append(session.declare_subscriber(key, _to_loop(loop, handler)))
+            return session.declare_subscriber(key, _to_loop(loop, handler))
         except zenoh.ZError as exc:
             self.stats.errors += 1
             raise TransportError(f"zenoh: subscribe {key} failed ({self._where}): {exc}") from exc
@@ -444,7 +449,27 @@ class ZenohLink:
             if not call_handler(on_advisory, payload, what=what, throttle=self._throttle):
                 self.stats.errors += 1
 
-        self._subscribe(key, received)
+        sub = self._subscribe(key, received)
+        self._advisory_subscribers.setdefault(vehicle_id, []).append(sub)
+
+    async def leave(self, vehicle_id: str) -> None:
+        """Vehicle ``vehicle_id`` has gone: undeclare its advisory subscriptions, its
+        publisher and its liveliness token (the RSU drops it at once). A fleet or
+        gateway whose vehicles come and go calls this for each, so that what it holds
+        for them, and what the RSU's session routes for them, does not grow."""
+        entities: list[Any] = [*self._advisory_subscribers.pop(vehicle_id, [])]
+        token = self._tokens.pop(vehicle_id, None)
+        if token is not None:
+            entities.append(token)
+        if self._publishers is not None:
+            publisher = self._publishers.drop(keys.state_key(self.rsu_id, vehicle_id))
+            if publisher is not None:
+                entities.append(publisher)
+        for entity in entities:
+            try:
+                entity.undeclare()
+            except zenoh.ZError as exc:  # already undeclared, or the session died
+                log.debug("zenoh: undeclare failed: %s", exc)
 
     async def watch_rsu(self, on_change: Callable[[bool], None]) -> bool:
         """Call ``on_change(True)`` when the RSU's liveliness token is (or comes) there,
@@ -475,13 +500,15 @@ class ZenohLink:
             if not call_handler(on_plan, payload, what=what, throttle=self._throttle):
                 self.stats.errors += 1
 
-        self._subscribe(keys.plan_key(self.rsu_id), received)
+        self._subscribers.append(self._subscribe(keys.plan_key(self.rsu_id), received))
 
     async def close(self) -> None:
         """Undeclare everything and close the session (idempotent)."""
         session, self._session = self._session, None
-        entities: list[Any] = [*self._subscribers, *self._tokens.values()]
+        advisory = [sub for subs in self._advisory_subscribers.values() for sub in subs]
+        entities: list[Any] = [*self._subscribers, *advisory, *self._tokens.values()]
         self._subscribers = []
+        self._advisory_subscribers = {}
         self._tokens = {}
         if self._publishers is not None:
             entities.extend(self._publishers.take_all())

@@ -46,6 +46,9 @@ class TimedLink:
 
         await self.link.subscribe_advisories(vehicle_id, noted)
 
+    async def leave(self, vehicle_id: str) -> None:
+        await self.link.leave(vehicle_id)
+
     async def subscribe_plans(self, on_plan) -> None:  # type: ignore[no-untyped-def]
         await self.link.subscribe_plans(on_plan)
 

@@ -198,6 +198,27 @@ def test_advisory_reaches_its_vehicle_only(make_pair: Callable[[], Pair]) -> Non
     asyncio.run(body())
 
 
+def test_a_vehicle_that_leaves_gets_no_more_advisories(make_pair: Callable[[], Pair]) -> None:
+    async def body() -> None:
+        bus, link = make_pair()
+        v1, v2 = Collector(), Collector()
+        async with running(bus, Collector(), link):
+            await link.subscribe_advisories("v1", v1)
+            await link.subscribe_advisories("v2", v2)
+            await send_until(lambda: bus.publish_advisory("v1", b"a"), v1, bool, what="v1")
+            await link.leave("v1")
+            await link.leave("never-subscribed")  # nothing to release
+            n1 = len(v1.items)
+            for _ in range(3):
+                await bus.publish_advisory("v1", b"late")
+            # v2's advisory, sent after v1's, arrives: so would v1's have, had it stayed
+            await send_until(lambda: bus.publish_advisory("v2", b"c"), v2, bool, what="v2")
+            await asyncio.sleep(0.2)
+            assert len(v1.items) == n1 and b"late" not in v1.items
+
+    asyncio.run(body())
+
+
 def test_plan_reaches_every_plan_subscriber(make_pair: Callable[[], Pair]) -> None:
     async def body() -> None:
         bus, link = make_pair()
@@ -242,10 +263,10 @@ def test_publishing_before_start_or_after_close_raises() -> None:
 
 
 def test_zenoh_liveliness_the_rsu_sees_vehicles_go_and_vehicles_see_the_rsu_go() -> None:
-    """Each vehicle a link has published for holds a liveliness token: when the link's
-    session closes the RSU's bus hears that both went. A link watching the RSU hears it
-    is there, and the moment its bus closes that it has gone. Redis and the in-memory
-    hub cannot tell, and say so."""
+    """Each vehicle a link has published for holds a liveliness token: when one leaves,
+    and when the link's session closes, the RSU's bus hears that it went. A link
+    watching the RSU hears it is there, and the moment its bus closes that it has gone.
+    Redis and the in-memory hub cannot tell, and say so."""
 
     async def body() -> None:
         rsu_id = new_rsu_id()
@@ -264,6 +285,8 @@ def test_zenoh_liveliness_the_rsu_sees_vehicles_go_and_vehicles_see_the_rsu_go()
             for vid, wanted in (("v1", 1), ("v2", 2)):
                 await send_until(lambda vid=vid: link.publish_state(vid, b"s"), states,
                                  lambda items, n=wanted: len(items) >= n, what=vid)  # fmt: skip
+            await link.leave("v1")  # one vehicle leaves, its link stays
+            await wait_until(lambda: gone == ["v1"], what="v1 gone on leaving")
             await link.close()
             await wait_until(lambda: sorted(gone) == ["v1", "v2"], what="the vehicles gone")
         finally:

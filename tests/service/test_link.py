@@ -13,8 +13,8 @@ from service.bus.memory import MemoryHub, MemoryLink
 from service.bus.redis import RedisLink
 from service.bus.zenoh import ZenohLink
 
-MEMBERS = ("start", "publish_state", "subscribe_advisories", "subscribe_plans", "watch_rsu",
-           "close")  # fmt: skip
+MEMBERS = ("start", "publish_state", "subscribe_advisories", "leave", "subscribe_plans",
+           "watch_rsu", "close")  # fmt: skip
 
 
 def _links() -> list[Any]:
