@@ -1,4 +1,4 @@
-"""``apg bench solver|planners|tick|fuzz``: benchmarks (bench/), not tests."""
+"""``apg bench solver|planners|tick|fuzz|soak``: benchmarks (bench/), not tests."""
 
 from __future__ import annotations
 
@@ -85,6 +85,28 @@ def add_parser(sub: Any) -> None:
     fuzz.add_argument("--seed", type=int, default=0)
     fuzz.add_argument("--json", action="store_true", help="print one JSON document on stdout")
     fuzz.add_argument("--plot", metavar="PNG", help="also write memory and rejects as a PNG")
+    soak = bench_sub.add_parser(
+        "soak",
+        help="the RSU for an hour under steady traffic: memory and latency each minute",
+        description=(
+            "Starts apg rsu on loopback and runs it for --minutes with --vehicles CAVs at "
+            "10 Hz over Zenoh coming and going, an operator polling HTTP and WebSocket, and "
+            "a trickle of hostile messages; samples memory, file descriptors, threads and "
+            "latency each minute and reports the memory slope and the latency over time."
+        ),
+    )
+    soak.add_argument("--minutes", type=float, default=60.0)
+    soak.add_argument("--vehicles", type=int, default=16)
+    soak.add_argument("--hostile-hz", type=float, default=10.0, help="hostile messages/s (0: none)")
+    soak.add_argument(
+        "--redis-url",
+        default="redis://127.0.0.1:6379/0",
+        help="a Redis for the RSU and the hostile sender ('none': Zenoh and HTTP)",
+    )
+    soak.add_argument("--seed", type=int, default=0)
+    soak.add_argument("--json", metavar="FILE", help="also write the JSON document to FILE")
+    soak.add_argument("--plot", metavar="PNG", help="also write the per-minute plots as a PNG")
+    soak.set_defaults(run=_soak)
     fuzz.set_defaults(run=_fuzz)
     solver.set_defaults(run=_solver)
     pls.set_defaults(run=_planners)
@@ -186,3 +208,30 @@ def _fuzz(args: argparse.Namespace) -> int:
         print(format_table(doc), end="")
     ok = doc["rsu_alive"] and doc["exit_code"] == 0 and doc["accounted"] == doc["reached"]
     return 0 if ok else 1
+
+
+def _soak(args: argparse.Namespace) -> int:
+
+    from bench.soak import bench_soak, format_table, plot_doc
+
+    if args.minutes <= 0 or args.vehicles < 1 or args.hostile_hz < 0:
+        print("apg: --minutes and --vehicles must be positive, --hostile-hz not negative",
+              file=sys.stderr)  # fmt: skip
+        return 2
+    url = None if args.redis_url.lower() == "none" else args.redis_url
+    with stderr().status("apg bench soak") as status:
+        doc = bench_soak(
+            args.minutes,
+            vehicles=args.vehicles,
+            seed=args.seed,
+            redis_url=url,
+            hostile_hz=args.hostile_hz,
+            progress=lambda what: status.update(f"apg bench soak: {what}"),
+        )
+    if args.plot:
+        plot_doc(doc, args.plot)
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump(doc, f, indent=1)
+    print(format_table(doc), end="")
+    return 0 if doc["rsu_alive"] and doc["exit_code"] == 0 and doc["overruns"] == 0 else 1

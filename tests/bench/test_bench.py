@@ -99,3 +99,33 @@ def test_bench_fuzz_survives_and_accounts_for_every_message(
     assert doc["rss_peak_mb"] > 0 and "| reject reason |" in format_table(doc)
     plot_doc(doc, str(tmp_path / "fuzz.png"))
     assert (tmp_path / "fuzz.png").stat().st_size > 10_000
+
+
+def test_bench_soak_samples_a_real_rsu_process(tmp_path: pathlib.Path) -> None:
+    """A soak of half a minute sampled every 5 s: vehicles come and go (each one that
+    goes is dropped by the RSU at once), the operator's polls and WebSocket sessions
+    succeed, hostile messages are rejected, and every sample has its figures."""
+    from bench.soak import bench_soak, format_table, memory_slope, plot_doc
+
+    doc = bench_soak(0.5, vehicles=4, hostile_hz=20.0, sample_s=5.0, redis_url=None)
+    assert doc["rsu_alive"] and doc["exit_code"] == 0
+    rows = doc["rows"]
+    assert len(rows) == 6 and [r["minute"] for r in rows] == pytest.approx(
+        [k * 5 / 60 for k in range(1, 7)]
+    )
+    for r in rows:
+        assert r["rsu_mb"] > 50 and r["worker_mb"] > 50 and r["fds"] > 0 and r["threads"] > 1
+        assert r["ticks"] > 30 and r["states_sent"] > 150
+    assert doc["advisories"] > 500 and doc["rejected"] > 100
+    assert doc["respawns"] > 0 and sum(r["gone"] for r in rows) >= 1
+    op = doc["operator"]
+    assert op["http_ok"] >= 4 * 20 and op["http_other"] == op["http_error"] == 0
+    assert op["ws_sessions"] >= 2 and op["ws_messages"] > 20 and op["ws_error"] == 0
+    assert "| minute |" in format_table(doc)
+    plot_doc(doc, str(tmp_path / "soak.png"))
+    assert (tmp_path / "soak.png").stat().st_size > 10_000
+    # the slope: exact on a line, its interval around it on noise
+    assert memory_slope([1, 2, 3, 4], [10, 11, 12, 13])["mb_per_h"] == pytest.approx(60.0)
+    noisy = memory_slope(list(range(50)), [100 + 0.01 * k + (-1) ** k for k in range(50)])
+    assert noisy["lo"] < 0.6 < noisy["hi"]
+    assert main(["bench", "soak", "--minutes", "0"]) == 2

@@ -1,0 +1,349 @@
+"""``apg bench soak``: the RSU for an hour under steady traffic, sampled each minute.
+
+An ``apg rsu`` process starts on loopback (Zenoh, Redis when one answers, HTTP) and
+runs for ``--minutes`` under everything it would meet beside a real intersection at
+once, so that what grows with time shows:
+
+* ``--vehicles`` virtual CAVs at 10 Hz over Zenoh, as ``apg bench tick`` drives them:
+  each on its latest advisory, and one that has left the cooperation zone goes
+  (``Link.leave``) and comes back under a new id, so thousands of vehicles pass
+  through the registry and the transports over the hour, never more than the count;
+* an operator polling ``/v1/health``, ``/v1/plan``, ``/v1/vehicles`` and ``/metrics``
+  every second, and a WebSocket client that connects, reads plans for a few seconds
+  and goes, over and over;
+* a trickle of hostile messages (``apg bench fuzz``'s mix, ``--hostile-hz``) over
+  Zenoh, Redis and HTTP from a process at the lowest priority.
+
+Each minute it records the RSU's resident set (and its planner worker's), its open
+file descriptors and threads, the state-to-advisory and tick-to-advisory latency the
+vehicles saw in that minute (median, p99, max), and that minute's ticks, overruns,
+late ticks, fallback advisories, accepted and rejected states.  The verdict: alive
+throughout and exit 0 on SIGTERM; the growth of memory after warm-up as a slope
+[MB/h] with its 95 % interval (least squares over the minutes after the first
+``WARMUP_MIN``); file descriptors and threads first against last; and whether the last
+quarter's latency p99 is above the first quarter's.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import multiprocessing as mp
+import os
+import time
+from collections.abc import Callable
+from typing import Any
+
+import httpx
+import numpy as np
+import websockets
+
+from bench.fuzz import _children, _hostile_main, _rss_mb
+from bench.solver import upstream_for
+from bench.tick import _drive, _Fleet, _stats, _Vehicle
+from clients.scenario import sample_scenario
+from service.bus.zenoh import ZenohLink
+from service.process import RsuProcess, free_port
+from solver.geometry import default_map
+
+__all__ = ["WARMUP_MIN", "bench_soak", "format_table", "memory_slope", "plot_doc"]
+
+WARMUP_MIN = 5
+"""Minutes left out of the memory slope: caches, the allocator's arenas and the
+registry's first fill settle in them."""
+
+
+def _count(path: str) -> int:
+    try:
+        return len(os.listdir(path))
+    except OSError:
+        return 0
+
+
+def _threads(pid: int) -> int:
+    return _count(f"/proc/{pid}/task")
+
+
+def memory_slope(minutes: list[float], mb: list[float]) -> dict[str, float]:
+    """Least-squares slope of ``mb`` against ``minutes``, as MB per hour, with its 95 %
+    interval (Student's t on the slope's standard error); NaN with fewer than 3 points."""
+    x, y = np.asarray(minutes, float), np.asarray(mb, float)
+    if len(x) < 3 or np.ptp(x) == 0:
+        nan = float("nan")
+        return {"mb_per_h": nan, "lo": nan, "hi": nan}
+    from scipy import stats
+
+    fit = stats.linregress(x, y)
+    half = float(stats.t.ppf(0.975, len(x) - 2)) * fit.stderr
+    return {"mb_per_h": 60 * fit.slope, "lo": 60 * (fit.slope - half),
+            "hi": 60 * (fit.slope + half)}  # fmt: skip
+
+
+async def _operator(url: str, stop: asyncio.Event, counts: dict[str, int]) -> None:
+    """GET the operator's endpoints once a second; a WebSocket client every 10 s that
+    reads plans for 3 s and goes."""
+    paths = ("/v1/health", "/v1/plan", "/v1/vehicles", "/metrics")
+    ws_url = url.replace("http://", "ws://") + "/v1/ws"
+    async with httpx.AsyncClient(base_url=url, timeout=5.0) as http:
+        k = 0
+        while not stop.is_set():
+            for path in paths:
+                try:
+                    code = (await http.get(path)).status_code
+                    counts["http_ok" if code == 200 else "http_other"] += 1
+                except httpx.HTTPError:
+                    counts["http_error"] += 1
+            if k % 10 == 0:
+                try:
+                    async with websockets.connect(ws_url, open_timeout=5.0) as ws:
+                        t_end = time.monotonic() + 3.0
+                        while (left := t_end - time.monotonic()) > 0:
+                            with contextlib.suppress(TimeoutError):
+                                await asyncio.wait_for(ws.recv(), left)
+                                counts["ws_messages"] += 1
+                    counts["ws_sessions"] += 1
+                except (OSError, websockets.WebSocketException, TimeoutError):
+                    counts["ws_error"] += 1
+            k += 1
+            with contextlib.suppress(TimeoutError):
+                await asyncio.wait_for(stop.wait(), 1.0)
+
+
+def _delta(after: dict[str, Any], before: dict[str, Any], field: str) -> int:
+    a, b = after.get(field, 0), before.get(field, 0)
+    if isinstance(a, dict):
+        return int(sum(a.values()) - sum(b.values()))
+    return int(a - b)
+
+
+async def _soak(
+    rsu: RsuProcess,
+    minutes: float,
+    vehicles: int,
+    seed: int,
+    redis_url: str | None,
+    hostile_hz: float,
+    sample_s: float,
+    say: Callable[[str], None],
+) -> dict[str, Any]:
+    imap = default_map()
+    sc = sample_scenario(imap, seed, vehicles, upstream_m=upstream_for(vehicles),
+                         kinds=("cav",) * vehicles)  # fmt: skip
+    fleet = _Fleet(imap, [_Vehicle(v.vehicle_id, v.path_index, v.s_m, v.v_mps)
+                          for v in sc.vehicles])  # fmt: skip
+    link = ZenohLink(rsu.rsu_id, connect=[rsu.zenoh_endpoint])
+    seconds = 60.0 * minutes
+    assert rsu.proc is not None
+    pid = rsu.proc.pid
+    stop = asyncio.Event()
+    counts = dict.fromkeys(("http_ok", "http_other", "http_error", "ws_sessions",
+                            "ws_messages", "ws_error"), 0)  # fmt: skip
+    rows: list[dict[str, Any]] = []
+    spec = {"messages": max(int(hostile_hz * seconds), 1), "seed": seed,
+            "real_ids": [v.vid for v in fleet.vehicles], "rsu_id": rsu.rsu_id,
+            "zenoh": rsu.zenoh_endpoint, "redis_url": redis_url, "http": rsu.url,
+            "rate_hz": hostile_hz, "timeout_s": seconds + 60}  # fmt: skip
+    ctx = mp.get_context("spawn")
+    ours, theirs = ctx.Pipe()
+    hostile = ctx.Process(target=_hostile_main, args=(theirs, spec)) if hostile_hz > 0 else None
+
+    async def sample() -> None:
+        before = await asyncio.to_thread(rsu.health)
+        marks = (0, 0, fleet.advisories, fleet.fallbacks, fleet.states, fleet.respawns)
+        t0 = time.monotonic()
+        k = 0
+        while not stop.is_set():
+            k += 1
+            with contextlib.suppress(TimeoutError):
+                await asyncio.wait_for(stop.wait(), max(t0 + k * sample_s - time.monotonic(), 0))
+            if stop.is_set() and time.monotonic() - t0 < (k - 0.5) * sample_s:
+                break  # a partial last minute would read as an outlier
+            after = await asyncio.to_thread(rsu.health)
+            lat, t2a = fleet.latency_ms[marks[0] :], fleet.tick_to_adv_ms[marks[1] :]
+            workers = _children(pid)
+            rows.append({
+                "minute": k * sample_s / 60.0,
+                "rsu_mb": _rss_mb(pid),
+                "worker_mb": sum(_rss_mb(c) for c in workers),
+                "fds": _count(f"/proc/{pid}/fd"),
+                "threads": _threads(pid),
+                "latency_ms": _stats(lat),
+                "tick_to_advisory_ms": _stats(t2a),
+                "ticks": _delta(after, before, "tick"),
+                "overruns": _delta(after, before, "overruns"),
+                "late_ticks": _delta(after, before, "late_ticks"),
+                "accepted": _delta(after, before, "states_accepted"),
+                "rejected": _delta(after, before, "rejects"),
+                "advisories": fleet.advisories - marks[2],
+                "fallback_advisories": fleet.fallbacks - marks[3],
+                "states_sent": fleet.states - marks[4],
+                "respawns": fleet.respawns - marks[5],
+                "gone": _delta(after, before, "vehicles_gone"),
+                "tracked": after.get("vehicles", 0),
+            })  # fmt: skip
+            row = rows[-1]
+            mb = row["rsu_mb"] + row["worker_mb"]
+            say(f"minute {row['minute']:.0f}/{minutes:g}: RSS {mb:.0f} MB, p99 "
+                f"{row['latency_ms']['p99']:.0f} ms, overruns {row['overruns']}")  # fmt: skip
+            before = after
+            marks = (len(fleet.latency_ms), len(fleet.tick_to_adv_ms), fleet.advisories,
+                     fleet.fallbacks, fleet.states, fleet.respawns)  # fmt: skip
+            # the states no advisory will name any more: the harness's own memory bounded
+            cutoff = time.time() - 5.0
+            for key in [key for key, t in fleet.sent.items() if t < cutoff]:
+                del fleet.sent[key]
+
+    await link.start()
+    try:
+        for veh in fleet.vehicles:
+            await link.subscribe_advisories(veh.vid, fleet.on_advisory)
+        if hostile is not None:
+            hostile.start()
+        sampler = asyncio.create_task(sample())
+        operator = asyncio.create_task(_operator(rsu.url, stop, counts))
+        await _drive(fleet, link, seconds, np.random.default_rng(seed), None)
+        stop.set()
+        await sampler
+        await operator
+    finally:
+        stop.set()
+        await link.close()
+    report: dict[str, Any] = {}
+    if hostile is not None:
+        if await asyncio.to_thread(ours.poll, 90.0):
+            report = ours.recv()
+        hostile.join(30)
+        if hostile.is_alive():
+            hostile.kill()
+    return {"rows": rows, "operator": counts, "hostile": report,
+            "states_sent": fleet.states, "advisories": fleet.advisories,
+            "fallback_advisories": fleet.fallbacks, "respawns": fleet.respawns}  # fmt: skip
+
+
+def bench_soak(
+    minutes: float,
+    *,
+    vehicles: int = 16,
+    seed: int = 0,
+    redis_url: str | None = None,
+    hostile_hz: float = 10.0,
+    sample_s: float = 60.0,
+    progress: Callable[[str], None] | None = None,
+) -> dict[str, Any]:
+    """Run the soak (see the module docstring); one JSON-able document."""
+    say = progress or (lambda _: None)
+    rsu_id = f"soak{os.getpid()}"
+    rsu = RsuProcess(rsu_id, http_port=free_port(), zenoh_port=free_port(), redis_url=redis_url,
+                     extra=["--log-interval-s", "60"])  # fmt: skip
+    alive = False
+    rsu.start()
+    try:
+        say("starting apg rsu")
+        rsu.wait_ready()
+        run = asyncio.run(_soak(rsu, minutes, vehicles, seed, redis_url, hostile_hz, sample_s,
+                                say))  # fmt: skip
+        alive = rsu.proc is not None and rsu.proc.poll() is None
+        health = rsu.health() if alive else {}
+    finally:
+        code = rsu.stop()
+        log = rsu.log_tail(3000)
+        rsu.close()
+    rows = run["rows"]
+    warm = [r for r in rows if r["minute"] > WARMUP_MIN] or rows
+    total = [r["rsu_mb"] + r["worker_mb"] for r in warm]
+    quarter = max(len(rows) // 4, 1)
+    first_q, last_q = rows[:quarter], rows[-quarter:]
+    return {
+        "minutes": minutes, "vehicles": vehicles, "seed": seed, "hostile_hz": hostile_hz,
+        "redis": redis_url is not None, "rsu_alive": alive, "exit_code": code,
+        **{k: v for k, v in run.items() if k != "rows"},
+        "rows": rows,
+        "overruns": sum(r["overruns"] for r in rows),
+        "late_ticks": sum(r["late_ticks"] for r in rows),
+        "ticks": sum(r["ticks"] for r in rows),
+        "rejected": sum(r["rejected"] for r in rows),
+        "accepted": sum(r["accepted"] for r in rows),
+        "memory_slope": memory_slope([r["minute"] for r in warm], total),
+        "rss_first_mb": total[0] if total else 0.0,
+        "rss_last_mb": total[-1] if total else 0.0,
+        "rss_peak_mb": max(total, default=0.0),
+        "fds": (rows[0]["fds"], rows[-1]["fds"]) if rows else (0, 0),
+        "threads": (rows[0]["threads"], rows[-1]["threads"]) if rows else (0, 0),
+        "p99_first_quarter_ms": float(np.median([r["latency_ms"]["p99"] for r in first_q]))
+        if rows else float("nan"),
+        "p99_last_quarter_ms": float(np.median([r["latency_ms"]["p99"] for r in last_q]))
+        if rows else float("nan"),
+        "health_end": {k: health.get(k) for k in ("status", "degraded", "tick", "vehicles",
+                                                  "quarantined", "tick_ms_p99")},
+        "log_tail": log if code != 0 or not alive else "",
+    }  # fmt: skip
+
+
+def format_table(doc: dict[str, Any]) -> str:
+    """The verdict, and one row per minute, as Markdown."""
+    slope = doc["memory_slope"]
+    lines = [
+        f"{doc['minutes']:g} minutes, {doc['vehicles']} CAVs at 10 Hz over Zenoh "
+        f"({doc['respawns']:,} came and went; {doc['states_sent']:,} states sent, "
+        f"{doc['advisories']:,} advisories back), hostile messages at {doc['hostile_hz']:g}/s"
+        f" ({doc['rejected']:,} rejected), operator polls {doc['operator']}.",
+        "",
+        f"RSU alive: {doc['rsu_alive']}, exit code {doc['exit_code']}; overruns "
+        f"{doc['overruns']}, late ticks {doc['late_ticks']} over {doc['ticks']:,} ticks.",
+        "",
+        f"Memory (RSU + worker): {doc['rss_first_mb']:.0f} MB after warm-up, peak "
+        f"{doc['rss_peak_mb']:.0f}, last {doc['rss_last_mb']:.0f}; slope "
+        f"{slope['mb_per_h']:+.1f} MB/h (95 % interval {slope['lo']:+.1f} to {slope['hi']:+.1f})."
+        f" File descriptors {doc['fds'][0]} -> {doc['fds'][1]}, threads {doc['threads'][0]} -> "
+        f"{doc['threads'][1]}. State-to-advisory p99 (median over a quarter's minutes): first "
+        f"quarter {doc['p99_first_quarter_ms']:.1f} ms, last {doc['p99_last_quarter_ms']:.1f} ms.",
+        "",
+        "| minute | RSS MB (RSU + worker) | fds | threads "
+        "| state-to-advisory median / p99 / max ms | tick-to-advisory p99 ms | ticks "
+        "| overruns | fallback adv. | rejected |",
+        "|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
+    ]
+    for r in doc["rows"]:
+        lat = r["latency_ms"]
+        lines.append(
+            f"| {r['minute']:.0f} | {r['rsu_mb']:.0f} + {r['worker_mb']:.0f} | {r['fds']} "
+            f"| {r['threads']} | {lat['median']:.1f} / {lat['p99']:.1f} / {lat['max']:.0f} "
+            f"| {r['tick_to_advisory_ms']['p99']:.1f} | {r['ticks']} | {r['overruns']} "
+            f"| {r['fallback_advisories']} | {r['rejected']} |"
+        )
+    return "\n".join(lines) + "\n"
+
+
+def plot_doc(doc: dict[str, Any], path: str) -> None:
+    """Memory, latency and tick counts per minute, as a PNG."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows = doc["rows"]
+    t = [r["minute"] for r in rows]
+    fig, (ax1, ax2, ax3) = plt.subplots(1, 3, figsize=(15, 4))
+    ax1.plot(t, [r["rsu_mb"] for r in rows], label="RSU process")
+    ax1.plot(t, [r["worker_mb"] for r in rows], label="planner worker")
+    slope = doc["memory_slope"]
+    ax1.set(xlabel="minute", ylabel="resident set [MB]", ylim=(0, None),
+            title=f"Memory (slope after warm-up {slope['mb_per_h']:+.1f} MB/h)")  # fmt: skip
+    ax1.axvline(WARMUP_MIN, color="grey", lw=0.8, ls=":")
+    ax1.legend()
+    for key, label in (("median", "median"), ("p99", "p99"), ("max", "max")):
+        ax2.plot(t, [r["latency_ms"][key] for r in rows], label=label)
+    ax2.plot(t, [r["tick_to_advisory_ms"]["p99"] for r in rows], ls="--",
+             label="tick-to-advisory p99")  # fmt: skip
+    ax2.set(xlabel="minute", ylabel="ms", title="State-to-advisory latency, per minute",
+            ylim=(0, None))  # fmt: skip
+    ax2.legend(fontsize=8)
+    ax3.plot(t, [r["ticks"] for r in rows], label="ticks")
+    ax3.plot(t, [r["overruns"] for r in rows], label="overruns")
+    ax3.plot(t, [r["fds"] for r in rows], label="open fds")
+    ax3.plot(t, [r["threads"] for r in rows], label="threads")
+    ax3.set(xlabel="minute", title="Per minute", ylim=(0, None))
+    ax3.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
