@@ -71,6 +71,7 @@ DATA_FIELD = b"data"
 
 _READ_COUNT = 1000
 _READ_BUDGET_BYTES = 1 << 20  # payload bytes one bounded read returns at most
+_SCAN_FACTOR = 4  # ...and looks at, skipped ones included, at most this many times that
 _PLAN_MAX_BYTES = 4 << 20  # a plan larger than this is skipped by a link
 _LOG_INTERVAL_S = 5.0
 _BACKOFF_FIRST_S = 0.05
@@ -236,15 +237,19 @@ local last = ARGV[1]
 local count = tonumber(ARGV[2])
 local max_bytes = tonumber(ARGV[3])
 local budget = tonumber(ARGV[4])
+local scan_budget = tonumber(ARGV[6])
 local out = {}
 local used = 0
+local scanned = 0
 for _ = 1, count do
+  if scanned >= scan_budget and #out > 0 then break end
   local entry = redis.call('XRANGE', KEYS[1], '(' .. last, '+', 'COUNT', 1)[1]
   if entry == nil then break end
   local fields, data = entry[2], nil
   for j = 1, #fields, 2 do
     if fields[j] == ARGV[5] then data = fields[j + 1] end
   end
+  if data ~= nil then scanned = scanned + #data end
   if data == nil then
     out[#out + 1] = {entry[1], -1}
   elseif #data > max_bytes then
@@ -262,7 +267,11 @@ return out
 ``{id, size}`` (an integer) for a payload over ARGV[3] bytes, or ``{id, -1}`` for an
 entry without the field ARGV[5]; at most ARGV[4] bytes of payloads in all.  It takes
 the entries one ``XRANGE`` at a time, so that the server holds one oversized payload at
-most while it runs, and none of them crosses the network."""
+most while it runs, and none of them crosses the network; and it stops once it has
+looked at ARGV[6] bytes of payloads, returned or skipped (after the first entry: each
+call makes progress).  Without that bound, one call over 40 entries of 8 MB copies
+320 MB inside the server: on a loaded machine longer than the client's socket timeout,
+and the retry starts over from the same entry, for ever."""
 
 
 class _StreamReader:
@@ -335,7 +344,8 @@ class _StreamReader:
         runs as ``EVALSHA_RO``: it only reads, so a user with read-only access to the
         stream may run it (deploy/redis/users.acl.template)."""
         args: list[bytes | int] = [self.last_id, _READ_COUNT, self.max_bytes,
-                                   self.budget_bytes, DATA_FIELD]  # fmt: skip
+                                   self.budget_bytes, DATA_FIELD,
+                                   _SCAN_FACTOR * self.budget_bytes]  # fmt: skip
         if self._sha is None:
             self._sha = await self.client.script_load(_BOUNDED_READ)
         try:
