@@ -46,7 +46,7 @@ from __future__ import annotations
 
 import math
 import time
-from collections import deque
+from collections import OrderedDict, deque
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -130,6 +130,10 @@ class Registry:
         self.clock = clock
         self.wall = wall
         self._vehicles: dict[str, Tracked] = {}
+        # the last state's t of each vehicle forgotten lately: a replay of its old states
+        # once it has gone quiet is still a replay (bounded, oldest forgotten first)
+        self._last_t: OrderedDict[str, float] = OrderedDict()
+        self._last_t_max = 4 * max_tracked
         self._implausible: dict[str, deque[float]] = {}  # id -> when, within the window
         self.quarantined: dict[str, float] = {}  # id -> until when (monotonic) [s]
         self._zone = [imap.cooperation_zone_m(p.index) for p in imap.paths]
@@ -163,6 +167,11 @@ class Registry:
                 f"seq {state.seq} is not after {old.state.seq} (a replayed or reordered message)",
                 vid,
             )
+        if not fresh:  # quiet, or forgotten: a restart is dated after its last state
+            last_t = old.state.t if old is not None else self._last_t.get(vid)
+            if last_t is not None and state.t <= last_t:
+                why = f"dated {last_t - state.t:.2f} s before the last state taken from it"
+                raise Rejected("stale_seq", why + ", after it went quiet (a replay)", vid)
         self._refuse_if(self._implausible_why(state, old if fresh else None, now), vid, now)
         try:
             m = self.imap.match(
@@ -202,6 +211,17 @@ class Registry:
         if old is None and len(self._vehicles) >= self.max_tracked:
             self._make_room(tracked, now)
         self._vehicles[state.vehicle_id] = tracked
+        self._last_t.pop(vid, None)
+        return tracked
+
+    def _drop(self, vehicle_id: str) -> Tracked | None:
+        """Forget ``vehicle_id``, keeping its last state's t (see ``_last_t``)."""
+        tracked = self._vehicles.pop(vehicle_id, None)
+        if tracked is not None:
+            self._last_t[vehicle_id] = tracked.state.t
+            self._last_t.move_to_end(vehicle_id)
+            while len(self._last_t) > self._last_t_max:
+                self._last_t.popitem(last=False)
         return tracked
 
     def _distance(self, tracked: Tracked) -> float:
@@ -211,14 +231,14 @@ class Registry:
         """Room for ``new`` in a full registry: the stale forgotten, else the farthest
         vehicle evicted if ``new`` is nearer the box; else :class:`Rejected` capacity."""
         for k in [k for k, tr in self._vehicles.items() if self.is_stale(tr, now)]:
-            del self._vehicles[k]
+            self._drop(k)
         if len(self._vehicles) < self.max_tracked:
             return
         far_id, far = max(self._vehicles.items(), key=lambda kv: self._distance(kv[1]))
         if self._distance(new) >= self._distance(far):
             raise Rejected("capacity", f"{self.max_tracked} vehicles tracked, none farther "
                            "from the box than this one", new.state.vehicle_id)  # fmt: skip
-        del self._vehicles[far_id]
+        self._drop(far_id)
         self.evicted += 1
 
     def _implausible_why(self, state: VehicleState, old: Tracked | None, now: float) -> str:
@@ -286,7 +306,7 @@ class Registry:
 
     def forget(self, vehicle_id: str) -> bool:
         """Drop ``vehicle_id`` at once (its transport saw it go); whether it was known."""
-        return self._vehicles.pop(vehicle_id, None) is not None
+        return self._drop(vehicle_id) is not None
 
     def get(self, vehicle_id: str) -> Tracked | None:
         return self._vehicles.get(vehicle_id)
@@ -322,7 +342,7 @@ class Registry:
         now = self.clock() if now_s is None else now_s
         gone = [k for k, tr in self._vehicles.items() if self.is_stale(tr, now)]
         for k in gone:
-            del self._vehicles[k]
+            self._drop(k)
         for k in [k for k, until in self.quarantined.items() if until <= now]:
             del self.quarantined[k]
         window = self.plausibility.quarantine_window_s

@@ -134,6 +134,31 @@ def test_a_ghost_on_a_real_vehicle_is_refused() -> None:
     assert [v.vehicle_id for v in reg.snapshot(now_s=0.1)] == ["behind", "real"]
 
 
+def test_a_replay_after_the_vehicle_went_quiet_is_still_a_replay() -> None:
+    """The probe's replay after 1.6 s of silence: by then the vehicle is stale (and
+    later forgotten), so its seq no longer guards it, but the replay is dated at its
+    last state and is refused; the vehicle restarting (seq 0, dated now) is taken."""
+    wall = [1_700_000_000.0]
+    reg = Registry(MAP, wall=lambda: wall[0])
+    first = _at("a", 40.0, 8.0, 5, wall[0])
+    reg.ingest(first, now_s=0.0)
+    wall[0] += 1.6
+    with pytest.raises(Rejected, match="after it went quiet") as quiet:
+        reg.ingest(first, now_s=1.6)  # stale, still known
+    assert quiet.value.reason == "stale_seq"
+    assert reg.prune(now_s=1.7) == ["a"]
+    with pytest.raises(Rejected, match="a replay"):
+        reg.ingest(first.model_copy(update={"seq": 6}), now_s=1.7)  # forgotten; a new seq
+    restarted = reg.ingest(_at("a", 60.0, 8.0, 0, wall[0]), now_s=1.8)
+    assert restarted.state.seq == 0 and reg.get("a") is restarted
+    # the memory of forgotten ids is bounded: four times the tracked cap
+    small = Registry(MAP, max_tracked=2, wall=lambda: wall[0])
+    for k in range(20):
+        small.ingest(_at(f"v{k}", 10.0, 8.0, 1, wall[0]), now_s=float(k))
+        small.forget(f"v{k}")
+    assert len(small._last_t) == 8
+
+
 def test_repeated_implausible_states_quarantine_the_id_for_a_while() -> None:
     wall = [1_700_000_000.0]
     reg = Registry(MAP, wall=lambda: wall[0])
@@ -212,6 +237,6 @@ def test_a_full_registry_keeps_the_vehicles_nearest_the_box() -> None:
     for k in ("v1", "v2", "near"):
         tr = reg.get(k)
         assert tr is not None
-        reg.ingest(tr.state.model_copy(update={"seq": 2}), now_s=1.2)
+        reg.ingest(tr.state.model_copy(update={"seq": 2, "t": tr.state.t + 1.2}), now_s=1.2)
     reg.ingest(state("far", W_E, box - 95.0, 8.0, 1), now_s=1.35)  # v0 went stale at 1.3
     assert reg.get("v0") is None and reg.get("far") is not None and reg.evicted == 1
