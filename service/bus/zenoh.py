@@ -80,6 +80,13 @@ def access_control(rsu_id: str, vehicle_ids: Sequence[str]) -> dict[str, Any]:
     rules: list[dict[str, Any]] = []
     policies: list[dict[str, Any]] = []
     subjects: list[dict[str, Any]] = []
+    # the RSU's own subscriptions, to every vehicle's state and token: a vehicle must
+    # hear of them, or its publisher, which sends only where a subscriber is declared,
+    # stops after its first put (a declaration is checked as a whole key expression, and
+    # apg/{rsu}/state/* is no vehicle's own key)
+    rules.append({"id": "rsu-subscriptions", "flows": ["egress"], "permission": "allow",
+                  "messages": ["declare_subscriber", "declare_liveliness_subscriber"],
+                  "key_exprs": [keys.state_keys(rid), keys.vehicle_alive_keys(rid)]})  # fmt: skip
     for vid in vehicle_ids:
         keys.check_id(vid, "vehicle_id")
         rules += [
@@ -97,7 +104,8 @@ def access_control(rsu_id: str, vehicle_ids: Sequence[str]) -> dict[str, Any]:
                            keys.vehicle_alive_key(rid, vid)]},
         ]  # fmt: skip
         subjects.append({"id": vid, "cert_common_names": [vid]})
-        policies.append({"rules": [f"{vid}-in", f"{vid}-out"], "subjects": [vid]})
+        policies.append({"rules": ["rsu-subscriptions", f"{vid}-in", f"{vid}-out"],
+                         "subjects": [vid]})  # fmt: skip
     return {"enabled": True, "default_permission": "deny", "rules": rules,
             "subjects": subjects, "policies": policies}  # fmt: skip
 

@@ -53,13 +53,16 @@ def test_a_vehicle_speaks_only_for_itself_and_strangers_cannot_connect(tmp_path:
                 one._session.put(keys.advisory_key(rsu_id, "cav-2"), b"forged")
                 await bus.publish_advisory("cav-1", b"for-cav-1")
                 await bus.publish_plan(b"plan")
-                if states.items and advice_1.items and plans.items and seen:
+                # a stream of states, not just the first: a vehicle's publisher sends only
+                # while it knows of the RSU's subscriber, a declaration the rules must let by
+                if states.items.count(b"mine") >= 10 and advice_1.items and plans.items and seen:
                     break
                 await asyncio.sleep(0.1)
             assert await states.wait(bool, DEADLINE_S) and await advice_1.wait(bool, DEADLINE_S)
             assert await plans.wait(bool, DEADLINE_S) and seen == [True]
             await asyncio.sleep(0.3)
             assert set(states.items) == {b"mine"} and set(states.senders) == {"cav-1"}
+            assert states.items.count(b"mine") >= 10
             assert advice_2.items == []  # nothing for cav-2 came, the forged included
         finally:
             await one.close()
