@@ -96,7 +96,8 @@ def run_demo(
         raise RuntimeError(f"port {http_port} is taken: stop what runs there or pass --http-port")
     if not port_free(zenoh_port):
         zenoh_port = free_port()
-    rsu = RsuProcess("demo", http_port=http_port, zenoh_port=zenoh_port)
+    # open on loopback (--insecure): the RSU says so in its log and /v1/health
+    rsu = RsuProcess("demo", http_port=http_port, zenoh_port=zenoh_port, insecure=True)
     rsu.start()
     try:
         with console.status("starting the RSU (the first run compiles the solver's kernels)"):

@@ -94,6 +94,26 @@ def _tls_arguments(parser: Any) -> None:
     parser.add_argument("--zenoh-tls-ca", metavar="PEM", help="the deployment's CA (apg pki)")
     parser.add_argument("--zenoh-tls-cert", metavar="PEM", help="this vehicle's certificate")
     parser.add_argument("--zenoh-tls-key", metavar="PEM", help="this vehicle's private key")
+    parser.add_argument(
+        "--signing-key",
+        metavar="JWK",
+        help="sign every state with this Ed25519 key (apg pki: <id>.jwk)",
+    )
+    parser.add_argument("--rsu-key", metavar="JWK",
+                        help="act only on advisories signed by the RSU's key (apg pki: "
+                        "rsu.pub.jwk); others are refused and counted")  # fmt: skip
+
+
+def _keys(args: argparse.Namespace) -> tuple[Any, Any]:
+    """The vehicle's signer and the RSU's public key, each None when not given."""
+    from service.signing import KeySet, SignatureError, Signer, load_public_key
+
+    try:
+        signer = Signer.load(args.signing_key) if args.signing_key else None
+        rsu_keys: KeySet | None = load_public_key(args.rsu_key) if args.rsu_key else None
+    except SignatureError as exc:
+        raise SystemExit(f"apg: {exc}") from None
+    return signer, rsu_keys
 
 
 def _tls_files(args: argparse.Namespace) -> tuple[str, str, str] | None:
@@ -111,19 +131,26 @@ def make_link(
     zenoh_listen: Sequence[str] | None = None,
     redis_url: str = DEFAULT_REDIS_URL,
     tls: tuple[str, str, str] | None = None,
+    keys: tuple[Any, Any] = (None, None),
 ) -> Link:
     """A vehicle's transport to RSU ``rsu_id``: Zenoh (connecting to the default endpoint
     unless told to listen or connect elsewhere; ``tls``: the CA, certificate and key
-    for mutual TLS) or Redis."""
+    for mutual TLS) or Redis; with signatures (``keys``: this vehicle's signer and the
+    RSU's public key, either None), and signed advisories read either way."""
+    from service.bus.signed import SignedLink
+
+    inner: Any
     if bus == "zenoh":
         from service.bus.zenoh import ZenohLink, ZenohTls
 
         connect = list(zenoh_connect or ([] if zenoh_listen else [DEFAULT_ZENOH_CONNECT]))
-        return ZenohLink(rsu_id, listen=list(zenoh_listen or []), connect=connect,
-                         tls=None if tls is None else ZenohTls(*tls))  # fmt: skip
-    from service.bus.redis import RedisLink
+        inner = ZenohLink(rsu_id, listen=list(zenoh_listen or []), connect=connect,
+                          tls=None if tls is None else ZenohTls(*tls))  # fmt: skip
+    else:
+        from service.bus.redis import RedisLink
 
-    return RedisLink(rsu_id, redis_url)
+        inner = RedisLink(rsu_id, redis_url)
+    return SignedLink(inner, signer=keys[0], rsu_keys=keys[1])
 
 
 def scenario_of(args: argparse.Namespace) -> tuple[IntersectionMap, Scenario]:
@@ -179,7 +206,7 @@ def run_fleet(args: argparse.Namespace) -> int:
         return 2
     link = make_link(args.bus, args.rsu_id, zenoh_connect=args.zenoh_connect,
                      zenoh_listen=args.zenoh_listen, redis_url=args.redis_url,
-                     tls=_tls_files(args))  # fmt: skip
+                     tls=_tls_files(args), keys=_keys(args))  # fmt: skip
     try:
         run = drive_fleet(imap, scenario, link, seed=args.seed, duration_s=args.duration,
                           leave_ids=args.leave_id)  # fmt: skip
@@ -187,18 +214,29 @@ def run_fleet(args: argparse.Namespace) -> int:
     except ValueError as exc:
         print(f"apg fleet: {exc}", file=sys.stderr)
         return 2
-    doc = summary.to_dict()
+    doc = {**summary.to_dict(), "unverified_advisories": getattr(link, "unverified", 0)}
     emit(doc, args.json, lambda: fleet_line(doc))
     return 0 if summary.collisions == 0 and summary.cleared == summary.vehicles else 1
 
 
 def run_obu(args: argparse.Namespace) -> int:
     logging.basicConfig(level=logging.WARNING, stream=sys.stderr)
+    keys = _keys(args)
     if args.via == "ws":
-        obu = Obu(args.vehicle_id, url=args.url, token=args.token)
+        from service.signing import SignatureError, is_signed, peek, verify
+
+        def unwrap(raw: bytes) -> bytes:  # the WebSocket carries what the buses carry
+            try:
+                if keys[1] is not None:
+                    return verify(raw, keys[1])[1]
+                return peek(raw, 4 << 20)[3] if is_signed(raw) else raw
+            except SignatureError as exc:
+                raise ValueError(str(exc)) from None
+
+        obu = Obu(args.vehicle_id, url=args.url, token=args.token, unwrap=unwrap)
     else:
         link = make_link(args.via, args.rsu_id, zenoh_connect=args.zenoh_connect,
-                         redis_url=args.redis_url, tls=_tls_files(args))  # fmt: skip
+                         redis_url=args.redis_url, tls=_tls_files(args), keys=keys)  # fmt: skip
         obu = Obu(args.vehicle_id, link=link)
 
     def show(adv: Any) -> None:

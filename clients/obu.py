@@ -61,15 +61,19 @@ class Obu:
         link: Link | None = None,
         url: str | None = None,
         token: str | None = None,
+        unwrap: Callable[[bytes], bytes] | None = None,
     ) -> None:
         """Over ``link`` (Zenoh or Redis), or over the WebSocket of the RSU at ``url``
-        (with ``token``, a bearer token of the RSU's, if it asks for one)."""
+        (with ``token``, a bearer token of the RSU's, if it asks for one); ``unwrap``
+        turns each message as it came into the advisory's JSON (checking its signature),
+        raising ``ValueError`` for one to refuse."""
         if (link is None) == (url is None):
             raise ValueError("give either a link (zenoh, redis) or the RSU's url (ws)")
         self.vehicle_id = vehicle_id
         self.link = link
         self.url = url.rstrip("/") if url is not None else None
         self.token = token
+        self.unwrap = unwrap
         self.received = 0
         self.rejected = 0
         self.reconnects = 0
@@ -77,10 +81,16 @@ class Obu:
 
     def _take(self, raw: bytes | str, on_advisory: Callable[[msg.Advisory], None]) -> None:
         try:
+            if self.unwrap is not None:
+                raw = self.unwrap(raw.encode() if isinstance(raw, str) else raw)
             adv = msg.Advisory.model_validate_json(raw)
         except ValidationError as exc:
             self.rejected += 1
             log.warning("advisory rejected: %s", exc.errors()[0].get("msg", exc))
+            return
+        except ValueError as exc:  # from unwrap: its signature
+            self.rejected += 1
+            log.warning("advisory refused: %s", exc)
             return
         if adv.vehicle_id != self.vehicle_id:
             return

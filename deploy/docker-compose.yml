@@ -74,6 +74,10 @@ services:
       # name, e.g. APG_TICK_HZ; docs/service.md lists them all).
       APG_MAP: /app/deploy/maps/default.json
       APG_LOG_INTERVAL_S: "5"
+      # The one-host trial runs open: its router, Redis and API take anyone who reaches
+      # them, and /v1/health lists each in open_ingresses. Without this the RSU refuses
+      # to start until each has its credentials (docs/security.md).
+      APG_INSECURE: "1"
     ports:
       - "8000:8000/tcp"
     depends_on:

@@ -22,8 +22,8 @@ token is unknown a 401, one whose token lacks the scope a 403; each with a clear
 set a header (a browser) may pass the token as ``?access_token=``.  Tokens are never
 logged; a failed attempt is logged with the token's name when it has one, and counted.
 
-Without a token file the API is open to anyone who reaches it, and the RSU says so
-loudly at start.
+Without a token file the API is open to anyone who reaches it: the RSU starts so only
+with ``--insecure`` (``Settings.open_ingresses``), and logs it.
 """
 
 from __future__ import annotations

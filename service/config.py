@@ -2,7 +2,7 @@
 the command and passed down.
 
 :class:`Settings` holds the top-level settings (``rsu_id``, ``map``, ``planner``, ...)
-and one section per part of the daemon: ``zenoh``, ``redis``, ``http``, ``tick`` and
+and one section per part of the daemon: ``zenoh``, ``redis``, ``http``, ``signing``, ``tick`` and
 ``registry``.  Every setting is a *knob* (:func:`knobs`) with a flag and an environment
 variable named after its place: ``rsu_id`` is ``--rsu-id`` and ``APG_RSU_ID``,
 ``tick.hz`` is ``--tick-hz`` and ``APG_TICK_HZ``; the one exception, ``zenoh.enabled``,
@@ -31,6 +31,7 @@ from collections.abc import Iterator, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal, get_args, get_origin
+from urllib.parse import parse_qs, urlsplit
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 from pydantic.fields import FieldInfo
@@ -60,6 +61,7 @@ __all__ = [
     "RedisSettings",
     "RegistrySettings",
     "Settings",
+    "SigningSettings",
     "TickSettings",
     "ZenohSettings",
     "add_arguments",
@@ -87,6 +89,21 @@ _INET_PROTOCOLS = "|".join(p for p in ZENOH_PROTOCOLS if p != "unixsock-stream")
 _INET_ENDPOINT = re.compile(rf"^(?:{_INET_PROTOCOLS})/(?:{_HOST}):(\d{{1,5}})(?:[?#]\S*)?$")
 _UNIX_ENDPOINT = re.compile(r"^unixsock-stream/[^?#\s]+(?:[?#]\S*)?$")
 _REDIS_SCHEMES = ("redis://", "rediss://", "unix://")
+# endpoints a sender cannot reach without what guards them: a TLS certificate, or the
+# socket file's permissions
+_TLS_ENDPOINTS = ("tls/", "quic/", "unixsock-stream/")
+
+
+def _has_password(url: str) -> bool:
+    """Whether a Redis URL carries a password (``user:password@`` or ``?password=``)."""
+    parts = urlsplit(url)
+    return bool(parts.password) or bool(parse_qs(parts.query).get("password"))
+
+
+def _redact_url(url: str) -> str:
+    parts = urlsplit(url)
+    return parts._replace(query="").geturl() if parts.query else url
+
 
 _DEFAULT_TICK_HZ = 10.0
 _DEFAULT_BUDGET_FRACTION = 0.9  # of the tick period, when no budget is given
@@ -263,6 +280,30 @@ class HttpSettings(_Section):
         description="JSON file of bearer tokens (their SHA-256) with scopes read, vehicle, "
         "admin; unset: the API is open to anyone who reaches it (service/auth.py).",
     )
+
+
+class SigningSettings(_Section):
+    """Ed25519 signatures on the wire (service/signing.py, docs/security.md)."""
+
+    key: Path | None = Field(
+        default=None,
+        description="The RSU's private key (a JWK, apg pki writes rsu.jwk): every advisory "
+        "and plan goes out signed (a JWS); unset: unsigned.",
+    )
+    state_keys: Path | None = Field(
+        default=None,
+        description="The vehicles' public keys (a JWK set, apg pki writes state-keys.jwks; "
+        "a gateway's key lists its vehicles): only states signed by a key allowed for "
+        "their vehicle_id are taken (unsigned, bad_signature, wrong_sender); unset: "
+        "signed states are taken unchecked, unsigned ones as they are.",
+    )
+
+    @field_validator("key", "state_keys")
+    @classmethod
+    def _exists(cls, path: Path | None) -> Path | None:
+        if path is not None and not path.is_file():
+            raise ValueError(f"no such file: {str(path)!r}")
+        return path
 
 
 class TickSettings(_Section):
@@ -487,9 +528,18 @@ class Settings(BaseSettings):
         gt=0.0,
         description="Interval of the status log line and of per-sender reject logs [s].",
     )
+    insecure: bool = Field(
+        default=False,
+        description="Run with ingresses that take anyone who reaches them. Without it the "
+        "RSU refuses to start unless each ingress it opens authenticates its senders: the "
+        "HTTP API with --http-tokens-file, Zenoh on tls/ or quic/ endpoints with "
+        "--zenoh-tls-* (and --zenoh-access-file where it listens), Redis with a password "
+        "in --redis-url (docs/security.md). For a closed network or development only.",
+    )
     zenoh: ZenohSettings = Field(default_factory=ZenohSettings)
     redis: RedisSettings = Field(default_factory=RedisSettings)
     http: HttpSettings = Field(default_factory=HttpSettings)
+    signing: SigningSettings = Field(default_factory=SigningSettings)
     tick: TickSettings = Field(default_factory=TickSettings)
     registry: RegistrySettings = Field(default_factory=RegistrySettings)
 
@@ -525,6 +575,46 @@ class Settings(BaseSettings):
             )
         return name
 
+    def open_ingresses(self) -> list[str]:
+        """Each way in that takes anyone who reaches it, as one line; empty when every
+        ingress authenticates its senders (see ``insecure``)."""
+        out = []
+        if self.http.tokens_file is None:
+            out.append("the HTTP API has no --http-tokens-file (anyone may post states)")
+        z = self.zenoh
+        if z.enabled:
+            listen = z.listen or ([] if z.connect else [DEFAULT_ZENOH_LISTEN])
+            plain = [e for e in [*listen, *z.connect] if not e.startswith(_TLS_ENDPOINTS)]
+            if plain:
+                out.append(f"Zenoh endpoints without TLS: {', '.join(plain)}")
+            elif z.tls_ca is None:
+                out.append("Zenoh has TLS endpoints but no --zenoh-tls-ca/-cert/-key")
+            if (
+                listen
+                and z.access_file is None
+                and any(e.startswith(_TLS_ENDPOINTS) for e in listen)
+            ):
+                out.append(
+                    "Zenoh listens without --zenoh-access-file (any certificate of the CA "
+                    "may publish as any vehicle)"
+                )
+        if self.redis.url is not None and not _has_password(self.redis.url):
+            out.append(f"--redis-url {_redact_url(self.redis.url)} carries no password")
+        return out
+
+    @model_validator(mode="after")
+    def _credentials(self) -> Settings:
+        if not self.insecure:
+            lines = self.open_ingresses()
+            if lines:
+                raise PydanticCustomError(
+                    "insecure",
+                    "refusing to start with ingresses open to anyone: " + "; ".join(lines)
+                    + ". Give their credentials (docs/security.md: apg pki, apg token, "
+                    "deploy/redis/users.acl.template) or pass --insecure to run open",
+                )  # fmt: skip
+        return self
+
     @model_validator(mode="after")
     def _a_bus(self) -> Settings:
         if not self.zenoh.enabled and self.redis.url is None:
@@ -540,6 +630,7 @@ _SECTION_TYPES: dict[str, type[BaseModel]] = {
     "zenoh": ZenohSettings,
     "redis": RedisSettings,
     "http": HttpSettings,
+    "signing": SigningSettings,
     "tick": TickSettings,
     "registry": RegistrySettings,
 }
@@ -549,6 +640,7 @@ _CHECK_KNOBS = {
     "solve_budget_too_long": ("tick_solve_budget_ms", "tick_hz"),
     "margin_too_long": ("tick_deadline_margin_ms", "tick_solve_budget_ms"),
     "no_transport": ("zenoh", "redis_url"),
+    "insecure": ("insecure",),
 }
 _DEFAULT_TEXT = {
     "tick_solve_budget_ms": f"{_DEFAULT_BUDGET_FRACTION:.0%} of the tick period",

@@ -38,6 +38,8 @@ RejectReason = Literal[
     "wrong_sender",  # a state under another id than the one its transport vouches for
     "rate_limited",  # more states from one vehicle id than --registry-max-rate-hz allows
     "capacity",  # a new vehicle while the RSU tracks --registry-max-tracked farther ones
+    "unsigned",  # no signature, where --signing-state-keys requires one
+    "bad_signature",  # a signature that does not verify, by an unknown key, or no JWS
 ]
 """Why a message was rejected: a small fixed set, usable as a metrics label."""
 

@@ -48,15 +48,22 @@ class RsuProcess:
         redis_url: str | None = None,
         extra: Sequence[str] = (),
         zenoh_scheme: str = "tcp",
+        insecure: bool = True,
+        token: str | None = None,
     ) -> None:
-        """``zenoh_scheme`` ``tls`` listens with TLS (give the files in ``extra``)."""
+        """``zenoh_scheme`` ``tls`` listens with TLS (give the files in ``extra``);
+        ``insecure`` passes ``--insecure`` (loopback without credentials: for the
+        benchmarks and tests; with ``False`` ``extra`` must give every credential);
+        ``token``: a read token this object's own requests carry (with a token file)."""
         self.rsu_id = rsu_id
         self.http_port = http_port
         self.zenoh_endpoint = f"{zenoh_scheme}/127.0.0.1:{zenoh_port}"
         self.url = f"http://127.0.0.1:{http_port}"
         self._cmd = [sys.executable, "-m", "apg", "rsu", "--rsu-id", rsu_id,
                      "--zenoh-listen", self.zenoh_endpoint, "--redis-url", redis_url or "none",
-                     "--http-port", str(http_port), "--log-interval-s", "10", *extra]  # fmt: skip
+                     "--http-port", str(http_port), "--log-interval-s", "10",
+                     *(["--insecure"] if insecure else []), *extra]  # fmt: skip
+        self.headers = {"authorization": f"Bearer {token}"} if token else {}
         self.log = tempfile.TemporaryFile()  # its log: a pipe nobody reads could fill up
         self.proc: subprocess.Popen[bytes] | None = None
 
@@ -78,13 +85,15 @@ class RsuProcess:
                     f"apg rsu exited ({self.proc.returncode}): {self.log_tail(1500)}"
                 )
             with contextlib.suppress(httpx.HTTPError):
-                if httpx.get(self.url + "/v1/health", timeout=1.0).json()["tick"] >= 1:
+                got = httpx.get(self.url + "/v1/health", headers=self.headers, timeout=1.0)
+                if got.json()["tick"] >= 1:
                     return
             time.sleep(0.2)  # polling a child process's readiness, with a deadline
         raise RuntimeError(f"apg rsu did not come up within {timeout_s:.0f} s")
 
     def health(self) -> dict[str, Any]:
-        result: dict[str, Any] = httpx.get(self.url + "/v1/health", timeout=5.0).json()
+        got = httpx.get(self.url + "/v1/health", headers=self.headers, timeout=5.0)
+        result: dict[str, Any] = got.json()
         return result
 
     def stop(self, timeout_s: float = 15.0) -> int | None:

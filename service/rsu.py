@@ -19,6 +19,7 @@ import math
 import time
 
 from service import messages as msg
+from service import signing
 from service.auth import TokenStore
 from service.bus import Bus
 from service.config import Settings
@@ -84,6 +85,7 @@ class Rsu:
             self.solver = ThreadSolver(planner)
         self.metrics.attach_planner(self.solver.status)
         self.hub = WebSocketHub(self.metrics, queue_max=settings.http.ws_queue)
+        self.signer, self.state_keys = _load_keys(settings)
         tick = settings.tick
         margin = tick.deadline_margin_ms
         self.ticker = Ticker(
@@ -102,6 +104,7 @@ class Rsu:
             mutual_wait_s=tick.mutual_wait_s,
             return_margin_s=None if margin is None else margin / 1e3,
             max_planned=reg.max_planned,
+            sign=None if self.signer is None else self.signer.sign,
         )
         self.tokens = _load_tokens(settings)
         self._warned: dict[tuple[str, str], float] = {}
@@ -114,9 +117,32 @@ class Rsu:
         for (None: it cannot tell): decode, check, map-match, keep; a bad one is counted
         and logged, never raised."""
         try:
-            self.accept(msg.decode_state(raw, max_bytes=self.settings.max_message_bytes), sender)
+            self.take(raw, sender)
         except Rejected as exc:
             self.reject(exc)
+
+    def take(self, raw: bytes, sender: str | None = None) -> Tracked:
+        """:meth:`on_state`, raising :class:`Rejected`: a signed state (a JWS) is checked
+        against ``--signing-state-keys`` when given (else unwrapped unchecked), and with
+        those keys an unsigned one is refused."""
+        max_bytes = self.settings.max_message_bytes
+        keys = self.state_keys
+        if keys is None and not signing.is_signed(raw):
+            return self.accept(msg.decode_state(raw, max_bytes=max_bytes), sender)
+        try:
+            if keys is None:
+                kid, _, _, body = signing.peek(raw, max_bytes)
+            else:
+                kid, body = signing.verify(raw, keys, max_bytes)
+        except signing.SignatureError as exc:
+            if exc.reason == "unsigned":
+                raise Rejected("unsigned", str(exc), sender) from None
+            raise Rejected("bad_signature", str(exc), sender) from None
+        state = msg.decode_state(body, max_bytes=max_bytes)
+        if keys is not None and not keys.may_speak_for(kid, state.vehicle_id):
+            raise Rejected("wrong_sender", f"a state of {state.vehicle_id!r} signed by key "
+                           f"{kid!r}, which does not speak for it", state.vehicle_id)  # fmt: skip
+        return self.accept(state, sender)
 
     def on_gone(self, vehicle_id: str) -> None:
         """A vehicle's transport saw it vanish (its liveliness token went): out of the
@@ -158,10 +184,7 @@ class Rsu:
     # -- the background work ----------------------------------------------------------
     async def start(self) -> None:
         """Warm the planner and the map matching up, open the bus, start ticking."""
-        if self.tokens is None:
-            log.warning("HTTP API OPEN: no --http-tokens-file, so anyone who reaches port %d "
-                        "may post states and read every plan", self.settings.http.port)  # fmt: skip
-        else:
+        if self.tokens is not None:  # else --insecure, and serve() warned of it
             log.info("HTTP API: %d bearer token(s) from %s", len(self.tokens),
                      self.settings.http.tokens_file)  # fmt: skip
         took = await asyncio.to_thread(self.solver.prepare)
@@ -221,3 +244,15 @@ def _load_tokens(settings: Settings) -> TokenStore | None:
         return TokenStore.load(path)
     except ValueError as exc:
         raise Fatal(str(exc)) from None
+
+
+def _load_keys(settings: Settings) -> tuple[signing.Signer | None, signing.KeySet | None]:
+    """The RSU's signing key and the vehicles' public keys, each None when not given;
+    a bad file is :class:`Fatal`."""
+    sig = settings.signing
+    try:
+        signer = None if sig.key is None else signing.Signer.load(sig.key)
+        keys = None if sig.state_keys is None else signing.KeySet.load(sig.state_keys)
+    except signing.SignatureError as exc:
+        raise Fatal(str(exc)) from None
+    return signer, keys

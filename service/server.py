@@ -90,6 +90,8 @@ def make_bus(settings: Settings) -> Bus:
 
 def serve(settings: Settings) -> int:
     """Run the RSU until SIGINT/SIGTERM; the exit code."""
+    for line in settings.open_ingresses():  # only with --insecure: else no settings
+        log.warning("--insecure: %s", line)
     try:
         bus = make_bus(settings)
         app = create_app(settings, bus)

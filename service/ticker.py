@@ -34,8 +34,9 @@
   zone before the planned ones, get fallback advisories of their own (stop before the
   next zone), counted by the tick (``unplanned``) and marking health degraded
   (``over_capacity``).  So a flood of vehicles costs the planned ones nothing.
-* **One encoding**: each advisory and the plan are encoded once and the same bytes go
-  to every sink (each transport of the bus, the WebSocket hub).
+* **One encoding**: each advisory and the plan are encoded once (and signed once, with
+  the RSU's key) and the same bytes go to every sink (each transport of the bus, the
+  WebSocket hub).
 * **Never blocked by a sink**: each sink has an outbox of its own, a queue of whole
   ticks (at most ``outbox_ticks`` of them) that a task of its own sends in order, each
   tick's sends within ``send_timeout_s``.  The tick only appends to the outboxes, so a
@@ -106,6 +107,7 @@ class Ticker:
         max_planned: int = 32,
         clock: Callable[[], float] = time.monotonic,
         wall: Callable[[], float] = time.time,
+        sign: Callable[[bytes], bytes] | None = None,
     ) -> None:
         """``budget_s`` [s] is how long a tick waits for its plan; ``advisory_valid_s``
         [s] how long an advisory stays valid; ``max_violation`` the largest residual a
@@ -114,8 +116,10 @@ class Ticker:
         deadline margin; ``outbox_ticks`` how many ticks a sink that does not keep up may
         fall behind before its oldest is dropped, ``send_timeout_s`` [s] how long one
         tick's sends to one sink may take; ``max_planned`` how many vehicles one tick
-        plans (nearest the box first)."""
+        plans (nearest the box first); ``sign`` turns each encoded advisory and plan
+        into its signed form (service/signing.py) before any sink gets it."""
         self.rsu_id = rsu_id
+        self.sign = sign
         self.imap = imap
         self.registry = registry
         self.solver = solver
@@ -300,10 +304,11 @@ class Ticker:
         outbox (sent by its own task: see the module's text)."""
         self.current = message
         self.history.append(message)
+        sign = self.sign or (lambda payload: payload)
         batch = Batch(
             tick=message.tick,
-            advisories=[(a.vehicle_id, msg.encode(a)) for a in message.advisories],
-            plan=msg.encode(message),
+            advisories=[(a.vehicle_id, sign(msg.encode(a))) for a in message.advisories],
+            plan=sign(msg.encode(message)),
         )
         for adv in message.advisories:
             self.metrics.advisory(adv.mode)

@@ -19,7 +19,7 @@ import contextlib
 import json
 import logging
 from collections import OrderedDict
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -71,15 +71,30 @@ class ZenohTls:
                 "verify_name_on_connect": False}  # fmt: skip
 
 
-def access_control(rsu_id: str, vehicle_ids: Sequence[str]) -> dict[str, Any]:
+def access_control(
+    rsu_id: str,
+    vehicle_ids: Sequence[str],
+    gateways: Mapping[str, Sequence[str]] | None = None,
+) -> dict[str, Any]:
     """Zenoh access rules for RSU ``rsu_id``'s session: everything is denied but, for
     each vehicle (known by its certificate's common name, its id), putting its own state,
     holding its own liveliness token, and hearing its own advisories, the plan and the
-    RSU's token.  So a vehicle can neither speak for another nor forge an advisory."""
+    RSU's token.  So a vehicle can neither speak for another nor forge an advisory.
+
+    A *gateway* (a virtual fleet, a radio stack relaying vehicles that have no
+    certificate of their own) is one certificate, its common name the gateway's name,
+    allowed what each of its listed vehicles is allowed and nothing more."""
     rid = keys.check_id(rsu_id, "rsu_id")
+    gateways = dict(gateways or {})
+    for name in gateways:
+        keys.check_id(name, "gateway name")
+    clash = sorted(set(gateways) & set(vehicle_ids))
+    if clash:
+        raise ValueError(f"a gateway and a vehicle share a name: {', '.join(clash)}")
     rules: list[dict[str, Any]] = []
     policies: list[dict[str, Any]] = []
     subjects: list[dict[str, Any]] = []
+    every = list(dict.fromkeys([*vehicle_ids, *(v for vs in gateways.values() for v in vs)]))
     # the RSU's own subscriptions, to every vehicle's state and token: a vehicle must
     # hear of them, or its publisher, which sends only where a subscriber is declared,
     # stops after its first put (a declaration is checked as a whole key expression, and
@@ -87,7 +102,7 @@ def access_control(rsu_id: str, vehicle_ids: Sequence[str]) -> dict[str, Any]:
     rules.append({"id": "rsu-subscriptions", "flows": ["egress"], "permission": "allow",
                   "messages": ["declare_subscriber", "declare_liveliness_subscriber"],
                   "key_exprs": [keys.state_keys(rid), keys.vehicle_alive_keys(rid)]})  # fmt: skip
-    for vid in vehicle_ids:
+    for vid in every:
         keys.check_id(vid, "vehicle_id")
         rules += [
             {"id": f"{vid}-in", "flows": ["ingress"], "permission": "allow",
@@ -103,9 +118,16 @@ def access_control(rsu_id: str, vehicle_ids: Sequence[str]) -> dict[str, Any]:
                            keys.rsu_alive_key(rid), keys.state_key(rid, vid),
                            keys.vehicle_alive_key(rid, vid)]},
         ]  # fmt: skip
+    for vid in vehicle_ids:
         subjects.append({"id": vid, "cert_common_names": [vid]})
         policies.append({"rules": ["rsu-subscriptions", f"{vid}-in", f"{vid}-out"],
                          "subjects": [vid]})  # fmt: skip
+    for name, vids in gateways.items():
+        if not vids:
+            raise ValueError(f"gateway {name!r} lists no vehicle")
+        subjects.append({"id": name, "cert_common_names": [name]})
+        own = [r for v in dict.fromkeys(vids) for r in (f"{v}-in", f"{v}-out")]
+        policies.append({"rules": ["rsu-subscriptions", *own], "subjects": [name]})
     return {"enabled": True, "default_permission": "deny", "rules": rules,
             "subjects": subjects, "policies": policies}  # fmt: skip
 

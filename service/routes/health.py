@@ -82,6 +82,11 @@ class Health(BaseModel):
     vehicles: int = Field(description="vehicles in the last tick's snapshot")
     vehicles_by_kind: dict[str, int] = Field(description="those vehicles by kind")
     transports: str = Field(description="the bus, e.g. zenoh+redis")
+    open_ingresses: list[str] = Field(
+        default_factory=list,
+        description="ways in that take anyone who reaches them (the RSU runs with "
+        "--insecure); empty when every ingress authenticates its senders",
+    )
     overruns: int
     late_ticks: int
     long_ticks: int = Field(description="ticks that took longer than a period")
@@ -140,7 +145,9 @@ class Health(BaseModel):
     )
 
     @classmethod
-    def of(cls, rsu_id: str, transports: str, m: Metrics) -> Health:
+    def of(
+        cls, rsu_id: str, transports: str, m: Metrics, open_ingresses: list[str] | None = None
+    ) -> Health:
         per_bus = m.bus_stats()
         total = m.bus_total()
         reasons = m.degraded()
@@ -155,6 +162,7 @@ class Health(BaseModel):
             vehicles=sum(m.vehicles.values()),
             vehicles_by_kind=dict(m.vehicles),
             transports=transports,
+            open_ingresses=list(open_ingresses or ()),
             overruns=m.overruns,
             late_ticks=m.late_ticks,
             long_ticks=m.long_ticks,
@@ -188,4 +196,5 @@ class Health(BaseModel):
 
 @router.get("/health", response_model=Health, summary="Liveness and running figures")
 async def health(rsu: RsuDep) -> Health:
-    return Health.of(rsu.settings.rsu_id, rsu.bus.name, rsu.metrics)
+    settings = rsu.settings
+    return Health.of(settings.rsu_id, rsu.bus.name, rsu.metrics, settings.open_ingresses())

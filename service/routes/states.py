@@ -7,7 +7,9 @@ and decoded by the very decoder the buses use (:func:`service.messages.decode_st
 so HTTP refuses exactly what Zenoh and Redis refuse: ``"5.0"`` or ``true`` for a
 number, ``5.0`` for an integer, NaN, unknown fields.  A batch takes its good items
 and reports each bad one; a single bad state is a 422 (413 when oversized: one state
-is held to ``--max-message-bytes``, as on the buses).
+is held to ``--max-message-bytes``, as on the buses).  A body that is one JWS
+(``application/jose``) is one signed state, checked as the buses check it
+(:meth:`service.rsu.Rsu.take`); with ``--signing-state-keys`` only such are taken.
 """
 
 from __future__ import annotations
@@ -18,6 +20,7 @@ from fastapi import APIRouter, Depends, Request
 from pydantic import BaseModel, Field
 
 from service import messages as msg
+from service import signing
 from service.auth import Principal
 from service.deps import AUTH_RESPONSES, RsuDep, require
 from service.errors import Rejected
@@ -59,7 +62,15 @@ _BODY = {
                 ],
                 "title": "One state or a batch",
             }
-        }
+        },
+        "application/jose": {
+            "schema": {
+                "type": "string",
+                "title": "One signed state",
+                "description": "a VehicleState's JSON signed as a JWS compact serialization "
+                "(alg EdDSA, kid the signer's key; service/signing.py)",
+            }
+        },
     },
 }
 
@@ -83,8 +94,12 @@ async def post_states(
     a batch reports each rejected item and keeps the others. A vehicle's token posts
     its own vehicle's states only (another's is rejected as ``wrong_sender``)."""
     limit = rsu.settings.http.max_body_bytes
+    own = None if who.may("admin") else who.vehicle_id  # a vehicle's token: its own id only
     try:
         raw = await read_body(request, limit)
+        if signing.is_signed(raw.strip()):  # one signed state (a JWS: application/jose)
+            rsu.take(raw.strip(), own)
+            return StatesAccepted(accepted=1)
         single = raw.lstrip()[:1] == b"{"
         # one state is held to the buses' limit; a batch to the body's
         decoded = msg.decode_states(raw, max_bytes=rsu.settings.max_message_bytes if single
@@ -93,11 +108,13 @@ async def post_states(
         rsu.reject(exc)
         raise
     out = StatesAccepted(accepted=0)
-    own = None if who.may("admin") else who.vehicle_id  # a vehicle's token: its own id only
     for k, item in enumerate(decoded):
         try:
             if isinstance(item, Rejected):
                 raise item
+            if rsu.state_keys is not None:
+                raise Rejected("unsigned", "this RSU takes signed states only: send each as "
+                               "a JWS (application/jose)", item.vehicle_id)  # fmt: skip
             rsu.accept(item, own)
             out.accepted += 1
         except Rejected as exc:

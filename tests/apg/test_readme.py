@@ -38,3 +38,18 @@ def test_the_readme_shows_the_demo_output_and_its_plot() -> None:
     plot = re.search(r"!\[[^\]]*\]\(([^)]+\.png)\)", text)
     assert plot is not None and (ROOT / plot.group(1)).is_file()
     assert "curl -s http://127.0.0.1:8000/v1/health" in text and "apg obu" in text
+
+
+def test_every_test_the_probe_table_names_exists() -> None:
+    """docs/service.md's table of the probe's findings names the test that re-runs each:
+    every one of them is a test function of that file (so the table cannot go stale)."""
+    doc = (ROOT / "docs" / "service.md").read_text()
+    table = doc.split("## The probe of issue 15", 1)[1].split("\n## ", 1)[0]
+    rows = [line for line in table.splitlines() if line.startswith("| ") and "---" not in line]
+    named = re.findall(r"`([a-z_/]+\.py)::(test_\w+)`", table)
+    assert len(rows) >= 20 and len(named) >= 25
+    for path, name in named:
+        source = (ROOT / "tests" / path).read_text()
+        assert re.search(rf"^def {name}\(", source, re.MULTILINE), f"tests/{path}::{name}"
+    for path in set(re.findall(r"`([a-z_]+/test_[a-z_]+\.py)`", table)):
+        assert (ROOT / "tests" / path).is_file(), path

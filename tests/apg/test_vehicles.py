@@ -5,6 +5,7 @@ shared server (or one the tests start)."""
 
 from __future__ import annotations
 
+import asyncio
 import json
 import os
 import signal
@@ -19,8 +20,12 @@ import pytest
 
 from clients.fleet import Fleet
 from clients.scenario import load_scenario, sample_scenario
-from service.bus.zenoh import ZenohLink
+from clients.wire import state_message
+from service import messages as msg
+from service.auth import new_token
+from service.bus.zenoh import ZenohLink, ZenohTls
 from service.process import RsuProcess
+from service.signing import Signer
 from solver.geometry import default_map
 from tests.apg.fleet import TimedLink, drive_with_fault
 from tests.net import child_pids, delete_redis_keys, free_port, new_rsu_id, process_alive
@@ -212,3 +217,137 @@ def test_a_scenario_file_and_left_ids(tmp_path: Path) -> None:
                                               "distance_m": 40, "v_mps": 8}]}))  # fmt: skip
     with pytest.raises(ValueError, match="scenario file"):
         load_scenario(MAP, bad)
+
+
+def test_a_fleet_on_a_gateway_certificate_drives_through_an_intruder(tmp_path: Path) -> None:
+    """Every ingress with its credentials, no --insecure: ``apg fleet`` drives its four
+    CAVs on one gateway certificate (``apg pki --gateway fleet=v0,...``) while another
+    vehicle's certificate publishes the probe's attack: a ghost standing in the box
+    under the fleet's ids with seq 10^12, on their keys and on its own. The access rules
+    drop the first, the RSU rejects the second as wrong_sender, and the fleet clears."""
+    imap = default_map()
+    rsu_id = new_rsu_id()
+    scenario = sample_scenario(imap, 1, 4, penetration=1.0)
+    ids = [v.vehicle_id for v in scenario.vehicles]
+    pki = tmp_path / "pki"
+    made = subprocess.run([*APG, "pki", "--out", str(pki), "--rsu-id", rsu_id, "--vehicles",
+                           "intruder", "--gateway", "fleet=" + ",".join(ids), "--days", "1"],
+                          capture_output=True, text=True, timeout=60)  # fmt: skip
+    assert made.returncode == 0, made.stderr
+    reader = new_token("test", ["read"])
+    (tmp_path / "tokens.json").write_text(json.dumps({"tokens": [reader["entry"]]}))
+    tls = ["--zenoh-tls-ca", str(pki / "ca.pem")]
+    rsu = RsuProcess(rsu_id, http_port=free_port(), zenoh_port=free_port(), zenoh_scheme="tls",
+                     insecure=False, token=reader["token"],
+                     extra=[*tls, "--zenoh-tls-cert", str(pki / "rsu.pem"), "--zenoh-tls-key",
+                            str(pki / "rsu.key"), "--zenoh-access-file", str(pki / "access.json"),
+                            "--http-tokens-file", str(tmp_path / "tokens.json")])  # fmt: skip
+    rsu.start()
+    try:
+        rsu.wait_ready()
+        fleet = subprocess.Popen(
+            [*APG, "fleet", "--rsu-id", rsu_id, "--bus", "zenoh", "--zenoh-connect",
+             rsu.zenoh_endpoint, *tls, "--zenoh-tls-cert", str(pki / "fleet.pem"),
+             "--zenoh-tls-key", str(pki / "fleet.key"), "--vehicles", "4", "--penetration",
+             "1", "--seed", "1", "--duration", "60", "--json"],
+            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        )  # fmt: skip
+
+        async def attack() -> None:
+            link = ZenohLink(rsu_id, connect=[rsu.zenoh_endpoint], mode="client",
+                             tls=ZenohTls(str(pki / "ca.pem"), str(pki / "intruder.pem"),
+                                          str(pki / "intruder.key")))  # fmt: skip
+            await link.start()
+            try:
+                path = imap.route_index("S", "N")
+                p = imap.paths[path]
+                lo, hi = p.box_entry_s, p.box_exit_s
+                while fleet.poll() is None:
+                    for vid in ids:
+                        ghost = state_message(imap, vid, "cav", path, 0.5 * (lo + hi), 0.0,
+                                              0.0, 10**12)  # fmt: skip
+                        await link.publish_state(vid, msg.encode(ghost))  # its key: dropped
+                        await link.publish_state("intruder", msg.encode(ghost))  # wrong_sender
+                    await asyncio.sleep(0.1)
+            finally:
+                await link.close()
+
+        asyncio.run(attack())
+        out, err = fleet.communicate(timeout=30)
+        health = rsu.health()
+    finally:
+        rsu.close()
+    assert fleet.returncode == 0, (out, err[-2000:], health)
+    doc = json.loads(out)
+    assert doc["vehicles"] == 4 and doc["cleared"] == 4 and doc["collisions"] == 0
+    assert doc["advisories_received"] > 0 and doc["rejected_advisories"] == 0
+    assert health["open_ingresses"] == [] and health["rejects"].get("wrong_sender", 0) > 10
+    assert set(health["rejects"]) == {"wrong_sender"}  # the ghosts on the fleet's keys never came
+
+
+def test_signatures_tell_vehicles_apart_on_redis_and_refuse_forged_advisories(
+    tmp_path: Path, redis_url: str
+) -> None:
+    """The gap Redis's ACL users leave (one stream for every vehicle's states, any
+    holder of a password may publish on any channel), closed by signatures: the RSU
+    signs its advisories and takes only signed states; ``apg fleet --bus redis`` signs
+    with its gateway key and checks the RSU's. An attacker with Redis access adds the
+    probe's ghosts (unsigned, and signed with its own key under the fleet's ids) and
+    publishes a forged advisory (full throttle, valid for 3 s) on every CAV's channel 10
+    times a second: the RSU refuses the ghosts, the fleet the forgeries, and it clears."""
+    import redis
+
+    imap = default_map()
+    rsu_id = new_rsu_id()
+    ids = [v.vehicle_id for v in sample_scenario(imap, 1, 4, penetration=1.0).vehicles]
+    pki = tmp_path / "pki"
+    make = [*APG, "pki", "--out", str(pki), "--rsu-id", rsu_id, "--vehicles", "intruder",
+            "--gateway", "fleet=" + ",".join(ids), "--days", "1"]  # fmt: skip
+    assert subprocess.run(make, capture_output=True, timeout=60).returncode == 0
+    rsu = RsuProcess(rsu_id, http_port=free_port(), zenoh_port=free_port(), redis_url=redis_url,
+                     extra=["--no-zenoh", "--signing-key", str(pki / "rsu.jwk"),
+                            "--signing-state-keys", str(pki / "state-keys.jwks")])  # fmt: skip
+    rsu.start()
+    client = redis.Redis.from_url(redis_url)
+    try:
+        rsu.wait_ready()
+        fleet = subprocess.Popen(
+            [*APG, "fleet", "--rsu-id", rsu_id, "--bus", "redis", "--redis-url", redis_url,
+             "--signing-key", str(pki / "fleet.jwk"), "--rsu-key", str(pki / "rsu.pub.jwk"),
+             "--vehicles", "4", "--penetration", "1", "--seed", "1", "--duration", "60",
+             "--json"],
+            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        )  # fmt: skip
+        intruder = Signer.load(pki / "intruder.jwk")
+        path = imap.route_index("S", "N")
+        p = imap.paths[path]
+        # the probe's forgery, well-formed: only its signature (none) gives it away
+        forged = {"rsu_id": rsu_id, "tick": 1, "t": time.time(), "valid_until": time.time() + 3,
+                  "mode": "optimal", "acceleration": 3.0, "target_speed": 15.0,
+                  "planned_s": [1.0], "planned_v": [15.0], "dt": 0.5}  # fmt: skip
+        while fleet.poll() is None:
+            for vid in ids:
+                ghost = msg.encode(state_message(imap, vid, "cav", path,
+                                                 0.5 * (p.box_entry_s + p.box_exit_s), 0.0, 0.0,
+                                                 10**12))  # fmt: skip
+                stream = f"apg:{rsu_id}:state"
+                client.xadd(stream, {b"data": ghost})
+                client.xadd(stream, {b"data": intruder.sign(ghost)})
+                now = time.time()
+                fake = msg.Advisory(**{**forged, "vehicle_id": vid, "t": now,
+                                       "valid_until": now + 3.0})  # fmt: skip
+                client.publish(f"apg:{rsu_id}:advisory:{vid}", msg.encode(fake))
+            time.sleep(0.1)
+        out, err = fleet.communicate(timeout=30)
+        health = rsu.health()
+    finally:
+        rsu.close()
+        client.close()
+        delete_redis_keys(redis_url, rsu_id)
+    assert fleet.returncode == 0, (out, err[-2000:], health)
+    doc = json.loads(out)
+    assert doc["vehicles"] == 4 and doc["cleared"] == 4 and doc["collisions"] == 0
+    assert doc["advisories_received"] > 0 and doc["unverified_advisories"] > 20
+    rejects = health["rejects"]
+    assert rejects.get("unsigned", 0) > 20 and rejects.get("wrong_sender", 0) > 20, rejects
+    assert set(rejects) == {"unsigned", "wrong_sender"}, rejects  # the fleet's own all taken

@@ -247,6 +247,8 @@ def test_rsu_command_and_environment_make_valid_settings(monkeypatch: pytest.Mon
     assert settings.zenoh.enabled and settings.zenoh.connect == ["tcp/zenoh:7447"]
     assert settings.redis.url == "redis://redis:6379/0"
     assert settings.http.host == "0.0.0.0"  # reachable through the published port
+    # open, and saying so: it would not start otherwise
+    assert settings.insecure and len(settings.open_ingresses()) == 3
 
 
 def test_every_apg_environment_variable_is_a_setting() -> None:

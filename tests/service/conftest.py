@@ -42,7 +42,7 @@ def memory_settings(**sections: Any) -> Settings:
     keyword arguments are top-level settings or whole sections as dicts."""
     sections.setdefault("zenoh", {"enabled": False})
     sections.setdefault("redis", {"url": "redis://unused"})
-    return Settings(rsu_id="t1", **sections)
+    return Settings(rsu_id="t1", insecure=True, **sections)
 
 
 def run_rsu(rsu: Rsu, hub: MemoryHub, body: Callable[[MemoryLink], Awaitable[None]]) -> None:

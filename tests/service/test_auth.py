@@ -161,7 +161,7 @@ def test_an_unreadable_token_file_stops_the_rsu_with_one_line(tmp_path: Path) ->
     run = subprocess.run(
         [sys.executable, "-m", "apg", "rsu", "--rsu-id", "t1", "--redis-url", "none",
          "--zenoh-listen", f"tcp/127.0.0.1:{free_port()}", "--http-port", str(free_port()),
-         "--http-tokens-file", str(bad)],
+         "--http-tokens-file", str(bad), "--insecure"],
         capture_output=True, text=True, timeout=60,
     )  # fmt: skip
     assert run.returncode == 1

@@ -13,6 +13,13 @@ from service.errors import Fatal
 from solver.planning import METHODS
 
 
+@pytest.fixture(autouse=True)
+def _open(monkeypatch: pytest.MonkeyPatch) -> None:
+    """These tests are about the settings, not credentials: every ingress may be open
+    (the tests of that requirement take the variable away again)."""
+    monkeypatch.setenv("APG_INSECURE", "1")
+
+
 def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="apg rsu")
     add_arguments(parser)
@@ -192,3 +199,48 @@ def test_the_service_doc_lists_every_setting() -> None:
     doc = (pathlib.Path(__file__).resolve().parents[2] / "docs" / "service.md").read_text()
     for knob in knobs():
         assert f"| `{knob.flag}` | `{knob.env}` |" in doc, knob.flag
+
+
+def test_every_open_ingress_stops_the_rsu_unless_insecure(
+    monkeypatch: pytest.MonkeyPatch, tmp_path: pathlib.Path
+) -> None:
+    """Secure by default: each way in that takes anyone is named, and the RSU does not
+    start; --insecure starts it and names them in /v1/health (Settings.open_ingresses)."""
+    monkeypatch.delenv("APG_INSECURE")
+    text = _fatal()
+    assert text.count("--insecure: refusing to start") == 1
+    assert "no --http-tokens-file" in text and "without TLS: tcp/127.0.0.1:7447" in text
+    assert "redis://127.0.0.1:6379/0 carries no password" in text
+    assert len(_settings("--insecure").open_ingresses()) == 3
+    files = {}
+    for name in ("ca.pem", "rsu.pem", "rsu.key", "access.json", "tokens.json"):
+        files[name] = tmp_path / name
+        files[name].write_text("{}")
+    tls = ["--zenoh-tls-ca", str(files["ca.pem"]), "--zenoh-tls-cert", str(files["rsu.pem"]),
+           "--zenoh-tls-key", str(files["rsu.key"])]  # fmt: skip
+    tokens = ["--http-tokens-file", str(files["tokens.json"])]
+    listen = ["--zenoh-listen", "tls/0.0.0.0:7447"]
+    access = ["--zenoh-access-file", str(files["access.json"])]
+    # each credential in turn missing, the rest there
+    cases = {
+        "no --http-tokens-file": [*tls, *listen, *access, "--redis-url", "none"],
+        "without TLS: tcp/10.0.0.2:7447": [*tokens, *tls, *listen, *access, "--redis-url",
+                                           "none", "--zenoh-connect", "tcp/10.0.0.2:7447"],
+        "no --zenoh-tls-ca": [*tokens, *listen, *access, "--redis-url", "none"],
+        "without --zenoh-access-file": [*tokens, *tls, *listen, "--redis-url", "none"],
+        "carries no password": [*tokens, *tls, *listen, *access, "--redis-url",
+                                "rediss://rsu@redis:6380/0"],
+    }  # fmt: skip
+    for want, argv in cases.items():
+        text = _fatal(*argv)
+        assert want in text and text.count(";") == 0, (want, text)
+    # everything authenticated: it starts, and says nothing is open
+    for redis in ("redis://rsu:secret@redis:6379/0", "unix:///run/redis.sock?password=pw",
+                  "none"):  # fmt: skip
+        secure = _settings(*tokens, *tls, *listen, *access, "--redis-url", redis)
+        assert secure.open_ingresses() == [] and not secure.insecure
+    # a client of a router needs no access file of its own: the router holds the rules
+    client = ["--zenoh-mode", "client", "--zenoh-connect", "tls/router:7447"]
+    assert _settings(*tokens, *tls, *client, "--redis-url", "none").open_ingresses() == []
+    # Zenoh off: only HTTP and Redis count
+    assert _settings(*tokens, "--no-zenoh", "--redis-url", "redis://:pw@r:6379").insecure is False

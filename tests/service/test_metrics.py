@@ -47,7 +47,8 @@ HISTOGRAMS = {"tick_ms": "apg_tick_duration_ms", "solve_ms": "apg_solve_ms",
 # health fields that are sums, names or percentiles of the families above
 DERIVED = {"status", "degraded", "planner", "quarantined", "rsu_id", "transports", "vehicles",
            "fallback_ticks", "states_received", "states_dropped", "tick_ms_p50", "tick_ms_p99",
-           "solve_ms_p50", "solve_ms_p99", "trip_ms_p99", "bus"}  # fmt: skip
+           "solve_ms_p50", "solve_ms_p99", "trip_ms_p99", "bus",
+           "open_ingresses"}  # fmt: skip  # open_ingresses: the settings', not a figure
 
 
 def _families(text: str) -> dict[str, dict[tuple[str, ...], float]]:

@@ -58,6 +58,7 @@ def rsu(
         zenoh={"listen": [endpoint]},
         redis={"url": redis_url},
         http={"port": hport},
+        insecure=True,
         **kw,
     )
     app = create_app(settings, make_bus(settings), imap=MAP, planner=planner)
@@ -262,7 +263,7 @@ def test_apg_rsu_runs_as_a_process_and_stops_cleanly_on_a_signal(sig: signal.Sig
     port = free_port()
     cmd = [sys.executable, "-m", "apg", "rsu", "--rsu-id", new_rsu_id(),
            "--http-port", str(port), "--zenoh-listen", f"tcp/127.0.0.1:{free_port()}",
-           "--redis-url", "none", "--log-interval-s", "0.5"]  # fmt: skip
+           "--redis-url", "none", "--log-interval-s", "0.5", "--insecure"]  # fmt: skip
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
     try:
         deadline = time.monotonic() + 60.0
@@ -292,6 +293,7 @@ def test_the_rsu_runs_on_redis_alone(redis_url: str) -> None:
         zenoh={"enabled": False},
         redis={"url": redis_url},
         http={"port": hport},
+        insecure=True,
     )
     bus = make_bus(settings)
     assert bus.name == "redis"

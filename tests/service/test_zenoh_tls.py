@@ -15,6 +15,7 @@ import pytest
 
 from apg.pki import make_pki
 from service import keys
+from service.auth import new_token
 from service.bus import TransportError
 from service.bus.zenoh import ZenohBus, ZenohLink, ZenohTls
 from tests.net import DEADLINE_S, Collector, free_port, new_rsu_id
@@ -76,6 +77,56 @@ def test_a_vehicle_speaks_only_for_itself_and_strangers_cannot_connect(tmp_path:
     asyncio.run(body())
 
 
+def test_a_gateway_speaks_for_its_vehicles_and_no_one_else(tmp_path: Path) -> None:
+    """One certificate for a fleet of vehicles (``apg pki --gateway fleet=v0,v1``): it
+    puts their states and hears their advisories; a vehicle outside its list, and a
+    vehicle with its own certificate, it cannot speak for; nor can that vehicle speak
+    for the gateway's."""
+    rsu_id = new_rsu_id()
+    d = tmp_path / "pki"
+    make_pki(d, rsu_id, ["cav-1"], days=1, gateways={"fleet": ["v0", "v1"]})
+    endpoint = f"tls/127.0.0.1:{free_port()}"
+    access = json.loads((d / "access.json").read_text())
+
+    async def body() -> None:
+        bus = ZenohBus(rsu_id, listen=[endpoint], tls=tls(d, "rsu"), access=access)
+        states = Collector()
+        await bus.start(states)
+        fleet = ZenohLink(rsu_id, connect=[endpoint], mode="client", tls=tls(d, "fleet"))
+        cav = ZenohLink(rsu_id, connect=[endpoint], mode="client", tls=tls(d, "cav-1"))
+        try:
+            await fleet.start()
+            await cav.start()
+            heard = {vid: Collector() for vid in ("v0", "v1", "cav-1")}
+            for vid in ("v0", "v1", "cav-1"):  # the fleet tries to hear cav-1's too
+                await fleet.subscribe_advisories(vid, heard[vid])
+            for _ in range(40):
+                for vid in ("v0", "v1", "v2", "cav-1"):  # v2: not the fleet's
+                    await fleet.publish_state(vid, f"fleet:{vid}".encode())
+                await cav.publish_state("v0", b"cav-1:v0")  # cav-1 as one of the fleet's
+                for vid in ("v0", "v1", "cav-1"):
+                    await bus.publish_advisory(vid, f"for-{vid}".encode())
+                if min(
+                    states.items.count(b"fleet:v0"), states.items.count(b"fleet:v1")
+                ) >= 10 and all(heard[v].items for v in ("v0", "v1")):
+                    break
+                await asyncio.sleep(0.1)
+            await asyncio.sleep(0.3)
+            assert set(states.items) == {b"fleet:v0", b"fleet:v1"}
+            assert min(states.items.count(b"fleet:v0"), states.items.count(b"fleet:v1")) >= 10
+            assert set(states.senders) == {"v0", "v1"}
+            assert set(heard["v0"].items) == {b"for-v0"} and set(heard["v1"].items) == {b"for-v1"}
+            assert heard["cav-1"].items == []
+        finally:
+            await fleet.close()
+            await cav.close()
+            await bus.close()
+
+    asyncio.run(body())
+    with pytest.raises(ValueError, match="share a name"):
+        make_pki(tmp_path / "bad", rsu_id, ["fleet"], gateways={"fleet": ["v0"]})
+
+
 def test_apg_rsu_with_mutual_tls_and_access_rules(tmp_path: Path) -> None:
     """``apg pki`` makes the files; ``apg rsu`` listens on a tls/ endpoint only, with
     the access rules; a CAV with its certificate reports and gets its advisories, its
@@ -95,11 +146,17 @@ def test_apg_rsu_with_mutual_tls_and_access_rules(tmp_path: Path) -> None:
                            rsu_id, "--vehicles", "cav-1,cav-2", "--days", "1"],
                           capture_output=True, text=True, timeout=60)  # fmt: skip
     assert made.returncode == 0, made.stderr
+    # every ingress with its credentials: it starts without --insecure
+    reader = new_token("test", ["read"])
+    tokens = tmp_path / "tokens.json"
+    tokens.write_text(json.dumps({"tokens": [reader["entry"]]}))
     rsu = RsuProcess(rsu_id, http_port=free_port(), zenoh_port=free_port(), zenoh_scheme="tls",
+                     insecure=False, token=reader["token"],
                      extra=["--zenoh-tls-ca", str(out / "ca.pem"),
                             "--zenoh-tls-cert", str(out / "rsu.pem"),
                             "--zenoh-tls-key", str(out / "rsu.key"),
-                            "--zenoh-access-file", str(out / "access.json")])  # fmt: skip
+                            "--zenoh-access-file", str(out / "access.json"),
+                            "--http-tokens-file", str(tokens)])  # fmt: skip
     rsu.start()
 
     async def drive() -> tuple[list[msg.Advisory], set[str]]:
@@ -122,7 +179,7 @@ def test_apg_rsu_with_mutual_tls_and_access_rules(tmp_path: Path) -> None:
                 if len(got) >= 10:
                     break
             # while the link is up: its token gone, the RSU forgets cav-1 at once
-            known = await asyncio.to_thread(httpx_get, rsu.url + "/v1/vehicles")
+            known = await asyncio.to_thread(httpx_get, rsu.url + "/v1/vehicles", rsu.headers)
         finally:
             await link.close()
         return got, {v["vehicle_id"] for v in known}
@@ -145,9 +202,11 @@ def test_apg_rsu_with_mutual_tls_and_access_rules(tmp_path: Path) -> None:
     assert len(advisories) >= 10 and {a.vehicle_id for a in advisories} == {"cav-1"}, log
     assert vehicles == {"cav-1"}  # cav-2's "states" from cav-1's certificate never came
     assert health["rejects"] == {} and code == 0, log
+    assert health["open_ingresses"] == [] and "--insecure" not in log
+    assert health["states_accepted"] >= 5  # its states kept coming, not only the first
 
 
-def httpx_get(url: str) -> Any:
+def httpx_get(url: str, headers: dict[str, str]) -> Any:
     import httpx
 
-    return httpx.get(url, timeout=5.0).json()
+    return httpx.get(url, headers=headers, timeout=5.0).json()
