@@ -1,4 +1,4 @@
-"""``apg bench solver|planners|tick|fuzz|soak``: benchmarks (bench/), not tests."""
+"""``apg bench solver|planners|tick|fuzz|soak|signing``: benchmarks (bench/), not tests."""
 
 from __future__ import annotations
 
@@ -107,6 +107,17 @@ def add_parser(sub: Any) -> None:
     soak.add_argument("--json", metavar="FILE", help="also write the JSON document to FILE")
     soak.add_argument("--plot", metavar="PNG", help="also write the per-minute plots as a PNG")
     soak.set_defaults(run=_soak)
+    sig = bench_sub.add_parser(
+        "signing",
+        help="what an Ed25519 signature costs per message, against decoding it",
+        description=(
+            "Times decoding a plain state and advisory (the baseline), signing each, and "
+            "checking a signed one then decoding it; medians, p99 and ratios to the baseline."
+        ),
+    )
+    sig.add_argument("--rounds", type=int, default=200)
+    sig.add_argument("--json", action="store_true", help="print one JSON document on stdout")
+    sig.set_defaults(run=_signing)
     fuzz.set_defaults(run=_fuzz)
     solver.set_defaults(run=_solver)
     pls.set_defaults(run=_planners)
@@ -235,3 +246,15 @@ def _soak(args: argparse.Namespace) -> int:
             json.dump(doc, f, indent=1)
     print(format_table(doc), end="")
     return 0 if doc["rsu_alive"] and doc["exit_code"] == 0 and doc["overruns"] == 0 else 1
+
+
+def _signing(args: argparse.Namespace) -> int:
+
+    from bench.signing import bench_signing, format_table
+
+    if args.rounds < 1:
+        print("apg: --rounds must be at least 1", file=sys.stderr)
+        return 2
+    doc = bench_signing(args.rounds)
+    print(json.dumps(doc, indent=2) if args.json else format_table(doc), end="")
+    return 0

@@ -129,3 +129,17 @@ def test_bench_soak_samples_a_real_rsu_process(tmp_path: pathlib.Path) -> None:
     noisy = memory_slope(list(range(50)), [100 + 0.01 * k + (-1) ** k for k in range(50)])
     assert noisy["lo"] < 0.6 < noisy["hi"]
     assert main(["bench", "soak", "--minutes", "0"]) == 2
+
+
+def test_bench_signing_times_sign_and_verify_against_decoding(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    assert main(["bench", "signing", "--rounds", "3", "--json"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert [m["message"] for m in doc["messages"]] == ["state", "advisory"]
+    for m in doc["messages"]:
+        assert m["signed_bytes"] > m["bytes"] > 100
+        for part in ("decode", "sign", "verify_and_decode"):
+            assert 0 < m[part]["median_us"] <= m[part]["p99_us"]
+        assert m["verify_ratio"] > 1  # checking a signature costs more than the decode alone
+    assert main(["bench", "signing", "--rounds", "0"]) == 2
