@@ -2,7 +2,8 @@
 
 ``apg rsu`` (:mod:`apg.rsu`), ``apg fleet`` and ``apg obu`` (:mod:`apg.vehicles`),
 ``apg demo`` (:mod:`apg.demo`), ``apg experiment ...`` (:mod:`apg.experiment`),
-``apg field`` (:mod:`apg.field`) and ``apg bench ...`` (:mod:`apg.bench`).  Each module
+``apg field`` (:mod:`apg.field`), ``apg sumo`` (:mod:`apg.sumo`) and ``apg bench ...``
+(:mod:`apg.bench`).  Each module
 adds its parsers and sets the function that runs them (``run``).
 """
 
@@ -13,7 +14,7 @@ import os
 import sys
 from collections.abc import Sequence
 
-from apg import bench, demo, experiment, field, pki, rsu, vehicles
+from apg import bench, demo, experiment, field, pki, rsu, sumo, vehicles
 from lab.numerics import is_reference, reference_env
 
 __all__ = ["main", "parser"]
@@ -33,6 +34,7 @@ def parser() -> argparse.ArgumentParser:
     field.add_parser(sub)
     demo.add_parser(sub)
     pki.add_parser(sub)
+    sumo.add_parser(sub)
     return top
 
 

@@ -1,0 +1,108 @@
+"""One SUMO case end to end: its route file, the bridge's run, SUMO's own figures."""
+
+from __future__ import annotations
+
+import os
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+from clients.scenario import Scenario
+from clients.sumo.bridge import SumoBridge, sumo_command
+from clients.sumo.demand import write_routes
+from clients.sumo.kpis import read_ssm, read_tripinfo
+from clients.sumo.net import NetMap
+from clients.wire import Link
+from solver.geometry import IntersectionMap
+
+__all__ = ["CaseResult", "load_api", "run_case", "sumo_binary"]
+
+
+def sumo_binary() -> str:
+    import sumo  # the eclipse-sumo wheel
+
+    return os.path.join(sumo.SUMO_HOME, "bin", "sumo")
+
+
+def load_api(name: str) -> Any:
+    """``traci`` (SUMO in its own process, over its socket) or ``libsumo`` (in this one)."""
+    if name == "traci":
+        import traci
+
+        return traci
+    if name == "libsumo":
+        import libsumo
+
+        return libsumo
+    raise ValueError(f"api {name!r}: expected traci or libsumo")
+
+
+@dataclass
+class CaseResult:
+    seed: int
+    vehicles: int
+    arrived: int
+    collisions: int
+    junction_collisions: int
+    sim_time_s: float
+    mean_time_loss_s: float | None
+    mean_time_loss_cav_s: float | None
+    mean_time_loss_human_s: float | None
+    mean_waiting_s: float | None
+    min_ttc_s: float | None
+    min_pet_s: float | None
+    max_drac_mps2: float | None
+    conflicts: int
+    advisories: int
+    advised_steps: int
+    own_steps: int
+    late_steps: int
+    pets: list[float]
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+def _mean(values: list[float]) -> float | None:
+    return sum(values) / len(values) if values else None
+
+
+async def run_case(
+    imap: IntersectionMap,
+    netmap: NetMap,
+    scenario: Scenario,
+    link: Link,
+    out_dir: str | Path,
+    *,
+    api: str = "traci",
+    realtime: bool = True,
+    compliance: float = 0.7,
+    duration_s: float = 120.0,
+    rsu_id: str | None = None,
+) -> CaseResult:
+    """Run ``scenario`` in SUMO over ``link`` (started and closed by the caller); its
+    files go to ``out_dir`` (``case<seed>.rou.xml``, ``.trip.xml``, ``.ssm.xml``)."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    stem = out / f"case{scenario.seed}"
+    routes = write_routes(imap, netmap, scenario, f"{stem}.rou.xml")
+    trip, ssm = f"{stem}.trip.xml", f"{stem}.ssm.xml"
+    cmd = sumo_command(sumo_binary(), str(netmap.net_file), str(routes), seed=scenario.seed,
+                       tripinfo=trip, ssm=ssm)  # fmt: skip
+    bridge = SumoBridge(imap, netmap, load_api(api), cmd, link, realtime=realtime,
+                        compliance=compliance, seed=scenario.seed, rsu_id=rsu_id)  # fmt: skip
+    res = await bridge.run(duration_s)
+    trips = read_tripinfo(trip)
+    s = read_ssm(ssm)
+    loss = [t.time_loss_s for t in trips]
+    return CaseResult(
+        seed=scenario.seed, vehicles=res.vehicles, arrived=res.arrived,
+        collisions=res.collisions, junction_collisions=res.junction_collisions,
+        sim_time_s=res.sim_time_s, mean_time_loss_s=_mean(loss),
+        mean_time_loss_cav_s=_mean([t.time_loss_s for t in trips if t.kind == "cav"]),
+        mean_time_loss_human_s=_mean([t.time_loss_s for t in trips if t.kind != "cav"]),
+        mean_waiting_s=_mean([t.waiting_s for t in trips]), min_ttc_s=s.min_ttc_s,
+        min_pet_s=s.min_pet_s, max_drac_mps2=s.max_drac_mps2, conflicts=s.conflicts,
+        advisories=res.advisories, advised_steps=res.advised_steps, own_steps=res.own_steps,
+        late_steps=res.late_steps, pets=s.pets,
+    )  # fmt: skip

@@ -1,0 +1,66 @@
+"""SUMO's humans with the RSU's CAVs: a case over TraCI against ``apg rsu`` as a real
+process over Zenoh, and SUMO alone (no RSU) as its baseline."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from service.process import RsuProcess
+from tests.net import free_port, new_rsu_id
+
+pytest.importorskip("traci", reason="the sumo extra is not installed")
+
+APG = [sys.executable, "-m", "apg"]
+
+
+def test_apg_sumo_against_apg_rsu_over_zenoh(tmp_path: Path) -> None:
+    """Two cases of 6 vehicles, half CAVs, SUMO in its own process (TraCI), the RSU a
+    real process: nobody collides (SUMO checks the junction), everyone arrives, the
+    CAVs drive on advisories, and the delays come from SUMO's tripinfo."""
+    rsu_id = new_rsu_id()
+    rsu = RsuProcess(rsu_id, http_port=free_port(), zenoh_port=free_port())
+    rsu.start()
+    try:
+        rsu.wait_ready()
+        png = tmp_path / "sumo.png"
+        done = subprocess.run(
+            [*APG, "sumo", "--cases", "2", "--vehicles", "6", "--penetration", "0.5",
+             "--seed", "3", "--rsu-id", rsu_id, "--bus", "zenoh", "--zenoh-connect",
+             rsu.zenoh_endpoint, "--api", "traci", "--out", str(tmp_path / "out"), "--json",
+             "--plot", str(png)],
+            capture_output=True, text=True, timeout=240,
+        )  # fmt: skip
+        health = rsu.health()
+    finally:
+        rsu.close()
+    assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
+    doc = json.loads(done.stdout)
+    s = doc["summary"]
+    assert s["cases"] == 2 and s["vehicles"] == 12 and s["arrived"] == 12
+    assert s["collisions"] == 0 and s["junction_collisions"] == 0
+    assert s["advisories"] > 50 and health["states_accepted"] > 500
+    assert health["rejects"].get("off_map", 0) == 0  # SUMO's poses match the map
+    for r in doc["rows"]:
+        assert r["advised_steps"] > 0  # its CAVs drove on the RSU's advice
+        assert 0.0 <= r["mean_time_loss_s"] < 40.0
+        assert r["min_ttc_s"] is None or r["min_ttc_s"] > 0.0
+    assert png.stat().st_size > 10_000
+
+
+def test_sumo_alone_is_the_baseline(tmp_path: Path) -> None:
+    """No RSU (``--bus none``), in-process libsumo, as fast as SUMO goes: its humans
+    and its CAVs (on SUMO's own driving) all arrive without a collision."""
+    done = subprocess.run(
+        [*APG, "sumo", "--cases", "3", "--vehicles", "8", "--bus", "none", "--api",
+         "libsumo", "--out", str(tmp_path), "--json"],
+        capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    assert done.returncode == 0, done.stderr[-3000:]
+    s = json.loads(done.stdout)["summary"]
+    assert s["arrived"] == s["vehicles"] == 24 and s["collisions"] == 0
+    assert s["advisories"] == 0 and 0.0 < s["mean_time_loss_s"] < 40.0
