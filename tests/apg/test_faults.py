@@ -91,7 +91,7 @@ def watched(rsu: RsuProcess, drive: Callable[[], Any]) -> Watched:
     return Watched(result, health.samples, final, code, log)
 
 
-def test_the_planner_killed_mid_run() -> None:
+def test_the_planner_killed_mid_run(record_property: Any) -> None:
     """SIGKILL of the planner's worker 2 s in: the RSU sends fallback advisories at once
     (cause planner_down) and says degraded with the reason while the worker is gone,
     starts a new one by itself, and then plans again and says ok."""
@@ -126,9 +126,17 @@ def test_the_planner_killed_mid_run() -> None:
     back = max(t for t, doc in run.samples if doc.get("planner", {}).get("state") == "down")
     assert sum(t > back for t in arrivals) > 10  # advisories came again once it was back
     assert code == 0, log
+    # the figures, for the record (pytest --junitxml); the asserts above are the test
+    first_down = min(t for t, doc in run.samples if doc.get("planner", {}).get("state") == "down")
+    record_property("health_down_after_kill_s", round(first_down - killed_at[0], 2))
+    record_property("planner_down_s", round(back - killed_at[0], 2))
+    record_property("fallback_ticks_planner_down", final["fallback_causes"]["planner_down"])
+    record_property("advisories_after", sum(t > back for t in arrivals))
+    record_property("collisions", fleet.world.n_collisions)
+    record_property("all_cleared", fleet.world.all_out_of_zone())
 
 
-def test_redis_frozen_then_killed_and_restarted_mid_run() -> None:
+def test_redis_frozen_then_killed_and_restarted_mid_run(record_property: Any) -> None:
     """An RSU on Zenoh and a Redis of the test's own; the fleet drives over Zenoh. Redis
     is frozen (SIGSTOP) for 3 s, then killed, then started again 3 s later. Zenoh's
     advisories never stop (the stalled transport holds up neither the tick nor the
@@ -198,9 +206,17 @@ def test_redis_frozen_then_killed_and_restarted_mid_run() -> None:
     assert not [r for r in final["degraded"] if r.startswith("redis")], final["degraded"]
     assert final["publish_errors"] > 0  # the sends Redis failed were counted
     assert code == 0, log
+    record_property("zenoh_advisories_while_frozen_3s", len(frozen))
+    record_property("zenoh_advisories_while_gone_3s", len(gone))
+    record_property("health_redis_down_samples", len(during))
+    record_property("publish_errors", final["publish_errors"])
+    record_property("collisions", fleet.world.n_collisions)
+    record_property("all_cleared", fleet.world.all_out_of_zone())
 
 
-def test_the_zenoh_router_between_the_rsu_and_the_fleet_killed_and_restarted() -> None:
+def test_the_zenoh_router_between_the_rsu_and_the_fleet_killed_and_restarted(
+    record_property: Any,
+) -> None:
     """The RSU and the fleet meet only through a Zenoh router (as across a city: the
     fleet a client of it, as docs/deploy.md has vehicles), which is killed 2 s in and
     started again 3 s later on the same port. The fleet sees the
@@ -246,3 +262,9 @@ def test_the_zenoh_router_between_the_rsu_and_the_fleet_killed_and_restarted() -
     assert sum(t > found for t in arrivals) > 10  # advisories came again by themselves
     assert final["bus"]["zenoh"]["state"] == "up"
     assert code == 0, log
+    record_property("rsu_lost_seen_after_s", round(lost - marks["killed"], 3))
+    record_property("rsu_found_after_router_back_s", round(found - marks["back"], 3))
+    record_property("first_advisory_after_found_s",
+                    round(min(t for t in arrivals if t > found) - found, 3))  # fmt: skip
+    record_property("collisions", fleet.world.n_collisions)
+    record_property("all_cleared", fleet.world.all_out_of_zone())

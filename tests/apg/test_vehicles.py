@@ -14,6 +14,7 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -109,7 +110,9 @@ def test_fleet_rsu_and_obu_as_three_processes(bus: str, redis_url: str) -> None:
     assert all(a["mode"] in ("optimal", "fallback") and "age_ms" in a for a in lines)
 
 
-def test_an_rsu_killed_mid_run_leaves_nothing_behind_and_a_new_one_takes_over() -> None:
+def test_an_rsu_killed_mid_run_leaves_nothing_behind_and_a_new_one_takes_over(
+    record_property: Any,
+) -> None:
     """The RSU is killed (SIGKILL) 1.5 s into the run and a new one started on the same
     ports: the killed one's planner worker and resource tracker go with it (no orphans),
     the fleet sees the RSU's liveliness token vanish at once and its CAVs drive on their
@@ -191,6 +194,13 @@ def test_an_rsu_killed_mid_run_leaves_nothing_behind_and_a_new_one_takes_over() 
     lines = [json.loads(line) for line in out.splitlines()]
     assert any(a["t"] > back_at[0] for a in lines)  # the WebSocket OBU reconnected
     assert "reconnecting" in err
+    # the figures, for the record (pytest --junitxml); the asserts above are the test
+    record_property("rsu_lost_seen_after_s", round(lost_after, 3))
+    record_property("without_rsu_s", round(back_at[0] - killed_at[0], 2))
+    record_property("first_advisory_after_back_s", round(min(after) - back_at[0], 3))
+    record_property("own_fallback_steps", fleet.counts.own_fallbacks)
+    record_property("collisions", fleet.world.n_collisions)
+    record_property("all_cleared", fleet.world.all_out_of_zone())
 
 
 def test_a_scenario_file_and_left_ids(tmp_path: Path) -> None:
