@@ -34,6 +34,11 @@ def add_parser(sub: Any) -> None:
     p.add_argument("--vehicles", type=int, default=8)
     p.add_argument("--penetration", type=rate, default=0.5, help="CAV share in [0, 1]")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--flow-vph", type=float, metavar="VPH",
+                   help="Poisson arrivals at this rate per approach instead of --vehicles at "
+                   "once (the sampler's flows, clients.scenario.sample_flow)")  # fmt: skip
+    p.add_argument("--flow-duration", type=float, default=120.0, metavar="S",
+                   help="how long the flow arrives [s] (--duration must outlast it)")  # fmt: skip
     p.add_argument("--rsu-id", default="rsu1")
     p.add_argument("--bus", choices=("zenoh", "redis", "none"), default="zenoh")
     p.add_argument("--zenoh-connect", action="append", metavar="ENDPOINT",
@@ -138,11 +143,12 @@ def plot_doc(doc: dict[str, Any], path: str) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    if args.cases < 1 or args.vehicles < 1:
-        print("apg sumo: --cases and --vehicles must be at least 1", file=sys.stderr)
+    if args.cases < 1 or args.vehicles < 1 or (args.flow_vph is not None and args.flow_vph <= 0):
+        print("apg sumo: --cases and --vehicles must be at least 1, --flow-vph positive",
+              file=sys.stderr)  # fmt: skip
         return 2
     from apg.vehicles import make_link
-    from clients.scenario import sample_scenario
+    from clients.scenario import sample_flow, sample_scenario
     from clients.sumo.net import write_network
     from clients.sumo.run import run_case
     from service.bus.memory import MemoryHub, MemoryLink
@@ -161,7 +167,11 @@ def run(args: argparse.Namespace) -> int:
                              redis_url=args.redis_url)  # fmt: skip
         await link.start()
         try:
-            sc = sample_scenario(imap, seed, args.vehicles, penetration=args.penetration)
+            if args.flow_vph:
+                sc = sample_flow(imap, seed, args.flow_vph, args.flow_duration,
+                                 penetration=args.penetration)  # fmt: skip
+            else:
+                sc = sample_scenario(imap, seed, args.vehicles, penetration=args.penetration)
             res = await run_case(imap, netmap, sc, link, out, api=args.api,
                                  compliance=args.compliance, duration_s=args.duration,
                                  realtime=args.bus != "none",  # a real RSU lives in real time
@@ -174,7 +184,8 @@ def run(args: argparse.Namespace) -> int:
         for k in range(args.cases):
             rows.append(asyncio.run(one(args.seed + k)))
             advance()
-    doc = {"bus": args.bus, "penetration": args.penetration, "vehicles_per_case": args.vehicles,
+    per_case = f"{args.flow_vph:g} veh/h per approach" if args.flow_vph else args.vehicles
+    doc = {"bus": args.bus, "penetration": args.penetration, "vehicles_per_case": per_case,
            "junction_type": args.junction_type, "api": args.api, "compliance": args.compliance,
            "net": str(netmap.net_file), "rows": rows, "summary": _summary(rows)}  # fmt: skip
     if args.plot:

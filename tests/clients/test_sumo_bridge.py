@@ -64,3 +64,17 @@ def test_sumo_alone_is_the_baseline(tmp_path: Path) -> None:
     s = json.loads(done.stdout)["summary"]
     assert s["arrived"] == s["vehicles"] == 24 and s["collisions"] == 0
     assert s["advisories"] == 0 and 0.0 < s["mean_time_loss_s"] < 40.0
+
+
+def test_a_poisson_flow_as_sumo_demand(tmp_path: Path) -> None:
+    """``--flow-vph``: the sampler's Poisson arrivals per approach, each departing at
+    its arrival time; all of them arrive, none collides."""
+    done = subprocess.run(
+        [*APG, "sumo", "--cases", "1", "--bus", "none", "--api", "libsumo", "--flow-vph",
+         "400", "--flow-duration", "40", "--out", str(tmp_path), "--json"],
+        capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    assert done.returncode == 0, done.stderr[-3000:]
+    s = json.loads(done.stdout)["summary"]
+    # 400 veh/h on each of 4 approaches for 40 s: about 18 vehicles
+    assert 6 <= s["vehicles"] <= 40 and s["arrived"] == s["vehicles"] and s["collisions"] == 0
