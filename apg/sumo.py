@@ -39,6 +39,9 @@ def add_parser(sub: Any) -> None:
                    "once (the sampler's flows, clients.scenario.sample_flow)")  # fmt: skip
     p.add_argument("--flow-duration", type=float, default=120.0, metavar="S",
                    help="how long the flow arrives [s] (--duration must outlast it)")  # fmt: skip
+    p.add_argument("--in-process", metavar="PLANNER",
+                   help="no RSU process: plan in this process on SUMO's clock with PLANNER "
+                   "(e.g. apg; the RSU's own decision step), as fast as it goes")  # fmt: skip
     p.add_argument("--rsu-id", default="rsu1")
     p.add_argument("--bus", choices=("zenoh", "redis", "none"), default="zenoh")
     p.add_argument("--zenoh-connect", action="append", metavar="ENDPOINT",
@@ -153,31 +156,43 @@ def run(args: argparse.Namespace) -> int:
     from clients.sumo.run import run_case
     from service.bus.memory import MemoryHub, MemoryLink
     from solver.geometry import default_map, load_map
+    from solver.planning import METHODS, make_planner
 
     imap = load_map(args.map) if args.map else default_map()
     out = Path(args.out)
     netmap = write_network(imap, out, junction_type=args.junction_type)
     rows: list[dict[str, Any]] = []
 
+    if args.in_process and args.in_process not in METHODS:
+        print(f"apg sumo: --in-process {args.in_process!r}: expected one of "
+              f"{', '.join(METHODS)}", file=sys.stderr)  # fmt: skip
+        return 2
+
     async def one(seed: int) -> dict[str, Any]:
-        if args.bus == "none":
-            link: Any = MemoryLink(MemoryHub(), args.rsu_id)
+        if args.in_process:
+            link: Any = None
+        elif args.bus == "none":
+            link = MemoryLink(MemoryHub(), args.rsu_id)
         else:
             link = make_link(args.bus, args.rsu_id, zenoh_connect=args.zenoh_connect,
                              redis_url=args.redis_url)  # fmt: skip
-        await link.start()
+        if link is not None:
+            await link.start()
         try:
             if args.flow_vph:
                 sc = sample_flow(imap, seed, args.flow_vph, args.flow_duration,
                                  penetration=args.penetration)  # fmt: skip
             else:
                 sc = sample_scenario(imap, seed, args.vehicles, penetration=args.penetration)
+            planner = make_planner(args.in_process, imap) if args.in_process else None
             res = await run_case(imap, netmap, sc, link, out, api=args.api,
                                  compliance=args.compliance, duration_s=args.duration,
                                  realtime=args.bus != "none",  # a real RSU lives in real time
-                                 rsu_id=None if args.bus == "none" else args.rsu_id)  # fmt: skip
+                                 rsu_id=None if args.bus == "none" else args.rsu_id,
+                                 planner=planner)  # fmt: skip
         finally:
-            await link.close()
+            if link is not None:
+                await link.close()
         return res.to_dict()
 
     with progress("SUMO cases", args.cases) as advance:
@@ -185,7 +200,8 @@ def run(args: argparse.Namespace) -> int:
             rows.append(asyncio.run(one(args.seed + k)))
             advance()
     per_case = f"{args.flow_vph:g} veh/h per approach" if args.flow_vph else args.vehicles
-    doc = {"bus": args.bus, "penetration": args.penetration, "vehicles_per_case": per_case,
+    bus = f"in-process {args.in_process}" if args.in_process else args.bus
+    doc = {"bus": bus, "penetration": args.penetration, "vehicles_per_case": per_case,
            "junction_type": args.junction_type, "api": args.api, "compliance": args.compliance,
            "net": str(netmap.net_file), "rows": rows, "summary": _summary(rows)}  # fmt: skip
     if args.plot:

@@ -32,7 +32,7 @@ import random
 import subprocess
 import sys
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Awaitable, Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -122,6 +122,8 @@ class SumoBridge:
         realtime: bool = True,
         rsu_id: str | None = None,
         label: str | None = None,
+        clock: Callable[[], float] = time.time,
+        after_states: Callable[[], Awaitable[None]] | None = None,
     ) -> None:
         if not 0.0 <= compliance <= 1.0:
             raise ValueError(f"compliance must lie in [0, 1], not {compliance}")
@@ -136,6 +138,8 @@ class SumoBridge:
         self.realtime = realtime
         self.rsu_id = rsu_id
         self.label = label
+        self.clock = clock  # the vehicles' clock: the wall's, or the simulation's
+        self.after_states = after_states  # e.g. an in-process RSU's tick
         self.result = BridgeResult()
         self._latest: dict[str, msg.Advisory] = {}
         self._seq: dict[str, int] = {}
@@ -149,7 +153,7 @@ class SumoBridge:
         except ValidationError:
             self.result.advisories_refused += 1
             return
-        if advisory_problem(adv, time.time(), self.rsu_id):
+        if advisory_problem(adv, self.clock(), self.rsu_id):
             self.result.advisories_refused += 1
             return
         self.result.advisories += 1
@@ -244,17 +248,19 @@ class SumoBridge:
             res.collisions += 1
             res.junction_collisions += str(c.lane).startswith(":")
             log.warning("collision: %s into %s on %s (%s)", c.collider, c.victim, c.lane, c.type)
-        now = time.time()
+        now = self.clock()
         for vid in api.vehicle.getIDList():
             state = self.state_of(vid, now)
             if state is not None:
                 await self.link.publish_state(vid, msg.encode(state))
                 res.states_sent += 1
+        if self.after_states is not None:
+            await self.after_states()
 
     async def _act(self) -> None:
         """Each connected vehicle's speed for the coming step, from its advisory."""
         api, res = self.api, self.result
-        now = time.time()
+        now = self.clock()
         for vid in api.vehicle.getIDList():
             kind = res.kinds.get(vid, "hdv")
             if kind == "hdv":

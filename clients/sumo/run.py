@@ -10,12 +10,14 @@ from typing import Any
 from clients.scenario import Scenario
 from clients.sumo.bridge import SumoBridge, sumo_command
 from clients.sumo.demand import write_routes
+from clients.sumo.inproc import InProcessRsu
 from clients.sumo.kpis import read_ssm, read_tripinfo
 from clients.sumo.net import NetMap
 from clients.wire import Link
 from solver.geometry import IntersectionMap
+from solver.planning import Planner
 
-__all__ = ["CaseResult", "load_api", "run_case", "sumo_binary"]
+__all__ = ["SIM_EPOCH", "CaseResult", "load_api", "run_case", "sumo_binary"]
 
 
 def sumo_binary() -> str:
@@ -67,11 +69,15 @@ def _mean(values: list[float]) -> float | None:
     return sum(values) / len(values) if values else None
 
 
+SIM_EPOCH = 1_800_000_000.0
+"""The simulation's clock for an in-process run: this UNIX time plus SUMO's time [s]."""
+
+
 async def run_case(
     imap: IntersectionMap,
     netmap: NetMap,
     scenario: Scenario,
-    link: Link,
+    link: Link | None,
     out_dir: str | Path,
     *,
     api: str = "traci",
@@ -79,9 +85,13 @@ async def run_case(
     compliance: float = 0.7,
     duration_s: float = 120.0,
     rsu_id: str | None = None,
+    planner: Planner | None = None,
 ) -> CaseResult:
-    """Run ``scenario`` in SUMO over ``link`` (started and closed by the caller); its
-    files go to ``out_dir`` (``case<seed>.rou.xml``, ``.trip.xml``, ``.ssm.xml``)."""
+    """Run ``scenario`` in SUMO over ``link`` (started and closed by the caller), or,
+    with ``link`` None, against ``planner`` in this process on SUMO's clock
+    (:class:`~clients.sumo.inproc.InProcessRsu`; as fast as it goes; None: no planner,
+    every CAV on its own fallback); its files go to ``out_dir`` (``case<seed>.rou.xml``,
+    ``.trip.xml``, ``.ssm.xml``)."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     stem = out / f"case{scenario.seed}"
@@ -89,8 +99,20 @@ async def run_case(
     trip, ssm = f"{stem}.trip.xml", f"{stem}.ssm.xml"
     cmd = sumo_command(sumo_binary(), str(netmap.net_file), str(routes), seed=scenario.seed,
                        tripinfo=trip, ssm=ssm)  # fmt: skip
-    bridge = SumoBridge(imap, netmap, load_api(api), cmd, link, realtime=realtime,
-                        compliance=compliance, seed=scenario.seed, rsu_id=rsu_id)  # fmt: skip
+    sumo_api = load_api(api)
+    inproc: InProcessRsu | None = None
+    if link is None:
+
+        def sim_clock() -> float:
+            return SIM_EPOCH + float(sumo_api.simulation.getTime())
+
+        inproc = InProcessRsu(imap, planner, sim_clock)
+        bridge = SumoBridge(imap, netmap, sumo_api, cmd, inproc, realtime=False,
+                            compliance=compliance, seed=scenario.seed, rsu_id=inproc.rsu_id,
+                            clock=sim_clock, after_states=inproc.tick)  # fmt: skip
+    else:
+        bridge = SumoBridge(imap, netmap, sumo_api, cmd, link, realtime=realtime,
+                            compliance=compliance, seed=scenario.seed, rsu_id=rsu_id)  # fmt: skip
     res = await bridge.run(duration_s)
     trips = read_tripinfo(trip)
     s = read_ssm(ssm)

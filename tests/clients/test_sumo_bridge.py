@@ -78,3 +78,24 @@ def test_a_poisson_flow_as_sumo_demand(tmp_path: Path) -> None:
     s = json.loads(done.stdout)["summary"]
     # 400 veh/h on each of 4 approaches for 40 s: about 18 vehicles
     assert 6 <= s["vehicles"] <= 40 and s["arrived"] == s["vehicles"] and s["collisions"] == 0
+
+
+def test_the_rsus_decision_in_process_on_sumos_clock(tmp_path: Path) -> None:
+    """``--in-process apg``: libsumo in this process, the APG planner and the RSU's
+    decision step on SUMO's clock, as fast as they go. Two cases of 8 vehicles, half
+    CAVs: nobody collides, everyone arrives, the CAVs drive on advisories most of the
+    time, and the delay from SUMO's tripinfo lies in a range a junction of this size
+    gives (a vehicle crosses 200 m in about 20 s)."""
+    done = subprocess.run(
+        [*APG, "sumo", "--cases", "2", "--vehicles", "8", "--penetration", "0.5",
+         "--in-process", "apg", "--api", "libsumo", "--out", str(tmp_path), "--json"],
+        capture_output=True, text=True, timeout=180,
+    )  # fmt: skip
+    assert done.returncode == 0, done.stderr[-3000:]
+    doc = json.loads(done.stdout)
+    s = doc["summary"]
+    assert doc["bus"] == "in-process apg"
+    assert s["arrived"] == s["vehicles"] == 16 and s["collisions"] == 0
+    assert 0.0 < s["mean_time_loss_s"] < 40.0
+    for r in doc["rows"]:
+        assert r["advised_steps"] > 5 * r["own_steps"]
