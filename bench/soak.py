@@ -4,10 +4,12 @@ An ``apg rsu`` process starts on loopback (Zenoh, Redis when one answers, HTTP) 
 runs for ``--minutes`` under everything it would meet beside a real intersection at
 once, so that what grows with time shows:
 
-* ``--vehicles`` virtual CAVs at 10 Hz over Zenoh, as ``apg bench tick`` drives them:
-  each on its latest advisory, and one that has left the cooperation zone goes
-  (``Link.leave``) and comes back under a new id, so thousands of vehicles pass
-  through the registry and the transports over the hour, never more than the count;
+* ``--vehicles`` virtual CAVs at 10 Hz over Zenoh: the virtual fleet
+  (``clients.fleet``, the CAVs with their own safety layer, as ``apg fleet`` drives
+  them) runs the sampler's cases one after another, each on a Zenoh session of its
+  own that closes when the case is done (its vehicles' liveliness tokens go with it),
+  so a hundred sessions and over a thousand vehicles pass through the registry and
+  the transports over the hour, never more than ``--vehicles`` at once;
 * an operator polling ``/v1/health``, ``/v1/plan``, ``/v1/vehicles`` and ``/metrics``
   every second, and a WebSocket client that connects, reads plans for a few seconds
   and goes, over and over;
@@ -15,9 +17,11 @@ once, so that what grows with time shows:
   Zenoh, Redis and HTTP from a process at the lowest priority.
 
 Each minute it records the RSU's resident set (and its planner worker's), its open
-file descriptors and threads, the state-to-advisory and tick-to-advisory latency the
-vehicles saw in that minute (median, p99, max), and that minute's ticks, overruns,
-late ticks, fallback advisories, accepted and rejected states.  The verdict: alive
+file descriptors and threads, the state-to-advisory latency (a state's send to the
+first advisory naming it) and tick-to-advisory latency (the advisory's tick start to
+its arrival) the vehicles saw in that minute (median, p99, max), and that minute's
+ticks, overruns, late ticks, fallback advisories by cause, accepted and rejected
+states, and the cases' outcomes (cleared, collisions).  The verdict: alive
 throughout and exit 0 on SIGTERM; the growth of memory after warm-up as a slope
 [MB/h] with its 95 % interval (least squares over the minutes after the first
 ``WARMUP_MIN``); file descriptors and threads first against last; and whether the last
@@ -28,10 +32,12 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import json
 import multiprocessing as mp
 import os
 import time
 from collections.abc import Callable
+from dataclasses import dataclass, field
 from typing import Any
 
 import httpx
@@ -39,8 +45,8 @@ import numpy as np
 import websockets
 
 from bench.fuzz import _children, _hostile_main, _rss_mb
-from bench.solver import upstream_for
-from bench.tick import _drive, _Fleet, _stats, _Vehicle
+from bench.tick import _stats
+from clients.fleet import Fleet
 from clients.scenario import sample_scenario
 from service.bus.zenoh import ZenohLink
 from service.process import RsuProcess, free_port
@@ -116,6 +122,92 @@ def _delta(after: dict[str, Any], before: dict[str, Any], field: str) -> int:
     return int(a - b)
 
 
+@dataclass
+class _Tally:
+    """What the vehicles saw, summed over the cases (the latency lists grow by minute)."""
+
+    states: int = 0
+    advisories: int = 0
+    fallbacks: int = 0
+    cases: int = 0
+    vehicles: int = 0
+    cleared: int = 0
+    collisions: int = 0
+    latency_ms: list[float] = field(default_factory=list)
+    tick_to_adv_ms: list[float] = field(default_factory=list)
+    sent: dict[tuple[str, int], float] = field(default_factory=dict)
+
+
+class _TimingLink:
+    """A vehicle link that notes each state's send and each advisory's arrival, and
+    passes everything on (the fleet sees the link it wraps)."""
+
+    def __init__(self, link: ZenohLink, tally: _Tally) -> None:
+        self.link = link
+        self.tally = tally
+        self.rsu_id = link.rsu_id
+
+    async def start(self) -> None:
+        await self.link.start()
+
+    async def publish_state(self, vehicle_id: str, payload: bytes) -> None:
+        self.tally.sent[(vehicle_id, int(json.loads(payload)["seq"]))] = time.time()
+        self.tally.states += 1
+        await self.link.publish_state(vehicle_id, payload)
+
+    async def subscribe_advisories(self, vehicle_id: str, on_advisory: Callable[[bytes], None]
+                                   ) -> None:  # fmt: skip
+        tally = self.tally
+
+        def noted(raw: bytes) -> None:
+            now = time.time()
+            adv = json.loads(raw)
+            tally.advisories += 1
+            tally.fallbacks += adv["mode"] == "fallback"
+            tally.tick_to_adv_ms.append(1e3 * (now - adv["t"]))
+            if adv.get("state_seq") is not None:
+                sent = tally.sent.pop((adv["vehicle_id"], adv["state_seq"]), None)
+                if sent is not None:
+                    tally.latency_ms.append(1e3 * (now - sent))
+            on_advisory(raw)
+
+        await self.link.subscribe_advisories(vehicle_id, noted)
+
+    async def leave(self, vehicle_id: str) -> None:
+        await self.link.leave(vehicle_id)
+
+    async def subscribe_plans(self, on_plan: Callable[[bytes], None]) -> None:
+        await self.link.subscribe_plans(on_plan)
+
+    async def watch_rsu(self, on_change: Callable[[bool], None]) -> bool:
+        return await self.link.watch_rsu(on_change)
+
+    async def close(self) -> None:
+        await self.link.close()
+
+
+async def _cases(rsu: RsuProcess, tally: _Tally, vehicles: int, seed: int, seconds: float,
+                 stop: asyncio.Event) -> None:  # fmt: skip
+    """The fleet's cases one after another until ``seconds`` have passed."""
+    imap = default_map()
+    t_end = time.monotonic() + seconds
+    k = 0
+    while (left := t_end - time.monotonic()) > 5.0 and not stop.is_set():
+        sc = sample_scenario(imap, seed + k, vehicles, penetration=1.0)  # as apg fleet
+        link = _TimingLink(ZenohLink(rsu.rsu_id, connect=[rsu.zenoh_endpoint]), tally)
+        fleet = Fleet(imap, sc, link, seed=seed + k, duration_s=min(60.0, left))
+        await link.start()
+        try:
+            summary = fleet.summary(await fleet.run())
+        finally:
+            await link.close()
+        tally.cases += 1
+        tally.vehicles += summary.vehicles
+        tally.cleared += summary.cleared
+        tally.collisions += summary.collisions
+        k += 1
+
+
 async def _soak(
     rsu: RsuProcess,
     minutes: float,
@@ -126,12 +218,7 @@ async def _soak(
     sample_s: float,
     say: Callable[[str], None],
 ) -> dict[str, Any]:
-    imap = default_map()
-    sc = sample_scenario(imap, seed, vehicles, upstream_m=upstream_for(vehicles),
-                         kinds=("cav",) * vehicles)  # fmt: skip
-    fleet = _Fleet(imap, [_Vehicle(v.vehicle_id, v.path_index, v.s_m, v.v_mps)
-                          for v in sc.vehicles])  # fmt: skip
-    link = ZenohLink(rsu.rsu_id, connect=[rsu.zenoh_endpoint])
+    tally = _Tally()
     seconds = 60.0 * minutes
     assert rsu.proc is not None
     pid = rsu.proc.pid
@@ -140,16 +227,21 @@ async def _soak(
                             "ws_messages", "ws_error"), 0)  # fmt: skip
     rows: list[dict[str, Any]] = []
     spec = {"messages": max(int(hostile_hz * seconds), 1), "seed": seed,
-            "real_ids": [v.vid for v in fleet.vehicles], "rsu_id": rsu.rsu_id,
+            "real_ids": [f"v{k}" for k in range(vehicles)], "rsu_id": rsu.rsu_id,
             "zenoh": rsu.zenoh_endpoint, "redis_url": redis_url, "http": rsu.url,
             "rate_hz": hostile_hz, "timeout_s": seconds + 60}  # fmt: skip
     ctx = mp.get_context("spawn")
     ours, theirs = ctx.Pipe()
     hostile = ctx.Process(target=_hostile_main, args=(theirs, spec)) if hostile_hz > 0 else None
 
+    def marks() -> tuple[int, ...]:
+        t = tally
+        return (len(t.latency_ms), len(t.tick_to_adv_ms), t.advisories, t.fallbacks, t.states,
+                t.cases, t.cleared, t.collisions)  # fmt: skip
+
     async def sample() -> None:
         before = await asyncio.to_thread(rsu.health)
-        marks = (0, 0, fleet.advisories, fleet.fallbacks, fleet.states, fleet.respawns)
+        m0 = marks()
         t0 = time.monotonic()
         k = 0
         while not stop.is_set():
@@ -159,7 +251,7 @@ async def _soak(
             if stop.is_set() and time.monotonic() - t0 < (k - 0.5) * sample_s:
                 break  # a partial last minute would read as an outlier
             after = await asyncio.to_thread(rsu.health)
-            lat, t2a = fleet.latency_ms[marks[0] :], fleet.tick_to_adv_ms[marks[1] :]
+            lat, t2a = tally.latency_ms[m0[0] :], tally.tick_to_adv_ms[m0[1] :]
             workers = _children(pid)
             rows.append({
                 "minute": k * sample_s / 60.0,
@@ -174,40 +266,39 @@ async def _soak(
                 "late_ticks": _delta(after, before, "late_ticks"),
                 "accepted": _delta(after, before, "states_accepted"),
                 "rejected": _delta(after, before, "rejects"),
-                "advisories": fleet.advisories - marks[2],
-                "fallback_advisories": fleet.fallbacks - marks[3],
-                "states_sent": fleet.states - marks[4],
-                "respawns": fleet.respawns - marks[5],
+                "advisories": tally.advisories - m0[2],
+                "fallback_advisories": tally.fallbacks - m0[3],
+                "states_sent": tally.states - m0[4],
+                "cases": tally.cases - m0[5],
+                "cleared": tally.cleared - m0[6],
+                "collisions": tally.collisions - m0[7],
                 "gone": _delta(after, before, "vehicles_gone"),
+                "fallback_causes": {c: n - before["fallback_causes"].get(c, 0)
+                                    for c, n in after["fallback_causes"].items()
+                                    if n != before["fallback_causes"].get(c, 0)},
+                "unplanned": _delta(after, before, "unplanned_ticks"),
                 "tracked": after.get("vehicles", 0),
             })  # fmt: skip
             row = rows[-1]
             mb = row["rsu_mb"] + row["worker_mb"]
             say(f"minute {row['minute']:.0f}/{minutes:g}: RSS {mb:.0f} MB, p99 "
                 f"{row['latency_ms']['p99']:.0f} ms, overruns {row['overruns']}")  # fmt: skip
-            before = after
-            marks = (len(fleet.latency_ms), len(fleet.tick_to_adv_ms), fleet.advisories,
-                     fleet.fallbacks, fleet.states, fleet.respawns)  # fmt: skip
+            before, m0 = after, marks()
             # the states no advisory will name any more: the harness's own memory bounded
             cutoff = time.time() - 5.0
-            for key in [key for key, t in fleet.sent.items() if t < cutoff]:
-                del fleet.sent[key]
+            for key in [key for key, t in tally.sent.items() if t < cutoff]:
+                del tally.sent[key]
 
-    await link.start()
+    if hostile is not None:
+        hostile.start()
+    sampler = asyncio.create_task(sample())
+    operator = asyncio.create_task(_operator(rsu.url, stop, counts))
     try:
-        for veh in fleet.vehicles:
-            await link.subscribe_advisories(veh.vid, fleet.on_advisory)
-        if hostile is not None:
-            hostile.start()
-        sampler = asyncio.create_task(sample())
-        operator = asyncio.create_task(_operator(rsu.url, stop, counts))
-        await _drive(fleet, link, seconds, np.random.default_rng(seed), None)
+        await _cases(rsu, tally, vehicles, seed, seconds, stop)
+    finally:
         stop.set()
         await sampler
         await operator
-    finally:
-        stop.set()
-        await link.close()
     report: dict[str, Any] = {}
     if hostile is not None:
         if await asyncio.to_thread(ours.poll, 90.0):
@@ -216,8 +307,10 @@ async def _soak(
         if hostile.is_alive():
             hostile.kill()
     return {"rows": rows, "operator": counts, "hostile": report,
-            "states_sent": fleet.states, "advisories": fleet.advisories,
-            "fallback_advisories": fleet.fallbacks, "respawns": fleet.respawns}  # fmt: skip
+            "states_sent": tally.states, "advisories": tally.advisories,
+            "fallback_advisories": tally.fallbacks, "cases": tally.cases,
+            "vehicles_driven": tally.vehicles, "cleared": tally.cleared,
+            "collisions": tally.collisions}  # fmt: skip
 
 
 def bench_soak(
@@ -283,10 +376,13 @@ def format_table(doc: dict[str, Any]) -> str:
     """The verdict, and one row per minute, as Markdown."""
     slope = doc["memory_slope"]
     lines = [
-        f"{doc['minutes']:g} minutes, {doc['vehicles']} CAVs at 10 Hz over Zenoh "
-        f"({doc['respawns']:,} came and went; {doc['states_sent']:,} states sent, "
-        f"{doc['advisories']:,} advisories back), hostile messages at {doc['hostile_hz']:g}/s"
-        f" ({doc['rejected']:,} rejected), operator polls {doc['operator']}.",
+        f"{doc['minutes']:g} minutes, {doc['vehicles']} CAVs at 10 Hz over Zenoh: "
+        f"{doc['cases']} cases one after another, {doc['cleared']:,} of "
+        f"{doc['vehicles_driven']:,} vehicles cleared, {doc['collisions']} collisions; "
+        f"{doc['states_sent']:,} states sent, {doc['advisories']:,} advisories back "
+        f"({doc['fallback_advisories']:,} fallbacks); hostile messages at "
+        f"{doc['hostile_hz']:g}/s ({doc['rejected']:,} rejected); operator polls "
+        f"{doc['operator']}.",
         "",
         f"RSU alive: {doc['rsu_alive']}, exit code {doc['exit_code']}; overruns "
         f"{doc['overruns']}, late ticks {doc['late_ticks']} over {doc['ticks']:,} ticks.",
@@ -300,8 +396,8 @@ def format_table(doc: dict[str, Any]) -> str:
         "",
         "| minute | RSS MB (RSU + worker) | fds | threads "
         "| state-to-advisory median / p99 / max ms | tick-to-advisory p99 ms | ticks "
-        "| overruns | fallback adv. | rejected |",
-        "|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
+        "| overruns | advisories (fallback) | rejected | cases (cleared / collisions) |",
+        "|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
     for r in doc["rows"]:
         lat = r["latency_ms"]
@@ -309,7 +405,8 @@ def format_table(doc: dict[str, Any]) -> str:
             f"| {r['minute']:.0f} | {r['rsu_mb']:.0f} + {r['worker_mb']:.0f} | {r['fds']} "
             f"| {r['threads']} | {lat['median']:.1f} / {lat['p99']:.1f} / {lat['max']:.0f} "
             f"| {r['tick_to_advisory_ms']['p99']:.1f} | {r['ticks']} | {r['overruns']} "
-            f"| {r['fallback_advisories']} | {r['rejected']} |"
+            f"| {r['advisories']} ({r['fallback_advisories']}) | {r['rejected']} "
+            f"| {r['cases']} ({r['cleared']} / {r['collisions']}) |"
         )
     return "\n".join(lines) + "\n"
 
