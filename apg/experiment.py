@@ -62,7 +62,8 @@ def _sweep_arguments(
 
 
 def _conditions_arguments(p: argparse.ArgumentParser) -> None:
-    """The world a run drives in: --humans, --sensing, --cavs (lab.trial.Conditions)."""
+    """The world a run drives in: --humans, --sensing, --cavs, --demand, --follow, --sim
+    (lab.trial.Conditions)."""
     p.add_argument("--humans", type=humans, default="lawful", help=HUMANS_HELP)
     p.add_argument("--sensing", choices=tuple(SENSING), default="perfect", help=SENSING_HELP)
     p.add_argument("--cavs", choices=("guarded", "rsu-only"), default="guarded",
@@ -72,12 +73,16 @@ def _conditions_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--follow", choices=("fixed", "rss"), default="fixed",
                    help="the APG's follow distance: fixed (default; car length + 2 m) "
                         "or rss, against the leader braking hard (docs/solver.md)")  # fmt: skip
+    p.add_argument("--sim", choices=("builtin", "sumo"), default="builtin",
+                   help="the world: the project's simulator (default), or SUMO's human "
+                        "drivers with the RSU's CAVs (docs/sumo.md; the sumo extra)")  # fmt: skip
 
 
 def _conditions(args: argparse.Namespace) -> Any:
     from lab.trial import Conditions
 
-    return Conditions(args.humans, args.sensing, args.cavs, args.demand, args.follow)
+    return Conditions(args.humans, args.sensing, args.cavs, args.demand, args.follow,
+                      getattr(args, "sim", "builtin"))  # fmt: skip
 
 
 DEMAND_HELP = (
@@ -458,6 +463,8 @@ def _diagnose(args: argparse.Namespace) -> int:
 
     if args.trials < 1 or args.workers < 1:
         return _refuse("--trials and --workers must be at least 1")
+    if getattr(args, "sim", "builtin") != "builtin":
+        return _refuse("diagnose traces the project's simulator only, not --sim sumo")
     started = time.monotonic()
     with progress("diagnosed runs", 2 * len(args.rates) * args.trials) as advance:
         doc = diagnose(args.trials, args.seed, tuple(args.rates), args.workers, advance,
@@ -477,6 +484,8 @@ def _replay(args: argparse.Namespace) -> int:
     reach = math.inf if args.ticket_reach_m is None else args.ticket_reach_m
     if reach < 0:
         return _refuse("--ticket-reach-m must be >= 0")
+    if getattr(args, "sim", "builtin") != "builtin":
+        return _refuse("replay draws the project's simulator; a SUMO case: apg sumo --in-process")
     options = (("use_shapley", not args.no_shapley), ("use_bp", not args.no_bp))
     rep = replay(_conditions(args).apply(Trial(args.planner, args.penetration, args.seed,
                  options if args.planner == "apg" else (),

@@ -32,6 +32,7 @@ __all__ = [
     "CAV_LAYERS",
     "NO_RSU",
     "RATES",
+    "SIMS",
     "Conditions",
     "Replay",
     "Trial",
@@ -64,8 +65,19 @@ class Conditions:
     cavs: str = "guarded"
     demand: str = "8"
     follow: str = "fixed"
+    sim: str = "builtin"  # the world: the project's simulator, or SUMO (lab.sumo_trial)
 
     def __post_init__(self) -> None:
+        if self.sim not in SIMS:
+            raise ValueError(f"sim must be one of {', '.join(SIMS)}, not {self.sim!r}")
+        if self.sim == "sumo" and (self.humans, self.sensing, self.cavs) != (
+            "lawful",
+            "perfect",
+            "guarded",
+        ):
+            raise ValueError("with --sim sumo the humans are SUMO's, the RSU sees them as "
+                             "they are and the CAVs keep SUMO's safe following: --humans, "
+                             "--sensing and --cavs keep their defaults")  # fmt: skip
         population(self.humans)  # fails here, not in a worker, on an unknown name
         sensing(self.sensing)
         if self.cavs not in CAV_LAYERS:
@@ -85,10 +97,11 @@ class Conditions:
 
     def apply(self, trial: Trial) -> Trial:
         return replace(trial, humans=self.humans, sensing=self.sensing, cavs=self.cavs,
-                       demand=self.demand, follow=self.follow)  # fmt: skip
+                       demand=self.demand, follow=self.follow, sim=self.sim)  # fmt: skip
 
 
-FIELDS = ("humans", "sensing", "cavs", "demand", "follow")  # Conditions' and Trial's, by name
+FIELDS = ("humans", "sensing", "cavs", "demand", "follow", "sim")  # Conditions' and Trial's
+SIMS = ("builtin", "sumo")  # the project's closed-loop simulator, or SUMO's humans
 
 
 @dataclass(frozen=True)
@@ -110,11 +123,13 @@ class Trial:
     cavs: str = "guarded"  # "guarded": CAVs cap advice by their own ACC; "rsu-only": none
     demand: str = "8"  # vehicles at once, or a flow (clients.scenario.demand)
     follow: str = "fixed"  # the APG's follow distance (solver.apg.FOLLOWS)
+    sim: str = "builtin"  # the world: "builtin" or "sumo" (lab.sumo_trial)
 
     def __post_init__(self) -> None:
         if self.method not in (*METHODS, NO_RSU):
             raise ValueError(f"method must be one of {', '.join(METHODS)} or {NO_RSU!r}")
-        checked = Conditions(self.humans, self.sensing, self.cavs, self.demand, self.follow)
+        checked = Conditions(self.humans, self.sensing, self.cavs, self.demand, self.follow,
+                             self.sim)  # fmt: skip
         object.__setattr__(self, "demand", checked.demand)
         object.__setattr__(self, "options", tuple(sorted(self.options)))
 
@@ -190,7 +205,12 @@ def _cav_rms_jerk(run: Replay) -> float:
 
 
 def run_trial(trial: Trial) -> TrialResult:
-    """Run ``trial`` and measure it (a worker's unit of work)."""
+    """Run ``trial`` and measure it (a worker's unit of work): in the project's closed
+    loop, or with ``sim`` "sumo" among SUMO's humans (:mod:`lab.sumo_trial`)."""
+    if trial.sim == "sumo":
+        from lab.sumo_trial import run_sumo_trial
+
+        return run_sumo_trial(trial)
     run = replay(trial)
     res = run.result
     return TrialResult(trial, res.success, res.collided, res.cleared, res.mean_delay_s,

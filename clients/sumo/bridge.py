@@ -124,6 +124,7 @@ class SumoBridge:
         label: str | None = None,
         clock: Callable[[], float] = time.time,
         after_states: Callable[[], Awaitable[None]] | None = None,
+        record: bool = False,
     ) -> None:
         if not 0.0 <= compliance <= 1.0:
             raise ValueError(f"compliance must lie in [0, 1], not {compliance}")
@@ -141,9 +142,16 @@ class SumoBridge:
         self.clock = clock  # the vehicles' clock: the wall's, or the simulation's
         self.after_states = after_states  # e.g. an in-process RSU's tick
         self.result = BridgeResult()
+        # with ``record``: per vehicle, (SUMO time [s], arc length of its centre on its
+        # path [m], speed [m/s], acceleration [m/s^2]) each step, for the project's own
+        # figures (PET per conflict zone, success) beside SUMO's
+        self.trace: dict[str, list[tuple[float, float, float, float]]] | None = (
+            {} if record else None
+        )
         self._latest: dict[str, msg.Advisory] = {}
         self._seq: dict[str, int] = {}
         self._route: dict[str, int] = {}
+        self.routes = self._route  # each vehicle's map route, as first seen
         self._half = 0.5 * imap.vehicle_length_m
 
     # -- advisories ------------------------------------------------------------------
@@ -185,10 +193,13 @@ class SumoBridge:
         seq = self._seq.get(vid, 0) + 1
         self._seq[vid] = seq
         kind = self.result.kinds.get(vid, "hdv")
+        v, a = max(api.vehicle.getSpeed(vid), 0.0), api.vehicle.getAcceleration(vid)
+        if self.trace is not None:
+            s_m, _ = path.project(x, y)
+            self.trace.setdefault(vid, []).append((self.result.sim_time_s, s_m, v, a))
         return msg.VehicleState(
             vehicle_id=vid, kind=kind, x=x, y=y, heading=heading,  # type: ignore[arg-type]
-            v=max(api.vehicle.getSpeed(vid), 0.0),
-            a=min(max(api.vehicle.getAcceleration(vid), -15.0), 15.0),
+            v=v, a=min(max(a, -15.0), 15.0),
             entry=path.entry, exit=path.exit, lane=path.lane_in,  # type: ignore[arg-type]
             t=now_wall, seq=seq,
         )  # fmt: skip

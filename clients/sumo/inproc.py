@@ -49,7 +49,8 @@ class InProcessRsu:
         self.advisory_valid_s = advisory_valid_s
         self.every = every
         self.ticks = 0
-        self.fallback_ticks = 0
+        self.advised_ticks = 0  # ticks that advised anyone
+        self.fallback_ticks = 0  # of those, fallback
         self.rejected = 0
         self.solve_s: list[float] = []
         self._states: dict[str, msg.VehicleState] = {}
@@ -120,6 +121,7 @@ class InProcessRsu:
         decision = decide(self.imap, snap, plan, config=self.config, waits=waits)
         self._watch.record(decision)
         self.ticks += 1
+        self.advised_ticks += bool(decision.advice)
         self.fallback_ticks += bool(decision.advice) and decision.mode == "fallback"
         for a in decision.advice:
             handler = self._handlers.get(a.vehicle_id)

@@ -17,7 +17,15 @@ from clients.wire import Link
 from solver.geometry import IntersectionMap
 from solver.planning import Planner
 
-__all__ = ["SIM_EPOCH", "CaseResult", "load_api", "run_case", "sumo_binary"]
+__all__ = [
+    "SIM_EPOCH",
+    "CaseResult",
+    "CaseRun",
+    "load_api",
+    "run_case",
+    "run_case_traced",
+    "sumo_binary",
+]
 
 
 def sumo_binary() -> str:
@@ -73,7 +81,29 @@ SIM_EPOCH = 1_800_000_000.0
 """The simulation's clock for an in-process run: this UNIX time plus SUMO's time [s]."""
 
 
+@dataclass
+class CaseRun:
+    """A case's figures with what made them: the bridge (its ``trace`` when recorded,
+    its ``routes``) and the in-process RSU (None over a transport)."""
+
+    result: CaseResult
+    bridge: SumoBridge
+    inproc: InProcessRsu | None
+
+
 async def run_case(
+    imap: IntersectionMap,
+    netmap: NetMap,
+    scenario: Scenario,
+    link: Link | None,
+    out_dir: str | Path,
+    **kw: Any,
+) -> CaseResult:
+    """:func:`run_case_traced`'s figures alone."""
+    return (await run_case_traced(imap, netmap, scenario, link, out_dir, **kw)).result
+
+
+async def run_case_traced(
     imap: IntersectionMap,
     netmap: NetMap,
     scenario: Scenario,
@@ -86,12 +116,14 @@ async def run_case(
     duration_s: float = 120.0,
     rsu_id: str | None = None,
     planner: Planner | None = None,
-) -> CaseResult:
+    record: bool = False,
+) -> CaseRun:
     """Run ``scenario`` in SUMO over ``link`` (started and closed by the caller), or,
     with ``link`` None, against ``planner`` in this process on SUMO's clock
     (:class:`~clients.sumo.inproc.InProcessRsu`; as fast as it goes; None: no planner,
     every CAV on its own fallback); its files go to ``out_dir`` (``case<seed>.rou.xml``,
-    ``.trip.xml``, ``.ssm.xml``)."""
+    ``.trip.xml``, ``.ssm.xml``); ``record`` keeps every vehicle's trace (the bridge's
+    ``trace``)."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     stem = out / f"case{scenario.seed}"
@@ -109,15 +141,17 @@ async def run_case(
         inproc = InProcessRsu(imap, planner, sim_clock)
         bridge = SumoBridge(imap, netmap, sumo_api, cmd, inproc, realtime=False,
                             compliance=compliance, seed=scenario.seed, rsu_id=inproc.rsu_id,
-                            clock=sim_clock, after_states=inproc.tick)  # fmt: skip
+                            clock=sim_clock, after_states=inproc.tick,
+                            record=record)  # fmt: skip
     else:
         bridge = SumoBridge(imap, netmap, sumo_api, cmd, link, realtime=realtime,
-                            compliance=compliance, seed=scenario.seed, rsu_id=rsu_id)  # fmt: skip
+                            compliance=compliance, seed=scenario.seed, rsu_id=rsu_id,
+                            record=record)  # fmt: skip
     res = await bridge.run(duration_s)
     trips = read_tripinfo(trip)
     s = read_ssm(ssm)
     loss = [t.time_loss_s for t in trips]
-    return CaseResult(
+    result = CaseResult(
         seed=scenario.seed, vehicles=res.vehicles, arrived=res.arrived,
         collisions=res.collisions, junction_collisions=res.junction_collisions,
         sim_time_s=res.sim_time_s, mean_time_loss_s=_mean(loss),
@@ -128,3 +162,4 @@ async def run_case(
         advisories=res.advisories, advised_steps=res.advised_steps, own_steps=res.own_steps,
         late_steps=res.late_steps, pets=s.pets,
     )  # fmt: skip
+    return CaseRun(result, bridge, inproc)

@@ -55,7 +55,7 @@ def test_verify_replays_a_written_row_and_catches_an_altered_one(
     assert second["trial"] == {"method": "apg", "options": {"use_bp": True, "use_shapley": False},
                                "penetration": 1.0, "case_seed": 4, "humans": "lawful",
                                "sensing": "perfect", "cavs": "guarded",
-                               "demand": "8", "follow": "fixed"}  # fmt: skip
+                               "demand": "8", "follow": "fixed", "sim": "builtin"}  # fmt: skip
     lines = verify_lines(out)  # what the command prints without --json
     assert lines[0] == "line 2: apg (use_bp=True, use_shapley=False) at 100%, case 4: reproduced"
     assert lines[1].startswith("line 3: ") and "differs (cav_rms_jerk " in lines[1]

@@ -14,8 +14,9 @@ from lab.verify import verify
 
 
 def test_every_cell_names_valid_conditions() -> None:
-    assert CELLS["base"].header() == {"humans": "lawful", "sensing": "perfect", "cavs": "guarded",
-                                      "demand": "8", "follow": "fixed"}  # fmt: skip
+    assert CELLS["base"].header() == {"humans": "lawful", "sensing": "perfect",
+                                      "cavs": "guarded", "demand": "8", "follow": "fixed",
+                                      "sim": "builtin"}  # fmt: skip
     assert CELLS["paper-field-rsu-only"].cavs == "rsu-only"
     assert CELLS["paper-field-rsu-only-rss"].follow == "rss"
     assert CELLS["dense-24-field"].demand == "24" and CELLS["flow-600-field"].demand == "600vph"
