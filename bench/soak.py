@@ -21,8 +21,9 @@ file descriptors and threads, the state-to-advisory latency (a state's send to t
 first advisory naming it) and tick-to-advisory latency (the advisory's tick start to
 its arrival) the vehicles saw in that minute (median, p99, max), and that minute's
 ticks, overruns, late ticks, fallback advisories by cause, accepted and rejected
-states, and the cases' outcomes (cleared, collisions).  The verdict: alive
-throughout and exit 0 on SIGTERM; the growth of memory after warm-up as a slope
+states, the cases' outcomes (cleared, collisions), and the machine's CPU steal (the
+share of its CPU time its host took: a slow tick in a minute of steal is the host's).
+The verdict: alive throughout and exit 0 on SIGTERM; the growth of memory after warm-up as a slope
 [MB/h] with its 95 % interval (least squares over the minutes after the first
 ``WARMUP_MIN``); file descriptors and threads first against last; and whether the last
 quarter's latency p99 is above the first quarter's.
@@ -68,6 +69,17 @@ def _count(path: str) -> int:
 
 def _threads(pid: int) -> int:
     return _count(f"/proc/{pid}/task")
+
+
+def _cpu_times() -> tuple[float, float]:
+    """(steal, total) jiffies of the machine (/proc/stat): a virtual machine's CPU
+    taken by its host, which shows as slow ticks nothing on the machine caused."""
+    try:
+        with open("/proc/stat") as f:
+            parts = [float(x) for x in f.readline().split()[1:]]
+    except (OSError, ValueError):
+        return 0.0, 0.0
+    return (parts[7] if len(parts) > 7 else 0.0), sum(parts[:8])
 
 
 def memory_slope(minutes: list[float], mb: list[float]) -> dict[str, float]:
@@ -242,6 +254,7 @@ async def _soak(
     async def sample() -> None:
         before = await asyncio.to_thread(rsu.health)
         m0 = marks()
+        cpu0 = _cpu_times()
         t0 = time.monotonic()
         k = 0
         while not stop.is_set():
@@ -252,6 +265,9 @@ async def _soak(
                 break  # a partial last minute would read as an outlier
             after = await asyncio.to_thread(rsu.health)
             lat, t2a = tally.latency_ms[m0[0] :], tally.tick_to_adv_ms[m0[1] :]
+            cpu1 = _cpu_times()
+            steal = (cpu1[0] - cpu0[0]) / max(cpu1[1] - cpu0[1], 1e-9)
+            cpu0 = cpu1
             workers = _children(pid)
             rows.append({
                 "minute": k * sample_s / 60.0,
@@ -278,6 +294,7 @@ async def _soak(
                                     if n != before["fallback_causes"].get(c, 0)},
                 "unplanned": _delta(after, before, "unplanned_ticks"),
                 "tracked": after.get("vehicles", 0),
+                "steal_share": steal,
             })  # fmt: skip
             row = rows[-1]
             mb = row["rsu_mb"] + row["worker_mb"]
@@ -396,8 +413,9 @@ def format_table(doc: dict[str, Any]) -> str:
         "",
         "| minute | RSS MB (RSU + worker) | fds | threads "
         "| state-to-advisory median / p99 / max ms | tick-to-advisory p99 ms | ticks "
-        "| overruns | advisories (fallback) | rejected | cases (cleared / collisions) |",
-        "|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
+        "| overruns | advisories (fallback) | rejected | cases (cleared / collisions) "
+        "| CPU steal |",
+        "|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
     for r in doc["rows"]:
         lat = r["latency_ms"]
@@ -406,7 +424,8 @@ def format_table(doc: dict[str, Any]) -> str:
             f"| {r['threads']} | {lat['median']:.1f} / {lat['p99']:.1f} / {lat['max']:.0f} "
             f"| {r['tick_to_advisory_ms']['p99']:.1f} | {r['ticks']} | {r['overruns']} "
             f"| {r['advisories']} ({r['fallback_advisories']}) | {r['rejected']} "
-            f"| {r['cases']} ({r['cleared']} / {r['collisions']}) |"
+            f"| {r['cases']} ({r['cleared']} / {r['collisions']}) "
+            f"| {100 * r.get('steal_share', float('nan')):.0f} % |"
         )
     return "\n".join(lines) + "\n"
 
