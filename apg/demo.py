@@ -107,6 +107,10 @@ def run_demo(
             f"{rsu.zenoh_endpoint}; advisories: apg obu --rsu-id demo --vehicle-id v0 "
             f"--via ws --url {rsu.url}"
         )
+        console.print(
+            "Open to anyone on this machine (--insecure, loopback only); a deployment "
+            "gives each way in its credentials: docs/security.md"
+        )
         link = make_link("zenoh", "demo", zenoh_connect=[rsu.zenoh_endpoint])
         _, summary, rep = asyncio.run(
             drive_fleet(imap, scenario, link, seed=seed, duration_s=duration_s, progress=progress)
