@@ -102,17 +102,19 @@ def test_bench_fuzz_survives_and_accounts_for_every_message(
 
 
 def test_bench_soak_samples_a_real_rsu_process(tmp_path: pathlib.Path) -> None:
-    """A soak of 20 s sampled every 5 s: the fleet's cases one after another
+    """A soak of 30 s sampled every 5 s: the fleet's cases one after another
     (each case's vehicles dropped by the RSU at once when its session closes), the
     operator's polls and WebSocket sessions succeed, hostile messages are rejected, and
     every sample has its figures."""
     from bench.soak import bench_soak, format_table, memory_slope, plot_doc
 
-    doc = bench_soak(20 / 60, vehicles=4, hostile_hz=20.0, sample_s=5.0, redis_url=None)
+    doc = bench_soak(0.5, vehicles=4, hostile_hz=20.0, sample_s=5.0, redis_url=None)
     assert doc["rsu_alive"] and doc["exit_code"] == 0
     rows = doc["rows"]
-    assert len(rows) == 4 and [r["minute"] for r in rows] == pytest.approx(
-        [k * 5 / 60 for k in range(1, 5)]
+    # the last case may end a few seconds early (no case starts in the last 5 s), and a
+    # partial last sample is left out
+    assert 5 <= len(rows) <= 6 and [r["minute"] for r in rows] == pytest.approx(
+        [k * 5 / 60 for k in range(1, len(rows) + 1)]
     )
     for r in rows:
         assert r["rsu_mb"] > 50 and r["worker_mb"] > 50 and r["fds"] > 0 and r["threads"] > 1
@@ -121,7 +123,7 @@ def test_bench_soak_samples_a_real_rsu_process(tmp_path: pathlib.Path) -> None:
     assert doc["cases"] >= 1 and doc["vehicles_driven"] >= 4 and doc["collisions"] == 0
     assert sum(r["gone"] for r in rows) >= 1
     op = doc["operator"]
-    assert op["http_ok"] >= 4 * 12 and op["http_other"] == op["http_error"] == 0
+    assert op["http_ok"] >= 4 * 20 and op["http_other"] == op["http_error"] == 0
     assert op["ws_sessions"] >= 2 and op["ws_messages"] > 20 and op["ws_error"] == 0
     assert "| minute |" in format_table(doc)
     plot_doc(doc, str(tmp_path / "soak.png"))
