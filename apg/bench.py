@@ -9,6 +9,7 @@ from typing import Any
 
 from apg.console import progress, stderr
 from apg.options import float_list, int_list
+from service.config import DEFAULT_REDIS_URL
 from solver.planning import METHODS
 
 __all__ = ["add_parser"]
@@ -77,11 +78,7 @@ def add_parser(sub: Any) -> None:
     fuzz.add_argument("--vehicles", type=int, default=16)
     fuzz.add_argument("--cases", type=int, default=3, help="baseline cases (seeds)")
     fuzz.add_argument("--rate-hz", type=float, default=1500.0, help="hostile messages/s")
-    fuzz.add_argument(
-        "--redis-url",
-        default="redis://127.0.0.1:6379/0",
-        help="a Redis for the RSU and the hostile sender ('none': Zenoh and HTTP)",
-    )
+    _redis_argument(fuzz)
     fuzz.add_argument("--seed", type=int, default=0)
     fuzz.add_argument("--json", action="store_true", help="print one JSON document on stdout")
     fuzz.add_argument("--plot", metavar="PNG", help="also write memory and rejects as a PNG")
@@ -98,11 +95,7 @@ def add_parser(sub: Any) -> None:
     soak.add_argument("--minutes", type=float, default=60.0)
     soak.add_argument("--vehicles", type=int, default=16)
     soak.add_argument("--hostile-hz", type=float, default=10.0, help="hostile messages/s (0: none)")
-    soak.add_argument(
-        "--redis-url",
-        default="redis://127.0.0.1:6379/0",
-        help="a Redis for the RSU and the hostile sender ('none': Zenoh and HTTP)",
-    )
+    _redis_argument(soak)
     soak.add_argument("--seed", type=int, default=0)
     soak.add_argument("--json", metavar="FILE", help="also write the JSON document to FILE")
     soak.add_argument("--plot", metavar="PNG", help="also write the per-minute plots as a PNG")
@@ -122,6 +115,18 @@ def add_parser(sub: Any) -> None:
     solver.set_defaults(run=_solver)
     pls.set_defaults(run=_planners)
     tick.set_defaults(run=_tick)
+
+
+def _redis_argument(parser: Any) -> None:
+    parser.add_argument(
+        "--redis-url",
+        default=DEFAULT_REDIS_URL,
+        help="a Redis for the RSU and the hostile sender ('none': Zenoh and HTTP)",
+    )
+
+
+def _redis_url(args: argparse.Namespace) -> str | None:
+    return None if args.redis_url.lower() == "none" else str(args.redis_url)
 
 
 def _solver(args: argparse.Namespace) -> int:
@@ -200,7 +205,7 @@ def _fuzz(args: argparse.Namespace) -> int:
     if args.messages < 1 or args.cases < 1 or args.rate_hz <= 0:
         print("apg: --messages, --cases and --rate-hz must be positive", file=sys.stderr)
         return 2
-    url = None if args.redis_url.lower() == "none" else args.redis_url
+    url = _redis_url(args)
     with stderr().status("apg bench fuzz") as status:
         doc = bench_fuzz(
             args.messages,
@@ -229,7 +234,7 @@ def _soak(args: argparse.Namespace) -> int:
         print("apg: --minutes and --vehicles must be positive, --hostile-hz not negative",
               file=sys.stderr)  # fmt: skip
         return 2
-    url = None if args.redis_url.lower() == "none" else args.redis_url
+    url = _redis_url(args)
     with stderr().status("apg bench soak") as status:
         doc = bench_soak(
             args.minutes,

@@ -223,13 +223,12 @@ def run_obu(args: argparse.Namespace) -> int:
     logging.basicConfig(level=logging.WARNING, stream=sys.stderr)
     keys = _keys(args)
     if args.via == "ws":
-        from service.signing import SignatureError, is_signed, peek, verify
+        from service.signing import SignatureError
+        from service.signing import unwrap as unwrap_signed
 
         def unwrap(raw: bytes) -> bytes:  # the WebSocket carries what the buses carry
             try:
-                if keys[1] is not None:
-                    return verify(raw, keys[1])[1]
-                return peek(raw, 4 << 20)[3] if is_signed(raw) else raw
+                return unwrap_signed(raw, keys[1], 4 << 20)
             except SignatureError as exc:
                 raise ValueError(str(exc)) from None
 

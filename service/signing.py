@@ -46,6 +46,7 @@ __all__ = [
     "new_key",
     "peek",
     "public_jwk",
+    "unwrap",
     "verify",
 ]
 
@@ -215,6 +216,15 @@ def peek(payload: bytes, max_bytes: int) -> tuple[str, bytes, bytes, bytes]:
     if not isinstance(kid, str):
         raise SignatureError("bad_signature", "the JWS header has no kid")
     return kid, parts[0] + b"." + parts[1], sig, body
+
+
+def unwrap(payload: bytes, keys: KeySet | None, max_bytes: int = 1 << 20) -> bytes:
+    """The message a vehicle acts on: with ``keys``, the signed bytes of a JWS that
+    verifies under them (:func:`verify`); without, a JWS unwrapped unchecked and a
+    plain message as it is.  :class:`SignatureError` otherwise."""
+    if keys is not None:
+        return verify(payload, keys, max_bytes)[1]
+    return peek(payload, max_bytes)[3] if is_signed(payload) else payload
 
 
 def verify(payload: bytes, keys: KeySet, max_bytes: int = 1 << 20) -> tuple[str, bytes]:

@@ -57,10 +57,7 @@ class SignedLink:
     def _checked(self, handler: Callable[[bytes], None], what: str) -> Callable[[bytes], None]:
         def received(payload: bytes) -> None:
             try:
-                if self.rsu_keys is not None:
-                    _, payload = signing.verify(payload, self.rsu_keys, self.max_bytes)
-                elif signing.is_signed(payload):
-                    payload = signing.peek(payload, self.max_bytes)[3]
+                payload = signing.unwrap(payload, self.rsu_keys, self.max_bytes)
             except signing.SignatureError as exc:
                 self.unverified += 1
                 suppressed = self._throttle.allow(f"{what}-{exc.reason}")
