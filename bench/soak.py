@@ -21,8 +21,12 @@ file descriptors and threads, the state-to-advisory latency (a state's send to t
 first advisory naming it) and tick-to-advisory latency (the advisory's tick start to
 its arrival) the vehicles saw in that minute (median, p99, max), and that minute's
 ticks, overruns, late ticks, fallback advisories by cause, accepted and rejected
-states, the cases' outcomes (cleared, collisions), and the machine's CPU steal (the
-share of its CPU time its host took: a slow tick in a minute of steal is the host's).
+states, the cases' outcomes (cleared, collisions), the machine's CPU steal (the
+share of its CPU time its host took: a slow tick in a minute of steal is the host's)
+and the share of the machine's CPU that processes outside the soak used (the soak's
+own are this process and its descendants: the RSU, its worker, the hostile sender).
+Each overrun's own line from the RSU's log (how late its plan came back, and how much
+of that the planner took) is kept with the minutes.
 The verdict: alive throughout and exit 0 on SIGTERM; the growth of memory after warm-up as a slope
 [MB/h] with its 95 % interval (least squares over the minutes after the first
 ``WARMUP_MIN``); file descriptors and threads first against last; and whether the last
@@ -71,15 +75,36 @@ def _threads(pid: int) -> int:
     return _count(f"/proc/{pid}/task")
 
 
-def _cpu_times() -> tuple[float, float]:
-    """(steal, total) jiffies of the machine (/proc/stat): a virtual machine's CPU
-    taken by its host, which shows as slow ticks nothing on the machine caused."""
+def _cpu_times() -> tuple[float, float, float]:
+    """(steal, total, busy) jiffies of the machine (/proc/stat): steal is a virtual
+    machine's CPU taken by its host, which shows as slow ticks nothing on the machine
+    caused; busy is what ran on it (total less idle, I/O wait and steal)."""
     try:
         with open("/proc/stat") as f:
             parts = [float(x) for x in f.readline().split()[1:]]
     except (OSError, ValueError):
-        return 0.0, 0.0
-    return (parts[7] if len(parts) > 7 else 0.0), sum(parts[:8])
+        return 0.0, 0.0, 0.0
+    parts = (parts + [0.0] * 8)[:8]
+    total = sum(parts)
+    return parts[7], total, total - parts[3] - parts[4] - parts[7]
+
+
+def _tree_jiffies(root: int) -> float:
+    """CPU time (user + system jiffies) of ``root`` and its living descendants."""
+    seen, todo, total = set(), [root], 0.0
+    while todo:
+        pid = todo.pop()
+        if pid in seen:
+            continue
+        seen.add(pid)
+        try:
+            with open(f"/proc/{pid}/stat") as f:
+                fields = f.read().rpartition(")")[2].split()
+            total += float(fields[11]) + float(fields[12])  # utime, stime
+        except (OSError, ValueError, IndexError):
+            continue
+        todo += _children(pid)
+    return total
 
 
 def memory_slope(minutes: list[float], mb: list[float]) -> dict[str, float]:
@@ -254,7 +279,7 @@ async def _soak(
     async def sample() -> None:
         before = await asyncio.to_thread(rsu.health)
         m0 = marks()
-        cpu0 = _cpu_times()
+        cpu0, own0 = _cpu_times(), _tree_jiffies(os.getpid())
         t0 = time.monotonic()
         k = 0
         while not stop.is_set():
@@ -265,9 +290,13 @@ async def _soak(
                 break  # a partial last minute would read as an outlier
             after = await asyncio.to_thread(rsu.health)
             lat, t2a = tally.latency_ms[m0[0] :], tally.tick_to_adv_ms[m0[1] :]
-            cpu1 = _cpu_times()
-            steal = (cpu1[0] - cpu0[0]) / max(cpu1[1] - cpu0[1], 1e-9)
-            cpu0 = cpu1
+            cpu1, own1 = _cpu_times(), _tree_jiffies(os.getpid())
+            span = max(cpu1[1] - cpu0[1], 1e-9)
+            steal = (cpu1[0] - cpu0[0]) / span
+            # a descendant that ended within the minute takes its time with it: at worst
+            # this over-counts the others, never hides them
+            others = max(cpu1[2] - cpu0[2] - (own1 - own0), 0.0) / span
+            cpu0, own0 = cpu1, own1
             workers = _children(pid)
             rows.append({
                 "minute": k * sample_s / 60.0,
@@ -295,6 +324,7 @@ async def _soak(
                 "unplanned": _delta(after, before, "unplanned_ticks"),
                 "tracked": after.get("vehicles", 0),
                 "steal_share": steal,
+                "others_share": others,
             })  # fmt: skip
             row = rows[-1]
             mb = row["rsu_mb"] + row["worker_mb"]
@@ -357,6 +387,7 @@ def bench_soak(
     finally:
         code = rsu.stop()
         log = rsu.log_tail(3000)
+        overran = [line for line in rsu.log_tail(1 << 26).splitlines() if "overran" in line]
         rsu.close()
     rows = run["rows"]
     warm = [r for r in rows if r["minute"] > WARMUP_MIN] or rows
@@ -385,6 +416,7 @@ def bench_soak(
         if rows else float("nan"),
         "health_end": {k: health.get(k) for k in ("status", "degraded", "tick", "vehicles",
                                                   "quarantined", "tick_ms_p99")},
+        "overrun_log": overran[-50:],
         "log_tail": log if code != 0 or not alive else "",
     }  # fmt: skip
 
@@ -414,8 +446,8 @@ def format_table(doc: dict[str, Any]) -> str:
         "| minute | RSS MB (RSU + worker) | fds | threads "
         "| state-to-advisory median / p99 / max ms | tick-to-advisory p99 ms | ticks "
         "| overruns | advisories (fallback) | rejected | cases (cleared / collisions) "
-        "| CPU steal |",
-        "|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
+        "| CPU steal | CPU of others |",
+        "|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
     for r in doc["rows"]:
         lat = r["latency_ms"]
@@ -425,8 +457,12 @@ def format_table(doc: dict[str, Any]) -> str:
             f"| {r['tick_to_advisory_ms']['p99']:.1f} | {r['ticks']} | {r['overruns']} "
             f"| {r['advisories']} ({r['fallback_advisories']}) | {r['rejected']} "
             f"| {r['cases']} ({r['cleared']} / {r['collisions']}) "
-            f"| {100 * r.get('steal_share', float('nan')):.0f} % |"
+            f"| {100 * r.get('steal_share', float('nan')):.0f} % "
+            f"| {100 * r.get('others_share', float('nan')):.0f} % |"
         )
+    if doc.get("overrun_log"):
+        lines += ["", "Each overrun, as the RSU logged it:", "",
+                  *(f"    {line}" for line in doc["overrun_log"])]  # fmt: skip
     return "\n".join(lines) + "\n"
 
 

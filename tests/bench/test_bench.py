@@ -119,6 +119,8 @@ def test_bench_soak_samples_a_real_rsu_process(tmp_path: pathlib.Path) -> None:
     for r in rows:
         assert r["rsu_mb"] > 50 and r["worker_mb"] > 50 and r["fds"] > 0 and r["threads"] > 1
         assert r["ticks"] > 30 and r["states_sent"] > 50 and 0.0 <= r["steal_share"] <= 1.0
+        assert 0.0 <= r["others_share"] <= 1.0 - r["steal_share"]
+    assert all("overran" in line for line in doc["overrun_log"])
     assert doc["advisories"] > 300 and doc["rejected"] > 100
     assert doc["cases"] >= 1 and doc["vehicles_driven"] >= 4 and doc["collisions"] == 0
     assert sum(r["gone"] for r in rows) >= 1

@@ -155,24 +155,45 @@ def test_a_state_over_the_size_limit_is_counted_and_never_delivered(
     make_pair: Callable[[], Pair],
 ) -> None:
     """Payloads of 8 MB and of one byte over the limit between good ones: every good
-    one arrives, in order, and each oversized one is counted, never handed over."""
+    one arrives, in order, and each oversized one is counted, never handed over.
+
+    Zenoh's publisher drops a sample under back-pressure (its default congestion
+    control, right for states: the next one supersedes it), and an 8 MB sample in the
+    queue is back-pressure; CI once lost the state after it. So each payload is sent
+    until it is seen where it should be (counted, or delivered) before the next."""
 
     async def body() -> None:
         bus, link = make_pair()
         states = Collector()
-        async with running(bus, states, link):
-            await send_until(lambda: link.publish_state("v1", b"warm-up"), states, bool,
-                             what=f"{bus.name} state")  # fmt: skip
-            for k, payload in enumerate([b"x" * 8_000_000, b"y" * 8193, b"z" * 8192]):
+        sent_oversized = 0
+
+        async def counted(payload: bytes) -> None:
+            nonlocal sent_oversized
+            before = bus.stats.states_oversized
+            for _ in range(10):
                 await link.publish_state("v1", payload)
-                await link.publish_state("v1", b"good-%d" % k)
-            last = b"good-2"
-            assert await states.wait(lambda items: last in items, DEADLINE_S), bus.name
+                sent_oversized += 1
+                with contextlib.suppress(AssertionError):
+                    await wait_until(lambda: bus.stats.states_oversized > before,
+                                     what="oversized counted", timeout=1.0)  # fmt: skip
+                    return
+            raise AssertionError(f"{bus.name}: {len(payload)} bytes never counted")
+
+        async def delivered(payload: bytes) -> None:
+            what = f"{bus.name}: {payload[:8]!r}"
+            await send_until(lambda: link.publish_state("v1", payload), states,
+                             lambda items: payload in items, what=what)  # fmt: skip
+
+        async with running(bus, states, link):
+            await delivered(b"warm-up")
+            for k, payload in enumerate([b"x" * 8_000_000, b"y" * 8193, b"z" * 8192]):
+                await (counted(payload) if len(payload) > 8192 else delivered(payload))
+                await delivered(b"good-%d" % k)
             good = [p for p in states.items if p.startswith(b"good")]
-            assert good == [b"good-0", b"good-1", b"good-2"]
+            assert list(dict.fromkeys(good)) == [b"good-0", b"good-1", b"good-2"]
             assert b"z" * 8192 in states.items  # the limit itself is allowed
             assert not [p for p in states.items if len(p) > 8192]
-            assert bus.stats.states_oversized == 2
+            assert 2 <= bus.stats.states_oversized <= sent_oversized
 
     asyncio.run(body())
 
