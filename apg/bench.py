@@ -7,7 +7,7 @@ import json
 import sys
 from typing import Any
 
-from apg.console import progress, stderr
+from apg.console import progress, status
 from apg.options import float_list, int_list
 from service.config import DEFAULT_REDIS_URL
 from solver.planning import METHODS
@@ -185,14 +185,14 @@ def _tick(args: argparse.Namespace) -> int:
     if args.seconds <= 0:
         print("apg: --seconds must be positive", file=sys.stderr)
         return 2
-    with stderr().status("apg bench tick") as status:
+    with status("apg bench tick") as news:
         doc = bench_tick(
             args.vehicles,
             args.seconds,
             tick_hz=args.tick_hz,
             seed=args.seed,
             ingestion=not args.no_ingestion,
-            progress=lambda what: status.update(f"apg bench tick: {what}"),
+            progress=news,
         )
     print(json.dumps(doc, indent=2) if args.json else format_table(doc))
     return 0
@@ -206,7 +206,7 @@ def _fuzz(args: argparse.Namespace) -> int:
         print("apg: --messages, --cases and --rate-hz must be positive", file=sys.stderr)
         return 2
     url = _redis_url(args)
-    with stderr().status("apg bench fuzz") as status:
+    with status("apg bench fuzz") as news:
         doc = bench_fuzz(
             args.messages,
             vehicles=args.vehicles,
@@ -214,7 +214,7 @@ def _fuzz(args: argparse.Namespace) -> int:
             rate_hz=args.rate_hz,
             seed=args.seed,
             redis_url=url,
-            progress=lambda what: status.update(f"apg bench fuzz: {what}"),
+            progress=news,
         )
     if args.plot:
         plot_doc(doc, args.plot)
@@ -235,14 +235,14 @@ def _soak(args: argparse.Namespace) -> int:
               file=sys.stderr)  # fmt: skip
         return 2
     url = _redis_url(args)
-    with stderr().status("apg bench soak") as status:
+    with status("apg bench soak") as news:
         doc = bench_soak(
             args.minutes,
             vehicles=args.vehicles,
             seed=args.seed,
             redis_url=url,
             hostile_hz=args.hostile_hz,
-            progress=lambda what: status.update(f"apg bench soak: {what}"),
+            progress=news,
         )
     if args.plot:
         plot_doc(doc, args.plot)

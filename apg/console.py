@@ -12,7 +12,7 @@ from typing import Any
 from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeRemainingColumn
 
-__all__ = ["emit", "fleet_line", "progress", "stderr"]
+__all__ = ["emit", "fleet_line", "progress", "status", "stderr"]
 
 
 def stderr() -> Console:
@@ -34,6 +34,26 @@ def progress(what: str, total: int) -> Iterator[Callable[[], None]]:
     with Progress(*columns, console=console, transient=True) as bar:
         task = bar.add_task(what, total=total)
         yield lambda: bar.advance(task)
+
+
+@contextmanager
+def status(what: str) -> Iterator[Callable[[str], None]]:
+    """A live status line on stderr for a long run that has no count (a benchmark's
+    phases, its minutes); yields the callable that shows the next news.  When stderr is
+    no terminal, each piece of news is a line of its own with the minutes since start,
+    so a run under nohup or CI still shows where it is."""
+    console = stderr()
+    if console.is_terminal:
+        with console.status(what) as live:
+            yield lambda news: live.update(f"{what}: {news}")
+        return
+    started = time.monotonic()
+
+    def line(news: str) -> None:
+        took = (time.monotonic() - started) / 60
+        console.print(f"{what}: {news} ({took:.1f} min)", highlight=False, soft_wrap=True)
+
+    yield line
 
 
 def _lines(console: Console, what: str, total: int) -> Callable[[], None]:

@@ -14,17 +14,18 @@ import json
 import pathlib
 import sys
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from apg.console import emit, fleet_line, stderr
 from apg.options import scenario_arguments
 from apg.vehicles import drive_fleet, make_link, scenario_of
-from clients.fleet import FleetSummary
-from clients.scenario import Scenario
-from lab.replay import draw
 from service.config import DEFAULT_HTTP_PORT
 from service.process import RsuProcess, free_port, port_free
-from solver.geometry import IntersectionMap
+
+if TYPE_CHECKING:  # loaded when the demo runs, not for the parser
+    from clients.fleet import FleetSummary
+    from clients.scenario import Scenario
+    from solver.geometry import IntersectionMap
 
 __all__ = ["DemoResult", "add_parser", "run_demo"]
 
@@ -125,6 +126,8 @@ def run_demo(
     title = (
         f"apg demo: {summary.vehicles} vehicles, seed {seed}, over Zenoh in real time: {verdict}"
     )
+    from lab.replay import draw  # matplotlib and scipy: only for the plot
+
     plot = draw(rep, out / "demo.png", title=title)
     result = DemoResult(summary, health, plot, ok)
     (out / "summary.json").write_text(json.dumps(result.to_dict(), indent=2))

@@ -11,7 +11,6 @@ from typing import Any
 from service.auth import SCOPES, new_token
 from service.config import add_arguments, settings_from_args
 from service.errors import Fatal
-from service.server import serve
 
 __all__ = ["add_parser", "run", "run_token"]
 
@@ -62,6 +61,8 @@ def run(args: argparse.Namespace) -> int:
         stream=sys.stderr,
     )
     try:
+        from service.server import serve  # the whole daemon: loaded to run it, not to parse
+
         return serve(settings_from_args(args))
     except Fatal as exc:
         print(f"apg rsu: {exc}", file=sys.stderr)

@@ -11,17 +11,19 @@ import contextlib
 import logging
 import sys
 from collections.abc import Sequence
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from apg.console import emit, fleet_line, stderr
 from apg.options import scenario_arguments
-from clients.fleet import Fleet, FleetSummary
 from clients.obu import VIAS, Obu, advisory_line
-from clients.scenario import Scenario, load_scenario, sample_scenario
 from clients.wire import Link
-from lab.replay import Replay
 from service.config import DEFAULT_HTTP_URL, DEFAULT_REDIS_URL, DEFAULT_ZENOH_CONNECT
-from solver.geometry import IntersectionMap, default_map, load_map
+
+if TYPE_CHECKING:  # the fleet and the map load when a command runs, not for its parser
+    from clients.fleet import Fleet, FleetSummary
+    from clients.scenario import Scenario
+    from lab.trial import Replay
+    from solver.geometry import IntersectionMap
 
 __all__ = ["add_parsers", "drive_fleet", "make_link", "scenario_of"]
 
@@ -155,6 +157,9 @@ def make_link(
 
 def scenario_of(args: argparse.Namespace) -> tuple[IntersectionMap, Scenario]:
     """The map and the scenario the flags name (a file, or the sampler's case)."""
+    from clients.scenario import load_scenario, sample_scenario
+    from solver.geometry import default_map, load_map
+
     imap = load_map(args.map) if getattr(args, "map", None) else default_map()
     if getattr(args, "scenario", None):
         return imap, load_scenario(imap, args.scenario)
@@ -174,6 +179,9 @@ async def drive_fleet(
     progress: bool = True,
 ) -> tuple[Fleet, FleetSummary, Replay]:
     """Run the fleet on ``link`` (started and closed here) with a live status line."""
+    from clients.fleet import Fleet
+    from lab.trial import Replay
+
     fleet = Fleet(imap, scenario, link, seed=seed, duration_s=duration_s,
                   leave_ids=frozenset(leave_ids))  # fmt: skip
     await link.start()

@@ -11,10 +11,12 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from typing import Protocol, runtime_checkable
+from typing import TYPE_CHECKING, Protocol, runtime_checkable
 
 from service.messages import Advisory, VehicleState
-from solver.geometry import IntersectionMap
+
+if TYPE_CHECKING:  # the map is only named here: a client that needs none loads none
+    from solver.geometry import IntersectionMap
 
 __all__ = ["MAX_ADVISORY_SKEW_S", "MAX_ADVISORY_VALID_S", "Link", "advisory_problem",
            "state_message"]  # fmt: skip
