@@ -1,6 +1,8 @@
 """``apg sumo``: SUMO drives the humans, a running ``apg rsu`` the CAVs (clients/sumo).
 
-Writes the SUMO network from the map (``--map``, the built-in one by default) and runs
+Writes the SUMO network from the map (``--map``, the built-in one by default), or takes
+a network of one's own with its route table (``--net-table``: which SUMO lanes carry
+each route of the map, and the offset to the RSU's frame; docs/sumo.md), and runs
 ``--cases`` of the scenario sampler's cases one after another, each in real time
 against the RSU over Zenoh or Redis (``--bus none``: no RSU at all, the CAVs on SUMO's
 own driving, as a baseline).  Prints one row per case and the totals from SUMO's own
@@ -48,6 +50,17 @@ def add_parser(sub: Any) -> None:
                    help=f"repeatable (default {DEFAULT_ZENOH_CONNECT})")  # fmt: skip
     p.add_argument("--redis-url", default=DEFAULT_REDIS_URL, metavar="URL")
     p.add_argument("--map", metavar="PATH", help="intersection map JSON (default built in)")
+    p.add_argument("--net-table", metavar="JSON",
+                   help="your own SUMO network: its route table (format apg-sumo-routes/1, "
+                   "docs/sumo.md) instead of the network written from the map")  # fmt: skip
+    p.add_argument("--max-deviation-m", type=float, default=0.5, metavar="M",
+                   help="refuse a network whose lanes stray further than this from the map's "
+                   "paths (default 0.5 m): the RSU plans on the map")  # fmt: skip
+    p.add_argument("--num-clients", type=int, default=1, metavar="N",
+                   help="SUMO waits for N TraCI clients (this run is the first; others, e.g. "
+                   "CARLA's co-simulation, connect to --port with orders 2..N)")  # fmt: skip
+    p.add_argument("--port", type=int, metavar="PORT",
+                   help="TraCI's port (needed with --num-clients above 1)")  # fmt: skip
     p.add_argument("--api", choices=("traci", "libsumo"), default="traci",
                    help="SUMO in its own process over TraCI (default), or in this one")  # fmt: skip
     p.add_argument("--compliance", type=rate, default=0.7,
@@ -150,9 +163,13 @@ def run(args: argparse.Namespace) -> int:
         print("apg sumo: --cases and --vehicles must be at least 1, --flow-vph positive",
               file=sys.stderr)  # fmt: skip
         return 2
+    if args.num_clients < 1 or (args.num_clients > 1 and (args.port is None
+                                                          or args.api != "traci")):  # fmt: skip
+        print("apg sumo: --num-clients above 1 needs --port and --api traci", file=sys.stderr)
+        return 2
     from apg.vehicles import make_link
     from clients.scenario import sample_flow, sample_scenario
-    from clients.sumo.net import write_network
+    from clients.sumo.net import load_route_table, network_deviation, write_network
     from clients.sumo.run import run_case
     from service.bus.memory import MemoryHub, MemoryLink
     from solver.geometry import default_map, load_map
@@ -160,7 +177,23 @@ def run(args: argparse.Namespace) -> int:
 
     imap = load_map(args.map) if args.map else default_map()
     out = Path(args.out)
-    netmap = write_network(imap, out, junction_type=args.junction_type)
+    if args.net_table:
+        try:
+            netmap = load_route_table(args.net_table, imap)
+            strays = network_deviation(imap, netmap)
+        except ValueError as exc:
+            print(f"apg sumo: {exc}", file=sys.stderr)
+            return 2
+        worst = max(strays, key=strays.__getitem__)
+        if strays[worst] > args.max_deviation_m:
+            print(f"apg sumo: route {worst!r} of map {imap.name!r} lies {strays[worst]:.2f} m "
+                  f"from its SUMO lanes (at most {args.max_deviation_m:g} m: "
+                  "--max-deviation-m); check the table's lanes and offset_m",
+                  file=sys.stderr)  # fmt: skip
+            return 2
+        out.mkdir(parents=True, exist_ok=True)
+    else:
+        netmap = write_network(imap, out, junction_type=args.junction_type)
     rows: list[dict[str, Any]] = []
 
     if args.in_process and args.in_process not in METHODS:
@@ -189,7 +222,8 @@ def run(args: argparse.Namespace) -> int:
                                  compliance=args.compliance, duration_s=args.duration,
                                  realtime=args.bus != "none",  # a real RSU lives in real time
                                  rsu_id=None if args.bus == "none" else args.rsu_id,
-                                 planner=planner)  # fmt: skip
+                                 planner=planner, num_clients=args.num_clients,
+                                 port=args.port)  # fmt: skip
         finally:
             if link is not None:
                 await link.close()
@@ -202,7 +236,8 @@ def run(args: argparse.Namespace) -> int:
     per_case = f"{args.flow_vph:g} veh/h per approach" if args.flow_vph else args.vehicles
     bus = f"in-process {args.in_process}" if args.in_process else args.bus
     doc = {"bus": bus, "penetration": args.penetration, "vehicles_per_case": per_case,
-           "junction_type": args.junction_type, "api": args.api, "compliance": args.compliance,
+           "junction_type": "the network's own" if args.net_table else args.junction_type,
+           "api": args.api, "compliance": args.compliance,
            "net": str(netmap.net_file), "rows": rows, "summary": _summary(rows)}  # fmt: skip
     if args.plot:
         plot_doc(doc, args.plot)

@@ -63,16 +63,22 @@ def sumo_command(
     seed: int = 0,
     tripinfo: str | None = None,
     ssm: str | None = None,
+    num_clients: int = 1,
     extra: Sequence[str] = (),
 ) -> list[str]:
     """The ``sumo`` command line of a run: junction collisions checked (a collision is
     an overlap: ``--collision.mingap-factor 0``) and kept going (``warn``), no
-    teleporting, tripinfo and SSM (TTC, DRAC, PET) output where asked."""
+    teleporting, tripinfo and SSM (TTC, DRAC, PET) output where asked; with
+    ``num_clients`` above 1, SUMO waits for that many TraCI clients."""
     cmd = [binary, "-n", net_file, "-r", route_file, "--step-length", f"{step_s:g}",
            "--seed", str(seed), "--collision.check-junctions", "true",
            "--collision.action", "warn", "--collision.mingap-factor", "0",
            "--time-to-teleport", "-1", "--no-step-log", "true", "--no-warnings", "true",
            "--duration-log.disable", "true"]  # fmt: skip
+    if num_clients < 1:
+        raise ValueError(f"num_clients must be at least 1, not {num_clients}")
+    if num_clients > 1:
+        cmd += ["--num-clients", str(num_clients)]
     if tripinfo:
         cmd += ["--tripinfo-output", tripinfo]
     if ssm:
@@ -125,6 +131,7 @@ class SumoBridge:
         clock: Callable[[], float] = time.time,
         after_states: Callable[[], Awaitable[None]] | None = None,
         record: bool = False,
+        port: int | None = None,
     ) -> None:
         if not 0.0 <= compliance <= 1.0:
             raise ValueError(f"compliance must lie in [0, 1], not {compliance}")
@@ -139,6 +146,12 @@ class SumoBridge:
         self.realtime = realtime
         self.rsu_id = rsu_id
         self.label = label
+        self.port = port  # TraCI's port (SUMO's own choice when None)
+        self.num_clients = int(cmd[cmd.index("--num-clients") + 1]) if "--num-clients" in cmd else 1
+        if self.num_clients > 1 and getattr(api, "__name__", "") != "traci":
+            raise ValueError("other TraCI clients need SUMO in its own process (api traci)")
+        if self.num_clients > 1 and port is None:
+            raise ValueError("other TraCI clients need a known port to connect to")
         self.clock = clock  # the vehicles' clock: the wall's, or the simulation's
         self.after_states = after_states  # e.g. an in-process RSU's tick
         self.result = BridgeResult()
@@ -184,7 +197,7 @@ class SumoBridge:
                 return None
             self._route[vid] = route
         path = self.imap.paths[route]
-        x, y = api.vehicle.getPosition(vid)
+        x, y = self.netmap.to_map(*api.vehicle.getPosition(vid))
         heading = math.radians(90.0 - api.vehicle.getAngle(vid))
         heading = (heading + math.pi) % (2.0 * math.pi) - math.pi
         # SUMO's position is the front bumper; the project's, the centre
@@ -214,9 +227,13 @@ class SumoBridge:
         kwargs: dict[str, Any] = {} if self.label is None else {"label": self.label}
         if getattr(api, "__name__", "") == "traci":  # its own process: keep stdout ours
             kwargs["stdout"] = subprocess.DEVNULL
+            if self.port is not None:
+                kwargs["port"] = self.port
         with contextlib.redirect_stdout(sys.stderr):  # traci prints its retries
             api.start(self.cmd, **kwargs)
         try:
+            if self.num_clients > 1:
+                api.setOrder(1)  # this client steps first; SUMO waits for the others
             start = time.monotonic()
             while res.sim_time_s < duration_s:
                 if self.realtime:

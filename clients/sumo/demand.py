@@ -15,7 +15,8 @@ Each has the map's vehicle length and width; ``accel``/``decel`` are the bounds 
 planner uses for CAVs (``solver.model``) so that SUMO can do what the RSU asks.  A
 scenario vehicle whose centre is at arc length ``s`` on its path departs at
 ``departPos = s + length / 2`` on its inbound edge (which starts where the path does;
-SUMO places a vehicle by its front bumper, the project by its centre) with
+SUMO places a vehicle by its front bumper, the project by its centre; on a user's own
+network, where the first lane starts elsewhere, plus where on it the path starts) with
 ``departSpeed = v``, in the lane of its route, all at time 0 (``arrive_s`` later for a
 flow's vehicles).
 """
@@ -64,11 +65,15 @@ def write_routes(
     half = 0.5 * imap.vehicle_length_m
     for v in sorted(scenario.vehicles, key=lambda v: (v.arrive_s, v.vehicle_id)):
         r = by_route[v.path_index]
+        pos = r.depart_offset_m + v.s_m + half
+        if pos > r.depart_limit_m:
+            raise ValueError(f"{v.vehicle_id}: departs {pos:.1f} m along SUMO lane "
+                             f"{r.lanes[0]}, which is {r.depart_limit_m:.1f} m long")  # fmt: skip
         veh = ET.SubElement(root, "vehicle", id=v.vehicle_id, type=v.kind,
-                            depart=f"{v.arrive_s:.2f}", departPos=f"{v.s_m + half:.3f}",
+                            depart=f"{v.arrive_s:.2f}", departPos=f"{pos:.3f}",
                             departSpeed=f"{v.v_mps:.3f}", departLane=str(r.from_lane),
                             arrivalPos="max")  # fmt: skip
-        ET.SubElement(veh, "route", edges=f"{r.from_edge} {r.to_edge}")
+        ET.SubElement(veh, "route", edges=" ".join(r.edges))
     ET.indent(root)
     out = Path(path)
     ET.ElementTree(root).write(out, encoding="utf-8", xml_declaration=True)

@@ -22,11 +22,23 @@ coordinates, and with the junction's shape and the connections' shapes kept as g
 
 :class:`NetMap` says which SUMO lane is which approach, lane and route: the mapping the
 bridge uses, built here for a generated network or read from a user's own .net.xml
-with its route table (docs/sumo.md).
+with its route table (:func:`load_route_table`; docs/sumo.md).  A route table is JSON::
+
+    {"format": "apg-sumo-routes/1", "net": "site.net.xml", "offset_m": [-412.5, -230.0],
+     "routes": {"N-S/0": ["north_in_1", "south_out_1"], ...}}
+
+``net`` is the network (relative to the table), ``offset_m`` what to add to SUMO's
+coordinates to get the RSU's frame (SUMO's own ``netOffset``, negated, for a network
+converted from a frame centred on the junction), and ``routes`` names, for every
+route of the map, the SUMO lanes a vehicle on it drives (``<edge>_<index>``, first to
+last; the junction's internal lanes are SUMO's connections between them).
+:func:`network_deviation` measures how far the map's paths lie from those lanes: the
+RSU plans on its map, so SUMO's vehicles must drive on it.
 """
 
 from __future__ import annotations
 
+import json
 import math
 import shutil
 import subprocess
@@ -40,7 +52,18 @@ import numpy as np
 from solver.geometry import IntersectionMap
 from solver.paths import Leg
 
-__all__ = ["JUNCTION", "NetMap", "RouteLanes", "netconvert_binary", "write_network"]
+__all__ = [
+    "JUNCTION",
+    "ROUTE_TABLE_FORMAT",
+    "NetMap",
+    "RouteLanes",
+    "load_route_table",
+    "netconvert_binary",
+    "network_deviation",
+    "write_network",
+]
+
+ROUTE_TABLE_FORMAT = "apg-sumo-routes/1"
 
 JUNCTION = "C"
 """The id of the one junction, at the centre."""
@@ -76,18 +99,32 @@ class RouteLanes:
     from_lane: int  # SUMO's index
     to_edge: str
     to_lane: int
+    via: tuple[str, ...] = ()  # lanes between the first and the last (a user's network)
+    depart_offset_m: float = 0.0  # where on the first lane the map's path starts [m]
+    depart_limit_m: float = math.inf  # the first lane's length [m]: no departure beyond
 
     @property
-    def edges(self) -> tuple[str, str]:
-        return (self.from_edge, self.to_edge)
+    def edges(self) -> tuple[str, ...]:
+        return (self.from_edge, *(v.rpartition("_")[0] for v in self.via), self.to_edge)
+
+    @property
+    def lanes(self) -> tuple[str, ...]:
+        """SUMO's lane ids of the route, first to last (internal lanes not included)."""
+        return (f"{self.from_edge}_{self.from_lane}", *self.via, f"{self.to_edge}_{self.to_lane}")
 
 
 @dataclass(frozen=True)
 class NetMap:
-    """The SUMO network of a map: its file, and each route's lanes."""
+    """The SUMO network of a map: its file, each route's lanes, and the offset that
+    takes SUMO's coordinates to the RSU's frame (``map = sumo + offset``)."""
 
     net_file: Path
     routes: tuple[RouteLanes, ...]
+    offset: tuple[float, float] = (0.0, 0.0)
+
+    def to_map(self, x: float, y: float) -> tuple[float, float]:
+        """A SUMO position in the RSU's frame."""
+        return x + self.offset[0], y + self.offset[1]
 
     def route_of(self, from_lane_id: str, to_edge: str) -> RouteLanes | None:
         """The map route entering from SUMO lane ``from_lane_id`` (``<edge>_<index>``)
@@ -102,7 +139,9 @@ class NetMap:
         """The map's route index for a SUMO route (its lane on ``from_edge`` given: that
         lane's route); ``KeyError`` when the map has none."""
         for r in self.routes:
-            if r.edges == (from_edge, to_edge) and (from_lane is None or r.from_lane == from_lane):
+            if (r.from_edge, r.to_edge) == (from_edge, to_edge) and (
+                from_lane is None or r.from_lane == from_lane
+            ):
                 return r.route_index
         raise KeyError(f"no route of the map from {from_edge} to {to_edge}")
 
@@ -220,3 +259,128 @@ def write_network(
     if done.returncode != 0:
         raise RuntimeError(f"netconvert failed ({done.returncode}): {done.stderr[-2000:]}")
     return NetMap(net, tuple(routes))
+
+
+# -- a user's own network --------------------------------------------------------------
+
+
+def _polyline_distances(points: np.ndarray, polyline: np.ndarray) -> np.ndarray:
+    """Each point's distance to the polyline [m] (points (n, 2), polyline (m, 2))."""
+    a, b = polyline[:-1], polyline[1:]
+    ab = b - a
+    ap = points[:, None, :] - a[None, :, :]
+    t = np.clip((ap * ab).sum(-1) / np.maximum((ab * ab).sum(-1), 1e-12), 0.0, 1.0)
+    gap = ap - t[..., None] * ab
+    return np.asarray(np.sqrt((gap * gap).sum(-1)).min(axis=1))
+
+
+def _lane_position(point: np.ndarray, polyline: np.ndarray) -> tuple[float, float]:
+    """(arc length along ``polyline`` of the point on it nearest ``point``, distance)."""
+    a, b = polyline[:-1], polyline[1:]
+    ab = b - a
+    seg = np.hypot(*ab.T)
+    t = np.clip(((point - a) * ab).sum(1) / np.maximum(seg**2, 1e-12), 0.0, 1.0)
+    gap = np.hypot(*(a + t[:, None] * ab - point).T)
+    k = int(np.argmin(gap))
+    return float(seg[:k].sum() + t[k] * seg[k]), float(gap[k])
+
+
+def _finite_pair(value: Any) -> bool:
+    return (isinstance(value, list) and len(value) == 2
+            and all(isinstance(c, (int, float)) and math.isfinite(c) for c in value))  # fmt: skip
+
+
+def _read_net(net_file: Path) -> Any:
+    try:
+        import sumolib
+    except ImportError as exc:  # pragma: no cover - the sumo extra is a test dependency
+        raise RuntimeError("a route table needs sumolib: pip install 'apg-rsu[sumo]'") from exc
+    return sumolib.net.readNet(str(net_file), withInternal=True)
+
+
+def route_shape(net: Any, lanes: tuple[str, ...], where: str = "route") -> np.ndarray:
+    """The polyline (SUMO's frame) a vehicle drives along ``lanes``: each lane's shape
+    and the internal lanes of SUMO's connection from one to the next.  ``ValueError``
+    names a lane SUMO lacks or two lanes it does not connect."""
+    found = []
+    for lane_id in lanes:
+        try:
+            found.append(net.getLane(lane_id))
+        except (KeyError, ValueError, IndexError):
+            raise ValueError(f"{where}: SUMO's network has no lane {lane_id!r}") from None
+    shapes: list[Any] = []
+    for k, lane in enumerate(found):
+        lane_id = lanes[k]
+        shapes.append(lane.getShape())
+        if k + 1 == len(lanes):
+            break
+        cons = [c for c in lane.getOutgoing() if c.getToLane().getID() == lanes[k + 1]]
+        if not cons:
+            raise ValueError(f"{where}: SUMO does not connect {lane_id!r} to {lanes[k + 1]!r}")
+        via = cons[0].getViaLaneID()
+        while via:
+            internal = net.getLane(via)
+            shapes.append(internal.getShape())
+            nxt = internal.getOutgoing()
+            via = nxt[0].getViaLaneID() if nxt else ""
+    return np.concatenate([np.asarray(sh, dtype=float)[:, :2] for sh in shapes])
+
+
+def load_route_table(path: str | Path, imap: IntersectionMap) -> NetMap:
+    """The :class:`NetMap` of a user's own SUMO network, from its route table (the
+    module's text).  ``ValueError`` says what is wrong: a route of the map the table
+    lacks or one the map lacks, a lane SUMO lacks, lanes SUMO does not connect."""
+    table = Path(path)
+    try:
+        doc = json.loads(table.read_text())
+    except (OSError, ValueError) as exc:
+        raise ValueError(f"route table {table}: {exc}") from exc
+    if not isinstance(doc, dict) or doc.get("format") != ROUTE_TABLE_FORMAT:
+        raise ValueError(f'route table {table}: expected "format": "{ROUTE_TABLE_FORMAT}"')
+    offset = doc.get("offset_m", [0.0, 0.0])
+    routes_doc = doc.get("routes")
+    if not _finite_pair(offset):
+        raise ValueError(f"route table {table}: offset_m must be two finite numbers")
+    if not isinstance(doc.get("net"), str) or not isinstance(routes_doc, dict):
+        raise ValueError(f'route table {table}: needs "net" (a file) and "routes" (an object)')
+    net_file = (table.parent / doc["net"]).resolve()
+    if not net_file.is_file():
+        raise ValueError(f"route table {table}: no network at {net_file}")
+    known = {p.route_id for p in imap.paths}
+    missing = sorted(known - set(routes_doc))
+    unknown = sorted(set(routes_doc) - known)
+    if missing or unknown:
+        raise ValueError(f"route table {table}: map {imap.name!r} routes not in it: {missing}; "
+                         f"in it but not in the map: {unknown}")  # fmt: skip
+    net = _read_net(net_file)
+    shift = np.asarray(offset, dtype=float)
+    routes: list[RouteLanes] = []
+    for p in imap.paths:
+        lanes = routes_doc[p.route_id]
+        if (not isinstance(lanes, list) or len(lanes) < 2
+                or not all(isinstance(x, str) and "_" in x for x in lanes)):  # fmt: skip
+            raise ValueError(f"route {p.route_id!r}: expected two or more SUMO lane ids")
+        route_shape(net, tuple(lanes), f"route {p.route_id!r}")  # every lane, every link
+        first = np.asarray(net.getLane(lanes[0]).getShape(), dtype=float)[:, :2]
+        pos, _ = _lane_position(np.asarray(p.xy[0]) - shift, first)
+        (fe, _, fi), (te, _, ti) = lanes[0].rpartition("_"), lanes[-1].rpartition("_")
+        length = float(net.getLane(lanes[0]).getLength())
+        routes.append(RouteLanes(p.index, p.route_id, fe, int(fi), te, int(ti),
+                                 via=tuple(lanes[1:-1]), depart_offset_m=pos,
+                                 depart_limit_m=length))  # fmt: skip
+    return NetMap(net_file, tuple(routes), (float(offset[0]), float(offset[1])))
+
+
+def network_deviation(imap: IntersectionMap, netmap: NetMap) -> dict[str, float]:
+    """Per route of the map, how far [m] its path strays from the SUMO lanes that
+    carry it (the largest distance of a point of the path to them, in the RSU's
+    frame): the RSU plans on the path, SUMO drives the lanes."""
+    net = _read_net(netmap.net_file)
+    shift = np.asarray(netmap.offset, dtype=float)
+    out: dict[str, float] = {}
+    for r in netmap.routes:
+        shape = route_shape(net, r.lanes, f"route {r.route_id!r}") + shift
+        out[r.route_id] = float(
+            _polyline_distances(np.asarray(imap.paths[r.route_index].xy), shape).max()
+        )
+    return out

@@ -117,20 +117,24 @@ async def run_case_traced(
     rsu_id: str | None = None,
     planner: Planner | None = None,
     record: bool = False,
+    num_clients: int = 1,
+    port: int | None = None,
 ) -> CaseRun:
     """Run ``scenario`` in SUMO over ``link`` (started and closed by the caller), or,
     with ``link`` None, against ``planner`` in this process on SUMO's clock
     (:class:`~clients.sumo.inproc.InProcessRsu`; as fast as it goes; None: no planner,
     every CAV on its own fallback); its files go to ``out_dir`` (``case<seed>.rou.xml``,
     ``.trip.xml``, ``.ssm.xml``); ``record`` keeps every vehicle's trace (the bridge's
-    ``trace``)."""
+    ``trace``).  With ``num_clients`` above 1, SUMO (over TraCI, on ``port``) waits for
+    that many clients and steps when all have: this run is client 1, the others (a
+    CARLA co-simulation, a logger) connect to ``port`` with orders 2, 3, ...."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     stem = out / f"case{scenario.seed}"
     routes = write_routes(imap, netmap, scenario, f"{stem}.rou.xml")
     trip, ssm = f"{stem}.trip.xml", f"{stem}.ssm.xml"
     cmd = sumo_command(sumo_binary(), str(netmap.net_file), str(routes), seed=scenario.seed,
-                       tripinfo=trip, ssm=ssm)  # fmt: skip
+                       tripinfo=trip, ssm=ssm, num_clients=num_clients)  # fmt: skip
     sumo_api = load_api(api)
     inproc: InProcessRsu | None = None
     if link is None:
@@ -142,11 +146,11 @@ async def run_case_traced(
         bridge = SumoBridge(imap, netmap, sumo_api, cmd, inproc, realtime=False,
                             compliance=compliance, seed=scenario.seed, rsu_id=inproc.rsu_id,
                             clock=sim_clock, after_states=inproc.tick,
-                            record=record)  # fmt: skip
+                            record=record, port=port)  # fmt: skip
     else:
         bridge = SumoBridge(imap, netmap, sumo_api, cmd, link, realtime=realtime,
                             compliance=compliance, seed=scenario.seed, rsu_id=rsu_id,
-                            record=record)  # fmt: skip
+                            record=record, port=port)  # fmt: skip
     res = await bridge.run(duration_s)
     trips = read_tripinfo(trip)
     s = read_ssm(ssm)

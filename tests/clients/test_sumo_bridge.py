@@ -3,17 +3,26 @@ process over Zenoh, and SUMO alone (no RSU) as its baseline."""
 
 from __future__ import annotations
 
+import asyncio
 import json
 import subprocess
 import sys
+import threading
 from pathlib import Path
+from typing import Any
 
 import pytest
 
+from clients.scenario import sample_scenario
 from service.process import RsuProcess
+from solver.geometry import default_map
+from solver.planning import make_planner
 from tests.net import free_port, new_rsu_id
 
 pytest.importorskip("traci", reason="the sumo extra is not installed")
+
+from clients.sumo.net import load_route_table, write_network
+from clients.sumo.run import run_case_traced
 
 APG = [sys.executable, "-m", "apg"]
 
@@ -99,3 +108,74 @@ def test_the_rsus_decision_in_process_on_sumos_clock(tmp_path: Path) -> None:
     assert 0.0 < s["mean_time_loss_s"] < 40.0
     for r in doc["rows"]:
         assert r["advised_steps"] > 5 * r["own_steps"]
+
+
+def test_a_case_on_a_users_own_network(tmp_path: Path) -> None:
+    """The route table's network (other ids, SUMO's origin 100 m off the RSU's), the
+    RSU's decision in process: every state SUMO gives lands on the map (none refused),
+    nobody collides, everyone arrives. ``apg sumo --net-table`` runs it, and refuses a
+    table whose offset puts SUMO's lanes off the map, saying by how much."""
+    from tests.clients.test_sumo_net import site_network
+
+    table = site_network(default_map(), tmp_path)
+    done = subprocess.run(
+        [*APG, "sumo", "--net-table", str(tmp_path / "routes.json"), "--cases", "1",
+         "--vehicles", "6", "--in-process", "apg", "--api", "libsumo", "--out",
+         str(tmp_path / "out"), "--json"],
+        capture_output=True, text=True, timeout=180,
+    )  # fmt: skip
+    assert done.returncode == 0, done.stderr[-3000:]
+    doc = json.loads(done.stdout)
+    s = doc["summary"]
+    assert doc["net"].endswith("site.net.xml") and doc["junction_type"] == "the network's own"
+    assert s["arrived"] == s["vehicles"] == 6 and s["collisions"] == 0
+    assert doc["rows"][0]["advised_steps"] > 0
+    # the same case through the library: the in-process RSU refused no state
+    imap = default_map()
+    netmap = load_route_table(tmp_path / "routes.json", imap)
+    sc = sample_scenario(imap, 0, 6, penetration=0.5)
+    run = asyncio.run(run_case_traced(imap, netmap, sc, None, tmp_path / "lib", api="libsumo",
+                                      planner=make_planner("apg", imap)))  # fmt: skip
+    assert run.inproc is not None and run.inproc.rejected == 0 and run.inproc.advised_ticks > 20
+    assert run.result.arrived == 6 and run.result.collisions == 0
+    (tmp_path / "off.json").write_text(json.dumps({**table, "offset_m": [0.0, 0.0]}))
+    off = subprocess.run([*APG, "sumo", "--net-table", str(tmp_path / "off.json"), "--bus",
+                          "none", "--out", str(tmp_path / "o2")],
+                         capture_output=True, text=True, timeout=60)  # fmt: skip
+    assert off.returncode == 2 and "m from its SUMO lanes" in off.stderr, off.stderr
+
+
+def test_another_traci_client_steps_with_the_bridge(tmp_path: Path) -> None:
+    """``--num-clients 2``: SUMO waits for a second TraCI client (here a logger on a
+    thread, as CARLA's co-simulation would be), which connects to the port with order
+    2, sees the same vehicles and steps in lockstep until the case is done."""
+    import traci
+
+    port = free_port()
+    seen: dict[str, Any] = {"steps": 0, "vehicles": set(), "error": None}
+
+    def other() -> None:
+        try:
+            conn = traci.connect(port=port, numRetries=100)
+            conn.setOrder(2)
+            while conn.simulation.getMinExpectedNumber() > 0:
+                conn.simulationStep()
+                seen["steps"] += 1
+                seen["vehicles"] |= set(conn.vehicle.getIDList())
+            conn.close()
+        except Exception as exc:  # reported below, not lost in the thread
+            seen["error"] = repr(exc)
+
+    imap = default_map()
+    netmap = write_network(imap, tmp_path / "net")
+    sc = sample_scenario(imap, 2, 4, penetration=0.5)
+    thread = threading.Thread(target=other, daemon=True)
+    thread.start()
+    run = asyncio.run(run_case_traced(imap, netmap, sc, None, tmp_path, api="traci",
+                                      planner=make_planner("apg", imap), num_clients=2,
+                                      port=port))  # fmt: skip
+    thread.join(30)
+    assert seen["error"] is None and not thread.is_alive()
+    assert run.result.arrived == 4 and run.result.collisions == 0
+    assert seen["vehicles"] == {v.vehicle_id for v in sc.vehicles}
+    assert abs(seen["steps"] - run.bridge.result.steps) <= 1

@@ -3,13 +3,23 @@ map's paths, in the RSU's own frame, one connection per route and no other."""
 
 from __future__ import annotations
 
+import json
+import subprocess
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
 
-from clients.sumo.net import JUNCTION, write_network
-from solver.geometry import default_map, parse_map
+from clients.sumo.net import (
+    JUNCTION,
+    ROUTE_TABLE_FORMAT,
+    load_route_table,
+    netconvert_binary,
+    network_deviation,
+    write_network,
+)
+from solver.geometry import IntersectionMap, default_map, parse_map
 
 sumolib = pytest.importorskip("sumolib", reason="the sumo extra is not installed")
 
@@ -71,6 +81,81 @@ def test_sumos_lanes_are_the_maps_paths_within_a_tenth_of_a_metre(
     assert cons == want
     if which == "default":  # SUMO's lane 1 of two is the map's lane 0, the innermost
         assert netmap.route_index("S_in", "N_out", 1) == imap.route_index("S", "N", 0)
+
+
+def site_network(imap: IntersectionMap, out: Path) -> dict[str, Any]:
+    """A network as a user brings one: the map's, converted again by netconvert with
+    its defaults (coordinates normalised: SUMO's origin at a corner, not the centre)
+    and every id prefixed; its route table, written as its docs say, beside it."""
+    made = write_network(imap, out / "plain")
+    plain = {k: next((out / "plain").glob(f"*.{k}.xml")) for k in ("nod", "edg", "con")}
+    net = out / "site.net.xml"
+    subprocess.run([netconvert_binary(), "--node-files", str(plain["nod"]), "--edge-files",
+                    str(plain["edg"]), "--connection-files", str(plain["con"]), "--output-file",
+                    str(net), "--prefix", "site7_", "--no-turnarounds", "true",
+                    "--junctions.join", "false", "--no-warnings", "true"],
+                   check=True, capture_output=True, timeout=120)  # fmt: skip
+    ox, oy = sumolib.net.readNet(str(net)).getLocationOffset()
+    routes = {r.route_id: [f"site7_{r.from_edge}_{r.from_lane}", f"site7_{r.to_edge}_{r.to_lane}"]
+              for r in made.routes}  # fmt: skip
+    table = {"format": ROUTE_TABLE_FORMAT, "net": net.name, "offset_m": [-ox, -oy],
+             "routes": routes}  # fmt: skip
+    (out / "routes.json").write_text(json.dumps(table))
+    return table
+
+
+def test_a_users_own_network_is_read_from_its_route_table(tmp_path: Path) -> None:
+    """A network with other ids and SUMO's origin elsewhere: with its table's offset its
+    lanes are the map's paths within a tenth of a metre, and each route departs where
+    the map's path starts; without the offset the same lanes lie 140 m off, and the
+    measure says so. On the generated network the measure agrees with this test's own."""
+    imap = default_map()
+    table = site_network(imap, tmp_path)
+    assert table["offset_m"] == [-100.0, -100.0]  # netconvert moved the origin
+    netmap = load_route_table(tmp_path / "routes.json", imap)
+    assert netmap.offset == (-100.0, -100.0) and netmap.net_file == tmp_path / "site.net.xml"
+    assert {r.route_id for r in netmap.routes} == {p.route_id for p in imap.paths}
+    strays = network_deviation(imap, netmap)
+    assert max(strays.values()) <= 0.1, strays
+    for r in netmap.routes:
+        assert r.from_edge.startswith("site7_") and r.lanes[0] == table["routes"][r.route_id][0]
+        assert abs(r.depart_offset_m) <= 0.1 and r.depart_limit_m > 50.0
+        assert netmap.route_index(r.from_edge, r.to_edge, r.from_lane) == r.route_index
+    (tmp_path / "raw.json").write_text(json.dumps({**table, "offset_m": [0, 0]}))
+    raw = network_deviation(imap, load_route_table(tmp_path / "raw.json", imap))
+    assert min(raw.values()) > 100.0  # the offset is (100, 100): 141 m off
+    # the generated network, measured both ways
+    made = write_network(imap, tmp_path / "gen")
+    net = sumolib.net.readNet(str(made.net_file), withInternal=True)
+    ours = network_deviation(imap, made)
+    for r in made.routes:
+        want = _distances(imap.paths[r.route_index].xy, _route_shape(net, r)).max()
+        assert ours[r.route_id] == pytest.approx(want, abs=1e-9) and want <= 0.1
+
+
+@pytest.mark.parametrize(
+    ("change", "says"),
+    [
+        (lambda t: t["routes"].pop("N-S/0"), "routes not in it: ['N-S/0']"),
+        (lambda t: t["routes"].update({"X-Y/9": ["a_0", "b_0"]}), "not in the map: ['X-Y/9']"),
+        (lambda t: t["routes"].update({"N-S/0": ["site7_N_in_1", "nowhere_0"]}),
+         "no lane 'nowhere_0'"),
+        (lambda t: t["routes"].update({"N-S/0": ["site7_N_in_1", "site7_N_out_1"]}),
+         "does not connect 'site7_N_in_1' to 'site7_N_out_1'"),
+        (lambda t: t["routes"].update({"N-S/0": ["site7_N_in_1"]}), "two or more SUMO lane"),
+        (lambda t: t.update({"offset_m": [0, "far"]}), "offset_m must be two finite numbers"),
+        (lambda t: t.update({"format": "v0"}), "apg-sumo-routes/1"),
+        (lambda t: t.update({"net": "elsewhere.net.xml"}), "no network at"),
+    ],
+)  # fmt: skip
+def test_a_bad_route_table_says_what_is_wrong(tmp_path: Path, change: Any, says: str) -> None:
+    imap = default_map()
+    table = site_network(imap, tmp_path)
+    change(table)
+    (tmp_path / "bad.json").write_text(json.dumps(table))
+    with pytest.raises(ValueError) as err:
+        load_route_table(tmp_path / "bad.json", imap)
+    assert says in str(err.value)
 
 
 def test_a_bad_junction_type_is_refused(tmp_path: Path) -> None:
