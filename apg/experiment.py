@@ -59,6 +59,10 @@ def _sweep_arguments(
     if conditions:
         _conditions_arguments(p)
     p.add_argument("--json", action="store_true", help="print the JSON document on stdout")
+    p.add_argument("--journal", metavar="FILE",
+                   help="record each finished case in FILE and, given it again, run only "
+                   "the cases it lacks: a stopped run resumes (the same code only; "
+                   "lab/journal.py)")  # fmt: skip
 
 
 def _conditions_arguments(p: argparse.ArgumentParser) -> None:
@@ -324,14 +328,20 @@ def _changes(args: argparse.Namespace) -> int:
 
 def _cluster_errors(run: Callable[[argparse.Namespace], int]) -> Callable[..., int]:
     """A command that may run on a cluster: a cluster that cannot be reached, or whose
-    workers run other numerics, is a refusal with its reason, not a traceback."""
+    workers run other numerics, is a refusal with its reason, not a traceback.  With
+    ``--journal``, its cases go through the journal (:mod:`lab.journal`); a journal of
+    other code is a refusal too."""
 
     @functools.wraps(run)
     def wrapped(args: argparse.Namespace) -> int:
+        from lab.journal import JournalMismatch, using
         from lab.sweep import NumericsMismatch
 
         try:
-            return run(args)
+            with using(getattr(args, "journal", None)):
+                return run(args)
+        except JournalMismatch as exc:
+            return _refuse(f"--journal: {exc}")
         except (NumericsMismatch, TimeoutError) as exc:
             return _refuse(f"--scheduler {args.scheduler}: {exc}")
         except OSError as exc:
@@ -348,10 +358,15 @@ def _refuse(why: str) -> int:
 
 
 def _timed(doc: dict[str, Any], started: float, workers: int) -> dict[str, Any]:
+    from lab.journal import active
     from lab.numerics import in_effect
     from lab.report import source
 
     doc["elapsed_s"] = round(time.monotonic() - started, 1)
+    journal = active()
+    if journal is not None:  # the run's time includes the earlier runs' that it reused
+        doc["journal"] = journal.summary()
+        doc["elapsed_s"] = round(doc["elapsed_s"] + journal.earlier_s, 1)
     doc["workers"] = workers
     doc["numerics"] = in_effect()
     doc["source"] = source()

@@ -182,6 +182,9 @@ def took(doc: Doc) -> str:
     if "elapsed_s" not in doc:
         return ""
     out = f" Took {doc['elapsed_s'] / 60:.1f} min on {doc['workers']} worker processes"
+    runs = doc.get("journal", {}).get("earlier_runs", 0)
+    if runs:
+        out += f" in {runs + 1} runs (resumed from its journal)"
     src = doc.get("source")
     if src:
         out += f", from commit {src['commit'][:10]}"

@@ -11,7 +11,7 @@ their cases through it; :func:`map_cases` is the one loop over many.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field, replace
 from typing import Any, TypeVar
@@ -229,15 +229,47 @@ def map_cases(
     """``[fn(t) for t in tasks]``, in ``workers`` processes when more than one, in
     order; ``progress()`` after each (the experiments' one loop over their cases).
     With a ``scheduler`` (``"local"``: a LocalCluster of ``workers`` processes, or a
-    cluster's address) on dask.distributed instead (:mod:`lab.sweep`)."""
+    cluster's address) on dask.distributed instead (:mod:`lab.sweep`).  Inside
+    :func:`lab.journal.using`, the tasks the journal holds are not run again, and each
+    new result is recorded as it comes back."""
+    from lab import journal as journals
+
+    journal = journals.active()
+    if journal is None:
+        return list(_results(fn, tasks, workers, progress, chunksize, scheduler))
+    keys = [journal.key(t) for t in tasks]
+    todo = [k for k, key in enumerate(keys) if key not in journal.done]
+    journal.reused += len(tasks) - len(todo)
+    if progress is not None:
+        for _ in range(len(tasks) - len(todo)):
+            progress()
+    fresh = _results(fn, [tasks[k] for k in todo], workers, progress, chunksize, scheduler)
+    for k, result in zip(todo, fresh, strict=True):
+        journal.record(keys[k], result)
+    return [journal.done[key] for key in keys]
+
+
+def _results(
+    fn: Callable[[T], R],
+    tasks: Sequence[T],
+    workers: int,
+    progress: Callable[[], None] | None,
+    chunksize: int,
+    scheduler: str | None,
+) -> Iterator[R]:
+    """The results of ``fn`` over ``tasks`` in order, each as soon as it is in."""
     if scheduler is not None:
         from lab.sweep import dask_map
 
-        return dask_map(fn, tasks, scheduler, workers, progress)
+        yield from dask_map(fn, tasks, scheduler, workers, progress)
+        return
     if workers <= 1:
-        return [_counted(fn(task), progress) for task in tasks]
+        for task in tasks:
+            yield _counted(fn(task), progress)
+        return
     with ProcessPoolExecutor(max_workers=workers) as pool:
-        return [_counted(r, progress) for r in pool.map(fn, tasks, chunksize=chunksize)]
+        for r in pool.map(fn, tasks, chunksize=chunksize):
+            yield _counted(r, progress)
 
 
 def _counted(result: R, progress: Callable[[], None] | None) -> R:
