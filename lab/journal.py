@@ -79,7 +79,9 @@ class Journal:
         self._load()
         self._file = self.path.open("ab")
         if self.path.stat().st_size == 0:
-            self._write({"format": FORMAT, "fingerprint": self.code})
+            from lab.report import source
+
+            self._write({"format": FORMAT, "fingerprint": self.code, "source": source()})
 
     @staticmethod
     def key(task: Any) -> str:
@@ -100,10 +102,12 @@ class Journal:
             if not isinstance(header, dict) or header.get("format") != FORMAT:
                 raise JournalMismatch(f"{self.path}: not an {FORMAT} journal")
             if header.get("fingerprint") != self.code:
+                commit = (header.get("source") or {}).get("commit", "")
                 raise JournalMismatch(
                     f"{self.path} was written by other code (solver/, clients/, lab/, the "
                     "libraries or the numerics differ): its results are not this code's. "
-                    "Run at the commit that wrote it, or remove it to start over"
+                    f"Run at the commit that wrote it{f' ({commit[:10]})' if commit else ''}, "
+                    "or remove it to start over"
                 )
             last_good = f.tell()
             while True:
