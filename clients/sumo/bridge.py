@@ -6,8 +6,9 @@ as the virtual fleet is:
 
 * every vehicle SUMO has on the map publishes its :class:`~service.messages.VehicleState`
   each step: SUMO's own position (moved from its front bumper to the vehicle's centre,
-  where the project puts a vehicle, and into the RSU's frame by the network's offset), heading (SUMO's degrees clockwise from north
-  turned into radians counter-clockwise from east), speed and acceleration, and the
+  where the project puts a vehicle, and into the RSU's frame by the network's offset),
+  heading (SUMO's degrees clockwise from north turned into radians counter-clockwise
+  from east), speed and acceleration, and the
   approach, exit and lane of its route (:class:`~clients.sumo.net.NetMap`);
 * each CAV acts on its latest valid advisory (the RSU's, ``valid_until`` not passed,
   :func:`clients.wire.advisory_problem` clear): its next speed is ``v + a * dt`` for
