@@ -173,6 +173,7 @@ class _Tally:
     latency_ms: list[float] = field(default_factory=list)
     tick_to_adv_ms: list[float] = field(default_factory=list)
     sent: dict[tuple[str, int], float] = field(default_factory=dict)
+    collision_cases: list[dict[str, Any]] = field(default_factory=list)
 
 
 class _TimingLink:
@@ -223,6 +224,23 @@ class _TimingLink:
         await self.link.close()
 
 
+def collision_record(imap: Any, fleet: Fleet, seed: int, i: int, j: int, t: float,
+                     seconds: float = 3.0) -> dict[str, Any]:  # fmt: skip
+    """What a collision in a soak's case was: the case, the pair (route, kind), and the
+    last ``seconds`` of both vehicles from the fleet's trace (arc length, speed,
+    acceleration, and what each was told: the advisory's mode and age, or none)."""
+    ids = fleet.world.ids
+    steps = [row for row in fleet.trace if t - seconds <= row["t"] <= t + 1e-9]
+    pair = []
+    for q in (i, j):
+        path = imap.paths[int(fleet.world.path_index[q])]
+        pair.append({"vehicle_id": ids[q], "kind": fleet.world.kinds[q], "route": path.route_id,
+                     "box": [round(path.box_entry_s, 2), round(path.box_exit_s, 2)],
+                     "steps": [[row["t"], row["s"][q], row["v"][q], row["a"][q], row["told"][q]]
+                               for row in steps]})  # fmt: skip
+    return {"case_seed": seed, "t_s": round(float(t), 2), "pair": pair}
+
+
 async def _cases(rsu: RsuProcess, tally: _Tally, vehicles: int, seed: int, seconds: float,
                  stop: asyncio.Event) -> None:  # fmt: skip
     """The fleet's cases one after another until ``seconds`` have passed."""
@@ -232,12 +250,15 @@ async def _cases(rsu: RsuProcess, tally: _Tally, vehicles: int, seed: int, secon
     while (left := t_end - time.monotonic()) > 5.0 and not stop.is_set():
         sc = sample_scenario(imap, seed + k, vehicles, penetration=1.0)  # as apg fleet
         link = _TimingLink(ZenohLink(rsu.rsu_id, connect=[rsu.zenoh_endpoint]), tally)
-        fleet = Fleet(imap, sc, link, seed=seed + k, duration_s=min(60.0, left))
+        fleet = Fleet(imap, sc, link, seed=seed + k, duration_s=min(60.0, left), record=True)
         await link.start()
         try:
-            summary = fleet.summary(await fleet.run())
+            result = await fleet.run()
+            summary = fleet.summary(result)
         finally:
             await link.close()
+        for i, j, t in result.collisions:
+            tally.collision_cases.append(collision_record(imap, fleet, seed + k, i, j, t))
         tally.cases += 1
         tally.vehicles += summary.vehicles
         tally.cleared += summary.cleared
@@ -357,7 +378,8 @@ async def _soak(
             "states_sent": tally.states, "advisories": tally.advisories,
             "fallback_advisories": tally.fallbacks, "cases": tally.cases,
             "vehicles_driven": tally.vehicles, "cleared": tally.cleared,
-            "collisions": tally.collisions}  # fmt: skip
+            "collisions": tally.collisions,
+            "collision_cases": tally.collision_cases}  # fmt: skip
 
 
 def bench_soak(
@@ -460,6 +482,16 @@ def format_table(doc: dict[str, Any]) -> str:
             f"| {100 * r.get('steal_share', float('nan')):.0f} % "
             f"| {100 * r.get('others_share', float('nan')):.0f} % |"
         )
+    for c in doc.get("collision_cases", []):
+        a, b = c["pair"]
+        lines += ["", f"Collision in case seed {c['case_seed']} at t = {c['t_s']} s: "
+                  f"{a['vehicle_id']} ({a['kind']}, {a['route']}, box {a['box']}) and "
+                  f"{b['vehicle_id']} ({b['kind']}, {b['route']}, box {b['box']}); their last "
+                  "seconds (t, s, v, a, told: [mode, age s] or none):", ""]  # fmt: skip
+        for v in (a, b):
+            lines += [f"    {v['vehicle_id']}: " + "; ".join(
+                f"{t:.1f} {s_m:.1f} {sp:.1f} {acc:+.1f} {told}" for t, s_m, sp, acc, told
+                in v["steps"][-15:])]  # fmt: skip
     if doc.get("overrun_log"):
         lines += ["", "Each overrun, as the RSU logged it:", "",
                   *(f"    {line}" for line in doc["overrun_log"])]  # fmt: skip

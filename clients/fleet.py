@@ -83,12 +83,14 @@ class Fleet:
     dt_s: float = 0.1
     duration_s: float = 120.0
     leave_ids: frozenset[str] = frozenset()
+    record: bool = False  # keep :attr:`trace`: what each vehicle did and was told, per step
     world: World = field(init=False)
     drivers: list[Driver] = field(init=False)
     counts: _Counts = field(default_factory=_Counts, init=False)
     _latest: dict[int, msg.Advisory] = field(default_factory=dict, init=False, repr=False)
     _row: dict[str, int] = field(default_factory=dict, init=False, repr=False)
     _seq: np.ndarray = field(init=False, repr=False)
+    trace: list[dict[str, Any]] = field(default_factory=list, init=False, repr=False)
 
     def __post_init__(self) -> None:
         kept = tuple(v for v in self.scenario.vehicles if v.vehicle_id not in self.leave_ids)
@@ -159,7 +161,10 @@ class Fleet:
                 await asyncio.sleep(delay)
             elif -delay > self.dt_s:
                 self.counts.late_steps += 1
-            advice = self._advice(time.time())
+            now_wall = time.time()
+            advice = self._advice(now_wall)
+            if self.record:
+                self._note(now_wall, advice)
             accel = np.empty(world.n_vehicles)
             for k, driver in enumerate(self.drivers):
                 given = advice.get(k) if world.kinds[k] != "hdv" else None
@@ -172,6 +177,17 @@ class Fleet:
             if on_step is not None:
                 on_step(self)
         return world.result()
+
+    def _note(self, now_wall: float, advice: dict[int, float]) -> None:
+        """One step of :attr:`trace`: the time, each vehicle's arc length, speed and
+        acceleration, and what it was told (its advisory's mode and age [s], or None
+        where it has no valid one and drives on its own)."""
+        w = self.world
+        told = [(self._latest[k].mode, round(now_wall - self._latest[k].t, 3))
+                if k in advice else None for k in range(w.n_vehicles)]  # fmt: skip
+        self.trace.append({"t": round(float(w.t), 2), "s": np.round(w.s, 2).tolist(),
+                           "v": np.round(w.v, 2).tolist(), "a": np.round(w.a, 2).tolist(),
+                           "told": told})  # fmt: skip
 
     async def _publish(self) -> None:
         world = self.world

@@ -149,3 +149,50 @@ def test_bench_signing_times_sign_and_verify_against_decoding(
             assert 0 < m[part]["median_us"] <= m[part]["p99_us"]
         assert m["verify_ratio"] > 1  # checking a signature costs more than the decode alone
     assert main(["bench", "signing", "--rounds", "0"]) == 2
+
+
+def test_a_soaks_collision_is_kept_with_the_last_seconds_of_both_vehicles() -> None:
+    """A fleet with ``record`` keeps each step (where each vehicle was, and what it was
+    told); the soak's record of a collision is the case, the pair and their last 3 s.
+    Two seconds of a case with no RSU on the in-memory hub: every CAV on its own."""
+    import asyncio
+
+    from bench.soak import collision_record
+    from clients.fleet import Fleet
+    from clients.scenario import sample_scenario
+    from service.bus.memory import MemoryHub, MemoryLink
+    from solver.geometry import default_map
+
+    imap = default_map()
+    sc = sample_scenario(imap, 3, 4, penetration=1.0)
+    link = MemoryLink(MemoryHub(), "nobody")
+    fleet = Fleet(imap, sc, link, duration_s=2.0, record=True)
+
+    async def drive() -> None:
+        await link.start()
+        await fleet.run()
+        await link.close()
+
+    asyncio.run(drive())
+    assert len(fleet.trace) == 20 and fleet.trace[-1]["told"] == [None] * 4
+    assert fleet.trace[-1]["s"][0] > fleet.trace[0]["s"][0]  # it drove
+    rec = collision_record(imap, fleet, 3, 0, 1, t=fleet.trace[-1]["t"], seconds=1.0)
+    assert rec["case_seed"] == 3 and [v["vehicle_id"] for v in rec["pair"]] == ["v0", "v1"]
+    a = rec["pair"][0]
+    assert a["route"] == imap.paths[sc.vehicles[0].path_index].route_id and a["kind"] == "cav"
+    assert len(a["steps"]) == 11 and a["steps"][-1][1] == fleet.trace[-1]["s"][0]
+    assert "Collision in case seed 3" in format_soak({"collision_cases": [rec]})
+
+
+def format_soak(extra: dict[str, object]) -> str:
+    """The soak's table of a document with no minutes, and ``extra``."""
+    from bench.soak import format_table
+
+    doc = {"minutes": 0, "vehicles": 4, "cases": 1, "cleared": 4, "vehicles_driven": 4,
+           "collisions": 1, "states_sent": 0, "advisories": 0, "fallback_advisories": 0,
+           "hostile_hz": 0, "rejected": 0, "operator": {}, "rsu_alive": True, "exit_code": 0,
+           "overruns": 0, "late_ticks": 0, "ticks": 0, "rss_first_mb": 0, "rss_peak_mb": 0,
+           "rss_last_mb": 0, "memory_slope": {"mb_per_h": 0, "lo": 0, "hi": 0}, "fds": (0, 0),
+           "threads": (0, 0), "p99_first_quarter_ms": 0, "p99_last_quarter_ms": 0,
+           "rows": [], **extra}  # fmt: skip
+    return format_table(doc)
