@@ -80,6 +80,7 @@ class Metrics:
         self._bus_seen: dict[str, tuple[int, int]] = {}  # transport -> (errors, dropped)
         self._planner: Callable[[], PlannerStatus] | None = None
         self._quarantine: Callable[[], dict[str, float]] = dict
+        self._stale: Callable[[], int] = lambda: 0
         self._evicted: Callable[[], int] = lambda: 0
         # the ticker
         self.ticks = 0
@@ -142,6 +143,14 @@ class Metrics:
         count of vehicles evicted for capacity from ``evicted``."""
         self._quarantine = quarantine
         self._evicted = evicted
+
+    def attach_stale(self, stale: Callable[[], int]) -> None:
+        """Read the count of vehicles not heard from for ``stale_after_s`` from ``stale``."""
+        self._stale = stale
+
+    def stale(self) -> int:
+        """Vehicles the registry still tracks but has not heard from lately."""
+        return self._stale()
 
     def quarantined(self) -> dict[str, float]:
         return self._quarantine()
@@ -325,6 +334,10 @@ class _Collector(Collector):
         yield GaugeMetricFamily(
             "apg_quarantined_vehicles", "Vehicle ids held out for repeated implausible states",
             value=len(m.quarantined()),
+        )  # fmt: skip
+        yield GaugeMetricFamily(
+            "apg_stale_vehicles", "Tracked vehicles not heard from for stale_after_s",
+            value=m.stale(),
         )  # fmt: skip
         degraded = GaugeMetricFamily(
             "apg_degraded", "1 for each reason the RSU is degraded now", labels=["reason"]

@@ -27,6 +27,7 @@ from service.errors import Fatal, Rejected
 from service.hub import WebSocketHub
 from service.limits import SenderLimits
 from service.metrics import Metrics
+from service.recorder import Recorder
 from service.registry import Plausibility, Registry, Tracked
 from service.ticker import Ticker
 from service.worker import PlannerFactory, ProcessSolver, Solver, ThreadSolver
@@ -73,6 +74,7 @@ class Rsu:
             ),
         )
         self.metrics.attach_quarantine(self.registry.quarantine, lambda: self.registry.evicted)
+        self.metrics.attach_stale(self._stale_count)
         self.limits = SenderLimits(reg.max_rate_hz, max_senders=16 * reg.max_tracked)
         if planner is None:
             path = str(settings.map) if settings.map else None
@@ -85,6 +87,11 @@ class Rsu:
             self.solver = ThreadSolver(planner)
         self.metrics.attach_planner(self.solver.status)
         self.hub = WebSocketHub(self.metrics, queue_max=settings.http.ws_queue)
+        self.recorder = (
+            None if settings.record is None
+            else Recorder(settings.record, self.registry, self.imap, settings.rsu_id,
+                          max_bytes=int(settings.record_max_mb * 1e6))
+        )  # fmt: skip
         self.signer, self.state_keys = _load_keys(settings)
         tick = settings.tick
         margin = tick.deadline_margin_ms
@@ -94,7 +101,7 @@ class Rsu:
             registry=self.registry,
             solver=self.solver,
             bus=bus,
-            sinks=(self.hub,),
+            sinks=(self.hub,) if self.recorder is None else (self.hub, self.recorder),
             metrics=self.metrics,
             period_s=tick.period_s,
             budget_s=tick.solve_budget_ms / 1e3,
@@ -110,6 +117,9 @@ class Rsu:
         self._warned: dict[tuple[str, str], float] = {}
         self._stop = asyncio.Event()
         self._task: asyncio.Task[None] | None = None
+
+    def _stale_count(self) -> int:
+        return sum(self.registry.is_stale(tr) for tr in self.registry.vehicles())
 
     # -- ingestion (every transport and POST /v1/states) ----------------------------
     def on_state(self, raw: bytes, sender: str | None = None) -> None:
@@ -206,6 +216,8 @@ class Rsu:
                 await task
         await self.ticker.aclose()  # the last tick's messages out, then the planner
         await self.bus.close()
+        if self.recorder is not None:
+            self.recorder.close()
         log.info("RSU %s stopped after %d ticks", self.settings.rsu_id, self.metrics.ticks)
 
     async def run(self, stop: asyncio.Event) -> None:

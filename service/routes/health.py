@@ -118,6 +118,10 @@ class Health(BaseModel):
         description="vehicle ids held out of the plan for repeated implausible states, with "
         "the seconds each stays so"
     )
+    stale_vehicles: int = Field(
+        description="tracked vehicles not heard from for stale_after_s (the page and the "
+        "alert APGStaleVehicles)"
+    )
     states_received: int = Field(description="state payloads that reached a transport")
     states_dropped: int = Field(
         description="state payloads a transport's full inbox dropped before the registry saw them"
@@ -177,6 +181,7 @@ class Health(BaseModel):
             unplanned_ticks=m.unplanned_total,
             evicted=m.evicted(),
             quarantined=m.quarantined(),
+            stale_vehicles=m.stale(),
             states_received=total.states_received,
             states_dropped=total.states_dropped,
             advisories=dict(m.advisories),

@@ -41,6 +41,7 @@ GAUGES = {
     "unplanned": "apg_unplanned_vehicles",
     "deadline_margin_ms": "apg_deadline_margin_ms",
     "uptime_s": "apg_uptime_seconds",
+    "stale_vehicles": "apg_stale_vehicles",
 }
 HISTOGRAMS = {"tick_ms": "apg_tick_duration_ms", "solve_ms": "apg_solve_ms",
               "trip_ms": "apg_trip_ms"}  # fmt: skip
