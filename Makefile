@@ -14,7 +14,7 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 demo: $(STAMP)
-	$(BIN)/apg demo
+	$(BIN)/apg demo --linger 60
 
 # two workers: most of the suite's wall time is real-time fleets waiting on loopback,
 # so the second core overlaps them with the CPU-bound tests (524 s -> 305 s, one run)

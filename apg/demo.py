@@ -10,9 +10,11 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import contextlib
 import json
 import pathlib
 import sys
+import time
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
@@ -57,6 +59,9 @@ def add_parser(sub: Any) -> None:
         default=DEMO_ZENOH_PORT,
         help="the RSU's Zenoh port (a free one if taken)",
     )
+    demo.add_argument("--linger", type=float, default=0.0, metavar="S",
+                      help="keep the RSU and its page up S seconds after the fleet is done "
+                      "(Ctrl-C ends it early), to look at the page and replay the run")  # fmt: skip
     demo.add_argument("--json", action="store_true", help="print the summary as one JSON document")
     demo.set_defaults(run=run)
 
@@ -90,15 +95,22 @@ def run_demo(
     http_port: int = DEFAULT_HTTP_PORT,
     zenoh_port: int = DEMO_ZENOH_PORT,
     progress: bool = True,
+    linger_s: float = 0.0,
 ) -> DemoResult:
-    """The RSU in a child process, the fleet here; summary, health and the plot."""
+    """The RSU in a child process, the fleet here; summary, health and the plot.  The
+    RSU records the run (``recording.jsonl`` in ``out_dir``, for its page's replay) and
+    stays up ``linger_s`` after the fleet is done."""
     console = stderr()
+    out = pathlib.Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    recording = out / "recording.jsonl"
     if not port_free(http_port):
         raise RuntimeError(f"port {http_port} is taken: stop what runs there or pass --http-port")
     if not port_free(zenoh_port):
         zenoh_port = free_port()
     # open on loopback (--insecure): the RSU says so in its log and /v1/health
-    rsu = RsuProcess("demo", http_port=http_port, zenoh_port=zenoh_port, insecure=True)
+    rsu = RsuProcess("demo", http_port=http_port, zenoh_port=zenoh_port, insecure=True,
+                     extra=["--record", str(recording.resolve())])  # fmt: skip
     rsu.start()
     try:
         with console.status("starting the RSU (the first run compiles the solver's kernels)"):
@@ -108,6 +120,7 @@ def run_demo(
             f"{rsu.zenoh_endpoint}; advisories: apg obu --rsu-id demo --vehicle-id v0 "
             f"--via ws --url {rsu.url}"
         )
+        console.print(f"Operator page: {rsu.url}/ (live: the vehicles, the plan, health)")
         console.print(
             "Open to anyone on this machine (--insecure, loopback only); a deployment "
             "gives each way in its credentials: docs/security.md"
@@ -117,10 +130,16 @@ def run_demo(
             drive_fleet(imap, scenario, link, seed=seed, duration_s=duration_s, progress=progress)
         )
         health = rsu.health()
+        if linger_s > 0:
+            console.print(
+                f"The fleet is done. The page stays up {linger_s:g} s (Ctrl-C ends it): "
+                f"{rsu.url}/ ; to watch the run again, 'Replay a recording' there and pick "
+                f"{recording}"
+            )
+            with contextlib.suppress(KeyboardInterrupt):
+                time.sleep(linger_s)
     finally:
         rsu.close()
-    out = pathlib.Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
     ok = summary.collisions == 0 and summary.cleared == summary.vehicles
     verdict = "all cleared, no collision" if ok else "FAILED"
     title = (
@@ -143,7 +162,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         result = run_demo(
             imap, scenario, seed=args.seed, duration_s=args.duration, out_dir=args.out,
-            http_port=args.http_port, zenoh_port=args.zenoh_port,
+            http_port=args.http_port, zenoh_port=args.zenoh_port, linger_s=args.linger,
         )  # fmt: skip
     except RuntimeError as exc:
         print(f"apg demo: {exc}", file=sys.stderr)

@@ -237,6 +237,9 @@ def _add_replay(exp_sub: Any) -> None:
                      help=REACH_HELP + "as the experiments ran)")  # fmt: skip
     _conditions_arguments(rep)
     rep.add_argument("--json", action="store_true", help="print replay.json on stdout")
+    rep.add_argument("--recording", metavar="FILE",
+                     help="also write the run as a recording the RSU's page replays "
+                     "(apg-recording/1, as apg rsu --record writes)")  # fmt: skip
     rep.set_defaults(run=_replay)
 
 
@@ -493,7 +496,7 @@ def _diagnose(args: argparse.Namespace) -> int:
 
 def _replay(args: argparse.Namespace) -> int:
     from clients.drivers import DriverParams
-    from lab.replay import summary, write_replay
+    from lab.replay import summary, write_recording, write_replay
     from lab.trial import Trial, replay
 
     reach = math.inf if args.ticket_reach_m is None else args.ticket_reach_m
@@ -506,6 +509,8 @@ def _replay(args: argparse.Namespace) -> int:
                  options if args.planner == "apg" else (),
                  DriverParams(ticket_reach_m=reach))))  # fmt: skip
     png, _ = write_replay(rep, args.out)
+    if args.recording:
+        write_recording(rep, args.recording)
     doc = summary(rep)
     if args.json:
         print(json.dumps(doc, indent=2))

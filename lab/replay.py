@@ -166,6 +166,37 @@ def draw(rep: Replay, out_png: str | pathlib.Path, title: str | None = None) -> 
     return out
 
 
+def write_recording(rep: Replay, path: str | pathlib.Path, every_s: float = 0.1) -> pathlib.Path:
+    """The run as a recording the operator's page replays (``apg-recording/1``, the
+    format ``apg rsu --record`` writes: :mod:`service.recorder`): a frame every
+    ``every_s`` of each vehicle on the map, where it is and how fast; no plans (the
+    simulator keeps none)."""
+    from service.recorder import FORMAT
+
+    res, imap = rep.result, rep.imap
+    out = pathlib.Path(path)
+    lengths = [imap.paths[v.path_index].length_m for v in rep.scenario.vehicles]
+    dt = float(np.median(np.diff(res.times))) if len(res.times) > 1 else every_s
+    step = max(round(every_s / dt), 1)
+    with out.open("w", encoding="utf-8") as f:
+        f.write(json.dumps({"format": FORMAT, "source": "apg experiment replay",
+                            "rsu_id": f"case {rep.scenario.seed} ({rep.planner})",
+                            "intersection": imap.to_dict()}) + "\n")  # fmt: skip
+        for k in range(0, len(res.times), step):
+            vehicles = []
+            for i, veh in enumerate(rep.scenario.vehicles):
+                s = float(res.s_m[k, i])
+                if math.isnan(s):
+                    continue  # not on the map yet
+                vehicles.append({"vehicle_id": veh.vehicle_id, "kind": veh.kind,
+                                 "path_index": veh.path_index, "s_m": round(s, 3),
+                                 "v_mps": round(float(res.v_mps[k, i]), 3),
+                                 "exited": s >= lengths[i], "stale": False})  # fmt: skip
+            f.write(json.dumps({"t": float(res.times[k]), "vehicles": vehicles,
+                                "plan": None}) + "\n")  # fmt: skip
+    return out
+
+
 def write_replay(rep: Replay, out_dir: str | pathlib.Path) -> list[pathlib.Path]:
     """``replay.png`` and ``replay.json`` into ``out_dir``."""
     out = pathlib.Path(out_dir)

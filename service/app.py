@@ -13,11 +13,13 @@ from __future__ import annotations
 
 from collections.abc import AsyncIterator, Awaitable, Callable
 from contextlib import asynccontextmanager
+from pathlib import Path
 from typing import Any
 
 from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
-from fastapi.responses import JSONResponse, Response
+from fastapi.responses import FileResponse, JSONResponse, Response
+from fastapi.staticfiles import StaticFiles
 
 from service import api
 from service.bus import Bus
@@ -28,7 +30,11 @@ from service.rsu import Rsu
 from solver.geometry import IntersectionMap
 from solver.planning import Planner
 
-__all__ = ["create_app", "error_response"]
+__all__ = ["STATIC", "create_app", "error_response"]
+
+STATIC = Path(__file__).resolve().parent / "static"
+"""The operator's page (``GET /``) and what it loads (``/static/...``): plain files, no
+build step, nothing from elsewhere (``static/vendor`` holds uPlot, with its licence)."""
 
 
 def create_app(
@@ -60,8 +66,20 @@ def create_app(
     _truthful_openapi(app, rsu)
     app.include_router(api.api_router, prefix=api.API_PREFIX)
     app.include_router(metrics.router)
+    _dashboard(app)
     _install_handlers(app, max_body_bytes=settings.http.max_body_bytes)
     return app
+
+
+def _dashboard(app: FastAPI) -> None:
+    """The operator's page at ``/``.  The page is public, as the API's documentation
+    is: every figure it shows comes from the API, with the reader's token."""
+
+    @app.get("/", include_in_schema=False)
+    async def page() -> FileResponse:
+        return FileResponse(STATIC / "index.html", headers={"Cache-Control": "no-cache"})
+
+    app.mount("/static", StaticFiles(directory=STATIC), name="static")
 
 
 def _truthful_openapi(app: FastAPI, rsu: Rsu) -> None:

@@ -528,6 +528,17 @@ class Settings(BaseSettings):
         gt=0.0,
         description="Interval of the status log line and of per-sender reject logs [s].",
     )
+    record: Path | None = Field(
+        default=None,
+        description="Write every tick (the plan and each vehicle as the RSU sees it) to this "
+        "file as JSON lines (apg-recording/1), for the operator page's replay.",
+    )
+    record_max_mb: float = Field(
+        default=200.0,
+        gt=0.0,
+        description="Stop recording (a warning, the RSU goes on) once the file reaches this "
+        "size [MB]: about 30 minutes of 16 vehicles.",
+    )
     insecure: bool = Field(
         default=False,
         description="Run with ingresses that take anyone who reaches them. Without it the "

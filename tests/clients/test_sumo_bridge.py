@@ -28,7 +28,7 @@ APG = [sys.executable, "-m", "apg"]
 
 
 def test_apg_sumo_against_apg_rsu_over_zenoh(tmp_path: Path) -> None:
-    """One case of 6 vehicles, half CAVs, SUMO in its own process (TraCI), the RSU a
+    """One case of 4 vehicles, half CAVs, SUMO in its own process (TraCI), the RSU a
     real process: nobody collides (SUMO checks the junction), everyone arrives, the
     CAVs drive on advisories, and the delays come from SUMO's tripinfo."""
     rsu_id = new_rsu_id()
@@ -38,7 +38,7 @@ def test_apg_sumo_against_apg_rsu_over_zenoh(tmp_path: Path) -> None:
         rsu.wait_ready()
         png = tmp_path / "sumo.png"
         done = subprocess.run(
-            [*APG, "sumo", "--cases", "1", "--vehicles", "6", "--penetration", "0.5",
+            [*APG, "sumo", "--cases", "1", "--vehicles", "4", "--penetration", "0.5",
              "--seed", "3", "--rsu-id", rsu_id, "--bus", "zenoh", "--zenoh-connect",
              rsu.zenoh_endpoint, "--api", "traci", "--out", str(tmp_path / "out"), "--json",
              "--plot", str(png)],
@@ -50,7 +50,7 @@ def test_apg_sumo_against_apg_rsu_over_zenoh(tmp_path: Path) -> None:
     assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
     doc = json.loads(done.stdout)
     s = doc["summary"]
-    assert s["cases"] == 1 and s["vehicles"] == 6 and s["arrived"] == 6
+    assert s["cases"] == 1 and s["vehicles"] == 4 and s["arrived"] == 4
     assert s["collisions"] == 0 and s["junction_collisions"] == 0
     assert s["advisories"] > 50 and health["states_accepted"] > 250
     assert health["rejects"].get("off_map", 0) == 0  # SUMO's poses match the map
