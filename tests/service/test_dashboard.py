@@ -127,9 +127,12 @@ def test_the_page_shows_the_fleet_live(browser: Any, tmp_path: Path) -> None:
         kinds = page.eval_on_selector_all(VEHICLES, "els => els.map(e => e.dataset.kind)")
         assert set(kinds) <= {"cav", "chdv", "hdv"} and "cav" in kinds
         first = page.eval_on_selector_all(VEHICLES, S_BY_ID)
-        page.wait_for_timeout(1500)
-        later = page.eval_on_selector_all(VEHICLES, S_BY_ID)
-        moved = [v for v in first if v in later and later[v] > first[v] + 1.0]
+        moved: list[str] = []
+        deadline = time.monotonic() + 15.0  # some may stand at a stop line a while
+        while len(moved) < 2 and time.monotonic() < deadline:
+            page.wait_for_timeout(500)
+            later = page.eval_on_selector_all(VEHICLES, S_BY_ID)
+            moved = [v for v in first if v in later and later[v] > first[v] + 1.0]
         assert len(moved) >= 2, (first, later)
         # the advisory table is the plan the page names, advisory for advisory
         page.wait_for_function("document.querySelectorAll('#advisories tbody tr').length >= 1")
