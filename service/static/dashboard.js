@@ -329,6 +329,13 @@ function showHealth(h) {
   banner.textContent = problems.length ? `Degraded: ${problems.join("; ")}` : "";
 }
 
+function showApiError(err) {
+  // a refused token says what to do; anything else, that the RSU does not answer
+  showError(err.message.includes("401") || err.message.includes("403")
+    ? "this RSU needs a read token: open this page as /?token=YOUR_TOKEN"
+    : `no answer from the RSU: ${err.message}`);
+}
+
 function showError(text) {
   const banner = $("banner");
   banner.hidden = false;
@@ -376,9 +383,7 @@ async function pollHealth() {
       showHealth(await getJSON("v1/health"));
       drawCharts();
     } catch (err) {
-      showError(err.message.includes("401") || err.message.includes("403")
-        ? "this RSU needs a read token: open this page as /?token=YOUR_TOKEN"
-        : `no answer from the RSU: ${err.message}`);
+      showApiError(err);
     }
   }
   setTimeout(pollHealth, HEALTH_POLL_MS);
@@ -454,9 +459,7 @@ async function connect() {
   try {
     map = await getJSON("v1/intersection");
   } catch (err) {
-    showError(err.message.includes("401") || err.message.includes("403")
-      ? "this RSU needs a read token: open this page as /?token=YOUR_TOKEN"
-      : `no answer from the RSU: ${err.message}`);
+    showApiError(err);
     setTimeout(connect, 2000);
     return;
   }
