@@ -28,7 +28,10 @@ at 87.5 %, with generic BLAS kernels).
 
 The break lets the waiting go one set at a time: the one nearest to leaving the box,
 then each other that shares no open zone with those already let go (releasing all
-four of case 18 at once drove them into each other).  Every connected vehicle gets the
+four of case 18 at once drove them into each other), nor with any vehicle the fallback
+drives through the box whatever the break does: committed to a zone and moving (16
+CAVs of the soak's case 35: one let go from its stop line across one clearing the box,
+and the two met in their zone).  Every connected vehicle gets the
 fallback (:func:`solver.fallback.stop_before_next_zone`): the released ones
 **clearing** (they drive out, unless a vehicle stands in a zone ahead of them), the
 other crawlers past their stop lines **held** where they are, everyone else stopping
@@ -246,13 +249,17 @@ def _mutual_wait(
     if waiting:
         fb = _stop_before(imap, snapshot, clearing=granted | np.isin(np.arange(n), waiting))
         free = [i for i in waiting if not np.isfinite(fb.stop_at_m[i])]  # none stands ahead
+        # a break hands every vehicle to the fallback, which drives the committed ones
+        # that are moving through the box whatever the break lets go: they count as let
+        # go (releasing a waiter across one drove the two into each other)
+        speed = np.array([v.v_mps for v in snapshot])
+        going = _stop_before(imap, snapshot, clearing=granted).committed & (speed >= cfg.crawl_mps)
         # the one nearest to leaving the box first, then each that crosses none of those
         # already let go (a gridlock of vehicles each standing in another's way stays)
         free.sort(key=lambda i: imap.paths[snapshot[i].path_index].box_exit_s - snapshot[i].s_m)
         for i in free:
-            if not any(
-                _crosses(snapshot[i], snapshot[int(g)], ct) for g in np.flatnonzero(granted)
-            ):
+            if not any(_crosses(snapshot[i], snapshot[int(g)], ct)
+                       for g in np.flatnonzero(granted | going) if g != i):  # fmt: skip
                 granted[i] = True
     if granted.any():
         speed = np.array([v.v_mps for v in snapshot])

@@ -120,6 +120,25 @@ def case_18_stall(imap: IntersectionMap) -> list[VehicleSnapshot]:
     return [VehicleSnapshot(vid, "cav", p, s, v, 0.0) for vid, p, s, v in rows]
 
 
+def case_35_break(imap: IntersectionMap) -> tuple[list[VehicleSnapshot], tuple[float, ...]]:
+    """The soak's case 35 (16 CAVs, ``sample_scenario`` seed 35) 10 s in, under perfect
+    sensing, with how long [s] each vehicle has crawled: v4 (S->N, lane 1) has crawled at
+    its stop line for 3.1 s, while v6 (W->E, lane 1), inside the box and moving at 2 m/s,
+    is committed to a zone and will cross v4's path.  Releasing v4 here drove the two
+    into each other at t = 15 s."""
+    rows = [("v0", ("N", "E", 0), 69.774, 0.549, 3.7), ("v1", ("E", "S", 0), 71.381, 2.250, 0.0),
+            ("v2", ("S", "N", 0), 76.918, 0.001, 4.2), ("v3", ("N", "S", 0), 62.997, 0.387, 3.5),
+            ("v4", ("S", "N", 1), 75.482, 0.050, 3.1), ("v5", ("W", "N", 0), 128.669, 10.0, 0.0),
+            ("v6", ("W", "E", 1), 86.237, 1.985, 0.0), ("v7", ("S", "E", 1), 69.402, 0.034, 2.6),
+            ("v8", ("E", "W", 0), 78.629, 1.602, 0.0), ("v9", ("E", "W", 1), 72.109, 1.654, 0.0),
+            ("v10", ("W", "S", 1), 73.632, 0.457, 1.4), ("v11", ("N", "W", 1), 135.811, 10.0, 0.0),
+            ("v12", ("E", "W", 1), 78.715, 1.572, 0.0), ("v13", ("N", "S", 1), 80.631, 2.683, 0.0),
+            ("v14", ("W", "N", 0), 110.448, 9.520, 0.0), ("v15", ("S", "N", 0), 70.917, 0.001, 3.3)]
+    snap = [VehicleSnapshot(vid, "cav", imap.route_index(*route), s, v, 0.0)
+            for vid, route, s, v, _ in rows]  # fmt: skip
+    return snap, tuple(c for *_, c in rows)
+
+
 class HangingFactory:
     """Builds (in the worker) an APG planner whose solve never returns while a vehicle
     called ``hang`` is in it: a hung worker, picklable for the spawn."""

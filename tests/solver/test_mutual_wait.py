@@ -1,7 +1,8 @@
 """The decision step breaks a mutual wait: connected vehicles crawling in the box under a
 feasible plan, each waiting on vehicles that wait too, are let go one crossing-free set
-at a time, the rest held still; a vehicle that waits for one driving through is left
-to its plan."""
+at a time, the rest held still, and none across a vehicle that the fallback drives
+through the box anyway; a vehicle that waits for one driving through is left to its
+plan."""
 
 from __future__ import annotations
 
@@ -17,7 +18,7 @@ from solver.apg import APGPlanner
 from solver.fallback import stop_before_next_zone
 from solver.geometry import default_map
 from solver.planning import VehicleSnapshot
-from tests.helpers import case_18_stall
+from tests.helpers import case_18_stall, case_35_break
 
 MAP = default_map()
 CT = MAP.conflicts
@@ -147,3 +148,49 @@ def test_holding_stops_a_vehicle_and_clearing_commits_it() -> None:
     assert fb.accel[1] == pytest.approx(-2.0 * 0.5 / 0.5)
     still = stop_before_next_zone(MAP, path, s, [0.5, 0.0], holding=[False, True])
     assert still.accel[1] == 0.0 and np.isfinite(still.accel).all()
+
+
+def test_no_waiter_is_let_go_across_a_committed_vehicle_driving_through() -> None:
+    """The soak's case 35: v4 has crawled at its stop line long enough to be let go, but
+    v6, moving inside the box, is committed (the fallback a break hands everyone to
+    drives it out) and crosses v4's path.  Letting v4 go put both in one zone at once."""
+    snap, crawl = case_35_break(MAP)
+    by_id = {v.vehicle_id: k for k, v in enumerate(snap)}
+    v4, v6 = snap[by_id["v4"]], snap[by_id["v6"]]
+    assert crawl[by_id["v4"]] >= AdviceConfig().wait_s and _crosses(v4, v6)
+    fb = stop_before_next_zone(MAP, [v.path_index for v in snap], [v.s_m for v in snap],
+                               [v.v_mps for v in snap])  # fmt: skip
+    assert fb.committed[by_id["v6"]] and v6.v_mps >= AdviceConfig().crawl_mps
+    d = decide(MAP, snap, None, waits=Waits(crawl))
+    assert "v4" not in d.released
+    accel = {a.vehicle_id: a.accel_mps2 for a in d.advice}
+    assert accel["v4"] <= 0.0  # it stays where it is while v6 clears
+
+
+_REGION = [(p, MAP.paths[p].stop_line_s, MAP.paths[p].box_exit_s) for p in range(len(MAP.paths))]
+
+
+@settings(max_examples=400, deadline=None)
+@given(st.lists(st.tuples(st.integers(0, len(_REGION) - 1), st.floats(0.0, 1.0),
+                          st.floats(0.0, 4.0), st.floats(0.0, 6.0)),
+                min_size=2, max_size=8))  # fmt: skip
+def test_whoever_a_break_lets_go_crosses_nobody_else_driving_through(
+    rows: list[tuple[int, float, float, float]],
+) -> None:
+    """Each released vehicle shares no open zone with another released one, nor with a
+    vehicle the fallback drives through the box (committed and moving)."""
+    snap, crawl = [], []
+    for k, (p, where, v, c) in enumerate(rows):
+        _, lo, hi = _REGION[p]
+        s = lo - 5.0 + where * (hi - lo + 5.0)  # from 5 m before the stop line to the exit
+        snap.append(VehicleSnapshot(f"c{k}", "cav", p, s, v, 0.0))
+        crawl.append(c if v < AdviceConfig().crawl_mps else 0.0)
+    d = decide(MAP, snap, None, waits=Waits(tuple(crawl)))
+    released = np.array([v.vehicle_id in d.released for v in snap])
+    fb = stop_before_next_zone(MAP, [v.path_index for v in snap], [v.s_m for v in snap],
+                               [v.v_mps for v in snap], clearing=released)  # fmt: skip
+    speed = np.array([v.v_mps for v in snap])
+    going = released | (fb.committed & (speed >= AdviceConfig().crawl_mps))
+    for r in np.flatnonzero(released):
+        for o in np.flatnonzero(going):
+            assert o == r or not _crosses(snap[r], snap[o]), (snap[r], snap[o])
