@@ -31,7 +31,9 @@ then each other that shares no open zone with those already let go (releasing al
 four of case 18 at once drove them into each other), nor with any vehicle the fallback
 drives through the box whatever the break does: committed to a zone and moving (16
 CAVs of the soak's case 35: one let go from its stop line across one clearing the box,
-and the two met in their zone).  Every connected vehicle gets the
+and the two met in their zone), nor with a human (or connected human) who moves, since
+no fallback stops him.  Nor is one let go that stands behind a vehicle standing in
+its lane before its box exit: it could not move, and would hold those it crosses.  Every connected vehicle gets the
 fallback (:func:`solver.fallback.stop_before_next_zone`): the released ones
 **clearing** (they drive out, unless a vehicle stands in a zone ahead of them), the
 other crawlers past their stop lines **held** where they are, everyone else stopping
@@ -56,7 +58,7 @@ from typing import Any, Literal
 import numpy as np
 
 from solver.conflicts import ConflictTable
-from solver.fallback import Fallback, stop_before_next_zone
+from solver.fallback import Fallback, leader_gap, stop_before_next_zone
 from solver.geometry import IntersectionMap
 from solver.planning import Plan, VehicleSnapshot
 
@@ -248,12 +250,16 @@ def _mutual_wait(
                if waits.crawling_s[i] >= cfg.wait_s and on_waiters(int(i))]  # fmt: skip
     if waiting:
         fb = _stop_before(imap, snapshot, clearing=granted | np.isin(np.arange(n), waiting))
-        free = [i for i in waiting if not np.isfinite(fb.stop_at_m[i])]  # none stands ahead
+        free = [i for i in waiting if not np.isfinite(fb.stop_at_m[i])  # none stands ahead
+                and not _queued(imap, snapshot, i, cfg)]  # fmt: skip
         # a break hands every vehicle to the fallback, which drives the committed ones
         # that are moving through the box whatever the break lets go: they count as let
         # go (releasing a waiter across one drove the two into each other)
         speed = np.array([v.v_mps for v in snapshot])
         going = _stop_before(imap, snapshot, clearing=granted).committed & (speed >= cfg.crawl_mps)
+        # and so do the humans that move: no fallback stops them (a CAV let go from its
+        # line across a human pulling away from his drove into him, in SUMO's case 11)
+        going |= np.array([v.kind != "cav" for v in snapshot]) & (speed >= cfg.crawl_mps)
         # the one nearest to leaving the box first, then each that crosses none of those
         # already let go (a gridlock of vehicles each standing in another's way stays)
         free.sort(key=lambda i: imap.paths[snapshot[i].path_index].box_exit_s - snapshot[i].s_m)
@@ -265,6 +271,21 @@ def _mutual_wait(
         speed = np.array([v.v_mps for v in snapshot])
         holding[:] = region & (speed < cfg.crawl_mps) & ~granted
     return granted, holding
+
+
+def _queued(
+    imap: IntersectionMap, snapshot: Sequence[VehicleSnapshot], i: int, cfg: AdviceConfig
+) -> bool:
+    """Does the vehicle ahead of row ``i`` in its lane stand before ``i``'s box exit?
+    Then letting ``i`` go moves nothing, and holds everyone who crosses it (SUMO's case
+    7: a CAV let go behind a human who stood at the box, waiting on a CAV that was held
+    for it)."""
+    lead = leader_gap(imap, [v.path_index for v in snapshot], [v.s_m for v in snapshot],
+                      [v.v_mps for v in snapshot], i)  # fmt: skip
+    if lead is None or lead[1] >= cfg.crawl_mps:
+        return False
+    me = snapshot[i]
+    return bool(lead[0] < imap.paths[me.path_index].box_exit_s - me.s_m)
 
 
 def _open(me: VehicleSnapshot, other: VehicleSnapshot, r: int, ct: ConflictTable) -> bool:

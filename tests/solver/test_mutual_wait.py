@@ -172,25 +172,40 @@ _REGION = [(p, MAP.paths[p].stop_line_s, MAP.paths[p].box_exit_s) for p in range
 
 @settings(max_examples=400, deadline=None)
 @given(st.lists(st.tuples(st.integers(0, len(_REGION) - 1), st.floats(0.0, 1.0),
-                          st.floats(0.0, 4.0), st.floats(0.0, 6.0)),
+                          st.floats(0.0, 4.0), st.floats(0.0, 6.0), st.booleans()),
                 min_size=2, max_size=8))  # fmt: skip
 def test_whoever_a_break_lets_go_crosses_nobody_else_driving_through(
-    rows: list[tuple[int, float, float, float]],
+    rows: list[tuple[int, float, float, float, bool]],
 ) -> None:
     """Each released vehicle shares no open zone with another released one, nor with a
-    vehicle the fallback drives through the box (committed and moving)."""
+    vehicle the fallback drives through the box (committed and moving), nor with a
+    human who moves."""
     snap, crawl = [], []
-    for k, (p, where, v, c) in enumerate(rows):
+    for k, (p, where, v, c, human) in enumerate(rows):
         _, lo, hi = _REGION[p]
         s = lo - 5.0 + where * (hi - lo + 5.0)  # from 5 m before the stop line to the exit
-        snap.append(VehicleSnapshot(f"c{k}", "cav", p, s, v, 0.0))
+        snap.append(VehicleSnapshot(f"c{k}", "hdv" if human else "cav", p, s, v, 0.0))
         crawl.append(c if v < AdviceConfig().crawl_mps else 0.0)
     d = decide(MAP, snap, None, waits=Waits(tuple(crawl)))
     released = np.array([v.vehicle_id in d.released for v in snap])
     fb = stop_before_next_zone(MAP, [v.path_index for v in snap], [v.s_m for v in snap],
                                [v.v_mps for v in snap], clearing=released)  # fmt: skip
     speed = np.array([v.v_mps for v in snap])
-    going = released | (fb.committed & (speed >= AdviceConfig().crawl_mps))
+    human = np.array([v.kind != "cav" for v in snap])
+    going = released | ((fb.committed | human) & (speed >= AdviceConfig().crawl_mps))
     for r in np.flatnonzero(released):
         for o in np.flatnonzero(going):
             assert o == r or not _crosses(snap[r], snap[o]), (snap[r], snap[o])
+
+
+def test_a_cav_queued_behind_a_standing_human_is_not_the_one_let_go() -> None:
+    """SUMO's case 7: the CAV nearest to leaving the box stood behind a human who stood
+    at the box; letting it go moved nothing and held the crossing CAV the human waited
+    for.  The crossing one goes instead."""
+    s_n, e_w = MAP.route_index("S", "N"), MAP.route_index("E", "W")
+    snap = [VehicleSnapshot("h", "hdv", s_n, 84.0, 0.0, 0.0),
+            VehicleSnapshot("b", "cav", s_n, 79.0, 0.0, 0.0),
+            VehicleSnapshot("c", "cav", e_w, 77.0, 0.0, 0.0)]  # fmt: skip
+    assert _crosses(snap[1], snap[2])
+    d = decide(MAP, snap, None, waits=Waits((10.0, 10.0, 10.0)))
+    assert d.released == {"c"}
