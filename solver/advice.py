@@ -33,10 +33,11 @@ drives through the box whatever the break does: committed to a zone and moving (
 CAVs of the soak's case 35: one let go from its stop line across one clearing the box,
 and the two met in their zone), nor with a human (or connected human) who moves, since
 no fallback stops him.  Nor is one let go that stands behind a vehicle standing in
-its lane before its box exit: it could not move, and would hold those it crosses.  Every connected vehicle gets the
-fallback (:func:`solver.fallback.stop_before_next_zone`): the released ones
-**clearing** (they drive out, unless a vehicle stands in a zone ahead of them), the
-other crawlers past their stop lines **held** where they are, everyone else stopping
+its lane before its box exit: it could not move, and would hold those it crosses.
+Every connected vehicle gets the fallback
+(:func:`solver.fallback.stop_before_next_zone`): the released ones **clearing** (they
+drive out, unless a vehicle stands in a zone ahead of them), the other crawlers past
+their stop lines **held** where they are, everyone else stopping
 before their next zone.  A waiting vehicle with a vehicle standing in a zone ahead is
 not let go: a gridlock of vehicles each standing in another's way stays one.  The
 released (:attr:`Decision.released`) keep clearing until they are out of the box, so

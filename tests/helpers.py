@@ -133,7 +133,8 @@ def case_35_break(imap: IntersectionMap) -> tuple[list[VehicleSnapshot], tuple[f
             ("v8", ("E", "W", 0), 78.629, 1.602, 0.0), ("v9", ("E", "W", 1), 72.109, 1.654, 0.0),
             ("v10", ("W", "S", 1), 73.632, 0.457, 1.4), ("v11", ("N", "W", 1), 135.811, 10.0, 0.0),
             ("v12", ("E", "W", 1), 78.715, 1.572, 0.0), ("v13", ("N", "S", 1), 80.631, 2.683, 0.0),
-            ("v14", ("W", "N", 0), 110.448, 9.520, 0.0), ("v15", ("S", "N", 0), 70.917, 0.001, 3.3)]
+            ("v14", ("W", "N", 0), 110.448, 9.520, 0.0),
+            ("v15", ("S", "N", 0), 70.917, 0.001, 3.3)]  # fmt: skip
     snap = [VehicleSnapshot(vid, "cav", imap.route_index(*route), s, v, 0.0)
             for vid, route, s, v, _ in rows]  # fmt: skip
     return snap, tuple(c for *_, c in rows)
