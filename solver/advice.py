@@ -246,6 +246,7 @@ def _mutual_wait(
                        for r in ct.zones_for(me.path_index, other.path_index))  # fmt: skip
 
     region = np.array([in_region(v) for v in snapshot], dtype=bool)
+    speed = np.array([v.v_mps for v in snapshot])
     granted[:] = region & np.array([v.vehicle_id in waits.released for v in snapshot], dtype=bool)
     waiting = [int(i) for i in np.flatnonzero(region & ~granted)
                if waits.crawling_s[i] >= cfg.wait_s and on_waiters(int(i))]  # fmt: skip
@@ -255,12 +256,12 @@ def _mutual_wait(
                 and not _queued(imap, snapshot, i, cfg)]  # fmt: skip
         # a break hands every vehicle to the fallback, which drives the committed ones
         # that are moving through the box whatever the break lets go: they count as let
-        # go (releasing a waiter across one drove the two into each other)
-        speed = np.array([v.v_mps for v in snapshot])
-        going = _stop_before(imap, snapshot, clearing=granted).committed & (speed >= cfg.crawl_mps)
-        # and so do the humans that move: no fallback stops them (a CAV let go from its
-        # line across a human pulling away from his drove into him, in SUMO's case 11)
-        going |= np.array([v.kind != "cav" for v in snapshot]) & (speed >= cfg.crawl_mps)
+        # go (releasing a waiter across one drove the two into each other); and so do
+        # the humans that move: no fallback stops them (a CAV let go from its line across
+        # a human pulling away from his drove into him, in SUMO's case 11)
+        committed = _stop_before(imap, snapshot, clearing=granted).committed
+        human = np.array([v.kind != "cav" for v in snapshot], dtype=bool)
+        going = (committed | human) & (speed >= cfg.crawl_mps)
         # the one nearest to leaving the box first, then each that crosses none of those
         # already let go (a gridlock of vehicles each standing in another's way stays)
         free.sort(key=lambda i: imap.paths[snapshot[i].path_index].box_exit_s - snapshot[i].s_m)
@@ -269,7 +270,6 @@ def _mutual_wait(
                        for g in np.flatnonzero(granted | going) if g != i):  # fmt: skip
                 granted[i] = True
     if granted.any():
-        speed = np.array([v.v_mps for v in snapshot])
         holding[:] = region & (speed < cfg.crawl_mps) & ~granted
     return granted, holding
 
