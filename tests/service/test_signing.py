@@ -165,6 +165,7 @@ def test_signed_advisories_checked_by_the_vehicle_and_forgeries_refused(tmp_path
     got: list[msg.Advisory] = []
     plans: list[bytes] = []
     checked: list[SignedLink] = []
+    rounds: list[int] = []
 
     async def body(link: MemoryLink) -> None:
         signed = SignedLink(link, signer=Signer.load(d / "a.jwk"),
@@ -176,6 +177,7 @@ def test_signed_advisories_checked_by_the_vehicle_and_forgeries_refused(tmp_path
         await signed.subscribe_plans(plans.append)
         forged = msg.encode(state("a", S_N, 40, 8, 1))  # any bytes will do
         for seq in range(1, 40):
+            rounds.append(seq)
             await signed.publish_state("a", msg.encode(state("a", S_N, 40 + 0.8 * seq, 8, seq)))
             await link.publish_state("b", msg.encode(state("b", W_E, 38 + 0.8 * seq, 8, seq)))
             hub.publish("apg/t1/advisory/a", forged)
@@ -187,7 +189,8 @@ def test_signed_advisories_checked_by_the_vehicle_and_forgeries_refused(tmp_path
     run_rsu(rsu, hub, body)
     assert len(got) >= 5 and all(a.vehicle_id == "a" and a.rsu_id == "t1" for a in got)
     assert plans and msg.Plan.model_validate_json(plans[0]).rsu_id == "t1"
-    assert checked[0].unverified >= 2 * 5  # both forgeries, every round
+    # both forgeries refused, every round (the memory hub delivers synchronously)
+    assert checked[0].unverified == 2 * len(rounds)
     assert rsu.metrics.reject_counts() == {}  # a's signed states taken unchecked
 
 
