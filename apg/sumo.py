@@ -50,6 +50,12 @@ def add_parser(sub: Any) -> None:
                    help=f"repeatable (default {DEFAULT_ZENOH_CONNECT})")  # fmt: skip
     p.add_argument("--redis-url", default=DEFAULT_REDIS_URL, metavar="URL")
     p.add_argument("--map", metavar="PATH", help="intersection map JSON (default built in)")
+    p.add_argument("--record", action="store_true",
+                   help="keep every vehicle's trace and what each connected vehicle drove on; "
+                   "a case with a collision writes case<seed>.collisions.json into --out (the "
+                   "pair's last 3 s: arc length, speed, acceleration, the advisory's mode, "
+                   "tick, age) and case<seed>.trace.json (every vehicle, the whole "
+                   "case)")  # fmt: skip
     p.add_argument("--net-table", metavar="JSON",
                    help="your own SUMO network: its route table (format apg-sumo-routes/1, "
                    "docs/sumo.md) instead of the network written from the map")  # fmt: skip
@@ -170,7 +176,7 @@ def run(args: argparse.Namespace) -> int:
     from apg.vehicles import make_link
     from clients.scenario import sample_flow, sample_scenario
     from clients.sumo.net import load_route_table, network_deviation, write_network
-    from clients.sumo.run import run_case
+    from clients.sumo.run import case_trace, collision_records, run_case_traced
     from service.bus.memory import MemoryHub, MemoryLink
     from solver.geometry import default_map, load_map
     from solver.planning import METHODS, make_planner
@@ -218,16 +224,21 @@ def run(args: argparse.Namespace) -> int:
             else:
                 sc = sample_scenario(imap, seed, args.vehicles, penetration=args.penetration)
             planner = make_planner(args.in_process, imap) if args.in_process else None
-            res = await run_case(imap, netmap, sc, link, out, api=args.api,
-                                 compliance=args.compliance, duration_s=args.duration,
-                                 realtime=args.bus != "none",  # a real RSU lives in real time
-                                 rsu_id=None if args.bus == "none" else args.rsu_id,
-                                 planner=planner, num_clients=args.num_clients,
-                                 port=args.port)  # fmt: skip
+            run = await run_case_traced(imap, netmap, sc, link, out, api=args.api,
+                                        compliance=args.compliance, duration_s=args.duration,
+                                        realtime=args.bus != "none",  # a real RSU: real time
+                                        rsu_id=None if args.bus == "none" else args.rsu_id,
+                                        planner=planner, num_clients=args.num_clients,
+                                        port=args.port, record=args.record)  # fmt: skip
         finally:
             if link is not None:
                 await link.close()
-        return res.to_dict()
+        if args.record and run.bridge.collisions:
+            (out / f"case{seed}.collisions.json").write_text(
+                json.dumps(collision_records(imap, run.bridge), indent=1)
+            )
+            (out / f"case{seed}.trace.json").write_text(json.dumps(case_trace(imap, run.bridge)))
+        return run.result.to_dict()
 
     with progress("SUMO cases", args.cases) as advance:
         for k in range(args.cases):

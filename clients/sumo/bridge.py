@@ -162,6 +162,11 @@ class SumoBridge:
         self.trace: dict[str, list[tuple[float, float, float, float]]] | None = (
             {} if record else None
         )
+        # with ``record``: per connected vehicle, what it drove on in the step that began
+        # at each SUMO time: its advisory (mode, tick, age [s], acceleration, how many of
+        # its own states it was behind) or None (SUMO's own driving); and every collision
+        self.told: dict[str, dict[float, list[Any] | None]] | None = {} if record else None
+        self.collisions: list[tuple[float, str, str, str]] = []  # (time, collider, victim, lane)
         self._latest: dict[str, msg.Advisory] = {}
         self._seq: dict[str, int] = {}
         self._route: dict[str, int] = {}
@@ -274,6 +279,7 @@ class SumoBridge:
             self._latest.pop(vid, None)
             await self.link.leave(vid)
         for c in api.simulation.getCollisions():
+            self.collisions.append((res.sim_time_s, str(c.collider), str(c.victim), str(c.lane)))
             res.collisions += 1
             res.junction_collisions += str(c.lane).startswith(":")
             log.warning("collision: %s into %s on %s (%s)", c.collider, c.victim, c.lane, c.type)
@@ -297,6 +303,12 @@ class SumoBridge:
             adv = self._latest.get(vid)
             valid = adv is not None and now <= adv.valid_until
             follow = valid and (kind == "cav" or self.rng.random() < self.compliance)
+            if self.told is not None:
+                self.told.setdefault(vid, {})[round(res.sim_time_s, 2)] = (
+                    [adv.mode, adv.tick, round(now - adv.t, 3), round(adv.acceleration, 2),
+                     None if adv.state_seq is None else self._seq.get(vid, 0) - adv.state_seq]
+                    if follow and adv is not None else None
+                )  # fmt: skip
             if follow:
                 assert adv is not None
                 v = api.vehicle.getSpeed(vid)

@@ -21,6 +21,8 @@ __all__ = [
     "SIM_EPOCH",
     "CaseResult",
     "CaseRun",
+    "case_trace",
+    "collision_records",
     "load_api",
     "run_case",
     "run_case_traced",
@@ -89,6 +91,55 @@ class CaseRun:
     result: CaseResult
     bridge: SumoBridge
     inproc: InProcessRsu | None
+
+
+def _steps(bridge: SumoBridge, vid: str, t_from: float = -1.0,
+           t_to: float = float("inf")) -> list[list[Any]]:  # fmt: skip
+    assert bridge.trace is not None and bridge.told is not None
+    told = bridge.told.get(vid, {})
+    return [[round(ts, 2), round(s_m, 2), round(v, 2), round(a, 2),
+             told.get(round(ts - bridge.step_s, 2))]
+            for ts, s_m, v, a in bridge.trace.get(vid, [])
+            if t_from <= ts <= t_to + 1e-9]  # fmt: skip
+
+
+def case_trace(imap: IntersectionMap, bridge: SumoBridge) -> dict[str, dict[str, Any]]:
+    """Every vehicle of a recorded run: its kind, route and each step as
+    :func:`collision_records` gives them (what an offline replay of the RSU's decision
+    on the same states needs)."""
+    if bridge.trace is None or bridge.told is None:
+        raise ValueError("the bridge did not record (record=True)")
+    return {vid: {"kind": bridge.result.kinds.get(vid, "hdv"),
+                  "route": imap.paths[bridge.routes[vid]].route_id,
+                  "steps": _steps(bridge, vid)}
+            for vid in sorted(bridge.trace)}  # fmt: skip
+
+
+def collision_records(imap: IntersectionMap, bridge: SumoBridge,
+                      seconds: float = 3.0) -> list[dict[str, Any]]:  # fmt: skip
+    """What each colliding pair of a recorded run was (the first step SUMO reported it):
+    the pair (route, kind, the box's arc lengths) and the last ``seconds`` of both from
+    the bridge's trace, each step as [SUMO time, arc length, speed, acceleration, told]
+    with told the advisory it drove on ([mode, tick, age s, acceleration, states
+    behind]) or None (SUMO's own driving; always None for a human)."""
+    if bridge.trace is None or bridge.told is None:
+        raise ValueError("the bridge did not record (record=True)")
+    seen: set[frozenset[str]] = set()
+    out: list[dict[str, Any]] = []
+    for t, collider, victim, lane in bridge.collisions:
+        if frozenset((collider, victim)) in seen:
+            continue
+        seen.add(frozenset((collider, victim)))
+        pair = []
+        for vid in (collider, victim):
+            path = imap.paths[bridge.routes[vid]]
+            steps = _steps(bridge, vid, t - seconds, t)
+            pair.append({"vehicle_id": vid, "kind": bridge.result.kinds.get(vid, "hdv"),
+                         "route": path.route_id,
+                         "box": [round(path.box_entry_s, 2), round(path.box_exit_s, 2)],
+                         "steps": steps})  # fmt: skip
+        out.append({"t_s": round(t, 2), "lane": lane, "pair": pair})
+    return out
 
 
 async def run_case(

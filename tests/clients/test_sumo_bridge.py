@@ -179,3 +179,41 @@ def test_another_traci_client_steps_with_the_bridge(tmp_path: Path) -> None:
     assert run.result.arrived == 4 and run.result.collisions == 0
     assert seen["vehicles"] == {v.vehicle_id for v in sc.vehicles}
     assert abs(seen["steps"] - run.bridge.result.steps) <= 1
+
+
+def test_a_recorded_run_keeps_what_each_vehicle_was_told(tmp_path: Path) -> None:
+    """``record``: every vehicle's trace, with what each connected one drove on in each
+    step (the advisory's mode, tick, age; None on SUMO's own driving, always for a human);
+    a collision's record is the pair's last 3 s of it."""
+    from clients.sumo.run import case_trace, collision_records
+
+    imap = default_map()
+    netmap = write_network(imap, tmp_path)
+    sc = sample_scenario(imap, 3, 4, penetration=0.5)
+    run = asyncio.run(run_case_traced(imap, netmap, sc, None, tmp_path, api="libsumo",
+                                      planner=make_planner("apg", imap), record=True))  # fmt: skip
+    assert run.result.collisions == 0 and not collision_records(imap, run.bridge)
+    trace = case_trace(imap, run.bridge)
+    assert len(trace) == 4 and {t["kind"] for t in trace.values()} == {"cav", "hdv"}
+    for vid, t in trace.items():
+        told = [step[4] for step in t["steps"]]
+        assert len(t["steps"]) > 50 and t["route"] == imap.paths[run.bridge.routes[vid]].route_id
+        if t["kind"] == "hdv":
+            assert all(x is None for x in told)
+        else:  # advised most of the way, on SUMO's clock at once (age 0), and never on
+            # an expired one (the last is followed for its 0.5 s past the zone's end)
+            advised = [x for x in told if x is not None]
+            assert len(advised) > 0.8 * len(told)
+            assert {x[0] for x in advised} <= {"optimal", "fallback"}
+            assert all(x[2] <= 0.5 + 1e-9 for x in advised)
+            assert sum(x[2] == 0.0 for x in advised) > 0.9 * len(advised)
+    cav, hdv = (next(v for v, t in trace.items() if t["kind"] == k) for k in ("cav", "hdv"))
+    t_hit = trace[cav]["steps"][40][0]
+    run.bridge.collisions.append((t_hit, cav, hdv, ":C_0_0"))  # as SUMO would report it
+    run.bridge.collisions.append((t_hit + 0.1, hdv, cav, ":C_0_0"))  # the same pair again
+    (rec,) = collision_records(imap, run.bridge)
+    assert rec["t_s"] == round(t_hit, 2) and [p["vehicle_id"] for p in rec["pair"]] == [cav, hdv]
+    for p in rec["pair"]:
+        times = [step[0] for step in p["steps"]]
+        assert times[-1] == round(t_hit, 2) and times[-1] - times[0] <= 3.0 + 1e-9
+        assert p["steps"] == [st for st in trace[p["vehicle_id"]]["steps"] if st[0] in times]
