@@ -41,7 +41,9 @@ their stop lines **held** where they are, everyone else stopping
 before their next zone.  A waiting vehicle with a vehicle standing in a zone ahead is
 not let go: a gridlock of vehicles each standing in another's way stays one.  The
 released (:attr:`Decision.released`) keep clearing until they are out of the box, so
-that the plan does not stop them again half-way; the caller keeps that state, and how
+that the plan does not stop them again half-way, unless, while one can still stop
+before its zone, someone comes to drive through it (a human who stood pulls away:
+SUMO's case 11 in real time); the caller keeps that state, and how
 long each vehicle has crawled, in a :class:`WaitWatch` (the ticker and the simulator's
 loop each hold one).
 
@@ -247,21 +249,29 @@ def _mutual_wait(
 
     region = np.array([in_region(v) for v in snapshot], dtype=bool)
     speed = np.array([v.v_mps for v in snapshot])
+    # a break hands every vehicle to the fallback, which drives the committed ones that
+    # are moving through the box whatever the break lets go: they count as let go
+    # (releasing a waiter across one drove the two into each other); and so do the
+    # humans that move: no fallback stops them (a CAV let go from its line across a
+    # human pulling away from his drove into him, in SUMO's case 11)
+    committed = _stop_before(imap, snapshot).committed  # with nobody let go
+    human = np.array([v.kind != "cav" for v in snapshot], dtype=bool)
+    going = (committed | human) & (speed >= cfg.crawl_mps)
     granted[:] = region & np.array([v.vehicle_id in waits.released for v in snapshot], dtype=bool)
+    # one let go on an earlier tick stays let go only while it crosses nobody who drives
+    # through now, or while it can no longer stop before its zone: a human who stood
+    # when it was let go may pull away (SUMO's case 11 in real time: a CAV let go while
+    # the human stood drove on into him when he went)
+    for k in np.flatnonzero(granted & ~committed):
+        if any(_crosses(snapshot[int(k)], snapshot[int(g)], ct)
+               for g in np.flatnonzero(going) if g != k):  # fmt: skip
+            granted[k] = False
     waiting = [int(i) for i in np.flatnonzero(region & ~granted)
                if waits.crawling_s[i] >= cfg.wait_s and on_waiters(int(i))]  # fmt: skip
     if waiting:
         fb = _stop_before(imap, snapshot, clearing=granted | np.isin(np.arange(n), waiting))
         free = [i for i in waiting if not np.isfinite(fb.stop_at_m[i])  # none stands ahead
                 and not _queued(imap, snapshot, i, cfg)]  # fmt: skip
-        # a break hands every vehicle to the fallback, which drives the committed ones
-        # that are moving through the box whatever the break lets go: they count as let
-        # go (releasing a waiter across one drove the two into each other); and so do
-        # the humans that move: no fallback stops them (a CAV let go from its line across
-        # a human pulling away from his drove into him, in SUMO's case 11)
-        committed = _stop_before(imap, snapshot, clearing=granted).committed
-        human = np.array([v.kind != "cav" for v in snapshot], dtype=bool)
-        going = (committed | human) & (speed >= cfg.crawl_mps)
         # the one nearest to leaving the box first, then each that crosses none of those
         # already let go (a gridlock of vehicles each standing in another's way stays)
         free.sort(key=lambda i: imap.paths[snapshot[i].path_index].box_exit_s - snapshot[i].s_m)

@@ -167,33 +167,62 @@ def test_no_waiter_is_let_go_across_a_committed_vehicle_driving_through() -> Non
     assert accel["v4"] <= 0.0  # it stays where it is while v6 clears
 
 
+def test_one_let_go_stops_again_when_a_human_it_crosses_pulls_away() -> None:
+    """SUMO's case 11 in real time: CAV v5 (W->E) was let go from its line while human
+    v0 (N->S) stood at the box; v0 then pulled away, and v5, still clearing, drove into
+    him in their zone (v5 at 79.1 m, v0 at 84.8 m of their paths, 3.0 s before)."""
+    w_e, n_s = MAP.route_index("W", "E", 0), MAP.route_index("N", "S", 1)
+    cav = VehicleSnapshot("v5", "cav", w_e, 79.1, 2.75, 1.6)
+    standing = [cav, VehicleSnapshot("v0", "hdv", n_s, 84.8, 0.0, 0.0)]
+    pulling = [cav, VehicleSnapshot("v0", "hdv", n_s, 84.8, 2.6, 1.4)]
+    assert _crosses(*pulling)
+    kept = decide(MAP, standing, None, waits=Waits((0.0, 9.0), frozenset({"v5"})))
+    assert kept.released == {"v5"}
+    assert {a.vehicle_id: a.accel_mps2 for a in kept.advice}["v5"] > 0.0  # it clears
+    d = decide(MAP, pulling, None, waits=Waits((0.0, 0.0), frozenset({"v5"})))
+    assert not d.released
+    assert {a.vehicle_id: a.accel_mps2 for a in d.advice}["v5"] < 0.0  # it stops again
+    # one that can no longer stop before the zone goes on clearing
+    inside = [VehicleSnapshot("v5", "cav", w_e, 87.0, 4.0, 0.0), pulling[1]]
+    on = decide(MAP, inside, None, waits=Waits((0.0, 0.0), frozenset({"v5"})))
+    assert on.released == {"v5"}
+
+
 _REGION = [(p, MAP.paths[p].stop_line_s, MAP.paths[p].box_exit_s) for p in range(len(MAP.paths))]
 
 
 @settings(max_examples=400, deadline=None)
 @given(st.lists(st.tuples(st.integers(0, len(_REGION) - 1), st.floats(0.0, 1.0),
-                          st.floats(0.0, 4.0), st.floats(0.0, 6.0), st.booleans()),
+                          st.floats(0.0, 4.0), st.floats(0.0, 6.0), st.booleans(),
+                          st.booleans()),
                 min_size=2, max_size=8))  # fmt: skip
 def test_whoever_a_break_lets_go_crosses_nobody_else_driving_through(
-    rows: list[tuple[int, float, float, float, bool]],
+    rows: list[tuple[int, float, float, float, bool, bool]],
 ) -> None:
     """Each released vehicle shares no open zone with another released one, nor with a
     vehicle the fallback drives through the box (committed and moving), nor with a
-    human who moves."""
-    snap, crawl = [], []
-    for k, (p, where, v, c, human) in enumerate(rows):
+    human who moves; one let go on an earlier tick may, once it can no longer stop
+    before its zone (it is committed: it clears)."""
+    snap, crawl, before = [], [], set()
+    for k, (p, where, v, c, human, earlier) in enumerate(rows):
         _, lo, hi = _REGION[p]
         s = lo - 5.0 + where * (hi - lo + 5.0)  # from 5 m before the stop line to the exit
         snap.append(VehicleSnapshot(f"c{k}", "hdv" if human else "cav", p, s, v, 0.0))
         crawl.append(c if v < AdviceConfig().crawl_mps else 0.0)
-    d = decide(MAP, snap, None, waits=Waits(tuple(crawl)))
+        # let go on an earlier tick: a set that crossed none of its own when let go
+        if earlier and not any(_crosses(snap[-1], snap[int(b[1:])]) for b in before):
+            before.add(f"c{k}")
+    d = decide(MAP, snap, None, waits=Waits(tuple(crawl), frozenset(before)))
     released = np.array([v.vehicle_id in d.released for v in snap])
-    fb = stop_before_next_zone(MAP, [v.path_index for v in snap], [v.s_m for v in snap],
-                               [v.v_mps for v in snap], clearing=released)  # fmt: skip
-    speed = np.array([v.v_mps for v in snap])
+    path, s_m, v_m = [v.path_index for v in snap], [v.s_m for v in snap], [v.v_mps for v in snap]
+    fb = stop_before_next_zone(MAP, path, s_m, v_m, clearing=released)
+    bound = stop_before_next_zone(MAP, path, s_m, v_m).committed  # by its own motion
+    speed = np.array(v_m)
     human = np.array([v.kind != "cav" for v in snap])
     going = released | ((fb.committed | human) & (speed >= AdviceConfig().crawl_mps))
     for r in np.flatnonzero(released):
+        if snap[r].vehicle_id in before and bound[r]:
+            continue
         for o in np.flatnonzero(going):
             assert o == r or not _crosses(snap[r], snap[o]), (snap[r], snap[o])
 
