@@ -92,6 +92,7 @@ class Metrics:
         self.vehicles: dict[str, int] = dict.fromkeys(KINDS, 0)
         self.unplanned = 0  # vehicles the last tick left to fallback, over max_planned
         self.unplanned_total = 0
+        self.guarded_total = 0  # vehicle-ticks the human guard stopped at the box
         self.deadline_margin_s = 0.0
         self.windows: dict[Window, deque[float]] = {
             "tick_ms": deque(maxlen=window),
@@ -287,6 +288,8 @@ class _Collector(Collector):
              m.ws_dropped),
             ("apg_unplanned_vehicle_ticks", "Vehicle-ticks left to fallback over the planned cap",
              m.unplanned_total),
+            ("apg_human_guard_vehicle_ticks", "Vehicle-ticks stopped at the box instead of "
+             "sent first ahead of a moving human", m.guarded_total),
             ("apg_evicted_vehicles", "Tracked vehicles pushed out by a nearer one while full",
              m.evicted()),
         ):  # fmt: skip

@@ -212,6 +212,7 @@ class Ticker:
         waits = self.watch.waits(t0, snap)
         decision = decide(self.imap, snap, plan, config=self.advice, cause=cause, waits=waits)
         self.watch.record(decision)
+        m.guarded_total += len(decision.guarded)
         if unplanned:
             rest = decide(self.imap, unplanned, None, config=self.advice, cause="capacity")
             decision = replace(decision, advice=decision.advice + rest.advice)

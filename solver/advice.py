@@ -8,7 +8,10 @@ experiments measure what a vehicle is actually told:
   is violated by more than ``max_violation`` (:func:`feasible`); then every connected
   vehicle (CAV or connected HDV) gets its row of the plan: the first step's
   acceleration, the planned arc length and speed at the end of each of the plan's steps
-  of ``plan.dt_s``, mode ``optimal``;
+  of ``plan.dt_s``, mode ``optimal``; except that a vehicle the plan sends first into a
+  zone on a moving human's braking for it, while it can still stop short of the box,
+  is stopped there instead (:func:`human_guard`; :attr:`Decision.guarded`, its advice
+  mode ``fallback``), and whoever follows it in its lane;
 * with no plan (the solve overran, the planner was busy or failed: the caller names the
   cause) or an infeasible one, every connected vehicle gets the braking fallback
   (:func:`solver.fallback.stop_before_next_zone`: stop before the next conflict zone
@@ -61,7 +64,14 @@ from typing import Any, Literal
 import numpy as np
 
 from solver.conflicts import ConflictTable
-from solver.fallback import Fallback, leader_gap, stop_before_next_zone
+from solver.fallback import (
+    CAV_FOLLOW,
+    CLEAR_SPEED_MPS,
+    Fallback,
+    leader_gap,
+    leader_of,
+    stop_before_next_zone,
+)
 from solver.geometry import IntersectionMap
 from solver.planning import Plan, VehicleSnapshot
 
@@ -75,6 +85,7 @@ __all__ = [
     "constant_accel",
     "decide",
     "feasible",
+    "human_guard",
 ]
 
 Mode = Literal["optimal", "fallback"]
@@ -93,10 +104,16 @@ class AdviceConfig:
     fallback_steps: int = 8
     wait_s: float = 3.0
     crawl_mps: float = 1.0  # slower than this [m/s] is crawling (the fallback's standing)
+    human_guard: bool = True  # no CAV goes first into a zone on a human's braking
+    guard_margin_s: float = 0.5  # ... it is out this long before he, at his speed, is in
+    guard_brake_mps2: float = 4.0  # ... else it stops at the box, if it can at this rate
+    guard_stop_margin_m: float = 0.5  # ... this far short of the box
 
     def __post_init__(self) -> None:
         if not (self.max_violation >= 0 and self.fallback_dt_s > 0 and self.fallback_steps >= 1
-                and self.wait_s > 0 and self.crawl_mps > 0):  # fmt: skip
+                and self.wait_s > 0 and self.crawl_mps > 0
+                and self.guard_margin_s >= 0 and self.guard_brake_mps2 > 0
+                and self.guard_stop_margin_m >= 0):  # fmt: skip
             raise ValueError(f"invalid advice config: {self}")
 
 
@@ -126,13 +143,16 @@ class Decision:
     """One tick's advice.  ``plan`` is the plan it came from (None: fallback, or nobody
     to advise); ``cause`` says why it is a fallback ("" when it is not): the caller's
     ("overrun", "busy", "error"), ``infeasible`` or ``mutual_wait``.  ``released``: the
-    vehicles a mutual wait has released and that are still committed to the box."""
+    vehicles a mutual wait has released and that are still committed to the box;
+    ``guarded``: the CAVs of an optimal tick told to stop before their zone instead, for
+    a human (see :func:`human_guard`), and those behind them in their lanes."""
 
     advice: tuple[Advice, ...]
     plan: Plan | None
     mode: Mode
     cause: str
     released: frozenset[str] = frozenset()
+    guarded: frozenset[str] = frozenset()
 
     def accel_by_row(self) -> dict[int, float]:
         """The command of each advised vehicle, by snapshot row."""
@@ -204,7 +224,14 @@ def decide(
         cause = "infeasible"
     granted, holding = _mutual_wait(imap, snapshot, waits, cfg)
     if good is not None and not granted.any():
-        return Decision(_optimal(snapshot, good), good, "optimal", "")
+        advice = _optimal(snapshot, good)
+        guard = human_guard(imap, snapshot, good, cfg) if cfg.human_guard else None
+        if guard is None or not guard.any():
+            return Decision(advice, good, "optimal", "")
+        stop = _stop_at_box(imap, snapshot, guard, cfg)
+        advice = tuple(stop.get(a.row, a) for a in advice)
+        guarded = frozenset(snapshot[r].vehicle_id for r in stop)
+        return Decision(advice, good, "optimal", "", guarded=guarded)
     if not snapshot:
         return Decision((), None, "optimal", cause)
     if good is not None:
@@ -212,6 +239,114 @@ def decide(
     fb = _stop_before(imap, snapshot, clearing=granted, holding=holding)
     released = frozenset(v.vehicle_id for v, g in zip(snapshot, granted, strict=True) if g)
     return Decision(_fallback(snapshot, fb, cfg), None, "fallback", cause or "none", released)
+
+
+def _reach(t: np.ndarray, s: np.ndarray, x: float, v_end: float | None = None) -> float:
+    """When [s] a planned arc length (``s`` at times ``t``, piecewise linear) first
+    reaches ``x``; if it does not within the plan, inf, or with ``v_end`` (the plan's
+    last speed) at that speed on from the plan's end (inf when it stands)."""
+    k = int(np.argmax(s >= x))
+    if s[k] < x:
+        if v_end is None or v_end < 0.1:
+            return float("inf")
+        return float(t[-1] + (x - s[-1]) / v_end)
+    if k == 0:
+        return 0.0
+    return float(t[k - 1] + (t[k] - t[k - 1]) * (x - s[k - 1]) / max(s[k] - s[k - 1], 1e-9))
+
+
+def human_guard(
+    imap: IntersectionMap,
+    snapshot: Sequence[VehicleSnapshot],
+    plan: Plan,
+    config: AdviceConfig | None = None,
+) -> np.ndarray:
+    """Per row: must this connected vehicle stop at the box instead of following
+    ``plan`` (of this snapshot), because the plan has it go first into a zone a moving
+    human is headed for, and counts on his braking for it?
+
+    The plan's rows for the humans are the game's estimate of what they will do, and
+    the optimum may have a human yield to a CAV that a real one does not: SUMO's human
+    with the right of way drives on (case 14 in real time: a CAV sent into the exit
+    lane beside a human pulling away from his line, each at 9 m/s).  So a connected
+    vehicle that can still stop before the box at ``guard_brake_mps2`` (0.5 m short of
+    it), that the plan sends into a zone within the horizon ahead of a human (a human,
+    or a connected human: no one counts on his following advice) who moves
+    (``crawl_mps`` or faster), is stopped at the box unless the plan has it out of the
+    zone ``guard_margin_s`` before that human, keeping his speed, is in (past the
+    plan's end, the vehicle keeps its last planned speed).  Only before
+    the box: one stopped inside it, short of a zone, holds the humans who yield to it
+    there, and they it (SUMO's case 6, in this process, stood so for 100 s).  Each tick
+    checks again with the humans' new speeds: a human who stops holds nobody.  The
+    connected vehicles behind a stopped one in its lane are stopped too (their rows of
+    the plan counted on it moving)."""
+    cfg = config or AdviceConfig()
+    n = len(snapshot)
+    out = np.zeros(n, dtype=bool)
+    humans = [j for j, h in enumerate(snapshot) if h.kind != "cav" and h.v_mps >= cfg.crawl_mps]
+    if not humans:
+        return out
+    ct = imap.conflicts
+    t = plan.dt_s * np.arange(plan.s_m.shape[1] + 1)
+    rows = [np.concatenate([[v.s_m], plan.s_m[k]]) for k, v in enumerate(snapshot)]
+    for i, me in enumerate(snapshot):
+        if me.kind == "hdv" or _stop_room(imap, me, cfg) < 0.0:
+            continue
+        for j in humans:
+            h = snapshot[j]
+            for r in ct.zones_for(me.path_index, h.path_index):
+                if j == i or not _open(me, h, int(r), ct):
+                    continue
+                t_in = _reach(t, rows[i], float(ct.zone_a_in[r]))
+                if t_in == float("inf") or _reach(t, rows[j], float(ct.zone_b_in[r])) < t_in:
+                    continue  # not in within the plan, or the plan has him first
+                h_in = max(float(ct.zone_b_in[r]) - h.s_m, 0.0) / h.v_mps
+                t_out = _reach(t, rows[i], float(ct.zone_a_out[r]), float(plan.v_mps[i, -1]))
+                if t_out + cfg.guard_margin_s > h_in:
+                    out[i] = True
+    path, s_m = [v.path_index for v in snapshot], [v.s_m for v in snapshot]
+    lead = [leader_of(imap, path, s_m, k) for k in range(n)]
+    grew = bool(out.any())
+    while grew:  # and everyone connected behind one stopped, in its lane
+        grew = False
+        for k in range(n):
+            ahead = lead[k]
+            if not out[k] and snapshot[k].kind != "hdv" and ahead is not None and out[ahead[0]]:
+                out[k] = grew = True
+    return out
+
+
+def _stop_room(imap: IntersectionMap, v: VehicleSnapshot, cfg: AdviceConfig) -> float:
+    """How far [m] short of its stop point (``margin_m`` before the box) a vehicle braking
+    at ``guard_brake_mps2`` would stand; negative: it cannot stop there."""
+    room = imap.paths[v.path_index].box_entry_s - cfg.guard_stop_margin_m - v.s_m
+    return room - v.v_mps * v.v_mps / (2.0 * cfg.guard_brake_mps2)
+
+
+def _stop_at_box(
+    imap: IntersectionMap, snapshot: Sequence[VehicleSnapshot], rows: np.ndarray,
+    cfg: AdviceConfig,
+) -> dict[int, Advice]:  # fmt: skip
+    """The advice of each row of ``rows`` (a mask) stopped by the human guard: brake at
+    the constant deceleration that stops it ``guard_stop_margin_m`` before the box, held
+    still once there, and behind the vehicle ahead in its lane (the fallback's cap)."""
+    path, s_m = [v.path_index for v in snapshot], [v.s_m for v in snapshot]
+    v_m = [v.v_mps for v in snapshot]
+    out = {}
+    for k in np.flatnonzero(rows):
+        veh = snapshot[int(k)]
+        room = imap.paths[veh.path_index].box_entry_s - cfg.guard_stop_margin_m - veh.s_m
+        v = max(veh.v_mps, 0.0)
+        a = -(v * v) / (2.0 * room) if room > 0.05 and v > 0.0 else -2.0 * v / 0.5
+        lead = leader_gap(imap, path, s_m, v_m, int(k))
+        if lead is not None:
+            cap = CAV_FOLLOW.follow(v, lead[1], lead[0], max(v, CLEAR_SPEED_MPS, 0.1))
+            a = min(a, float(cap) if lead[0] > 0.0 else -6.0)
+        a = max(a, -6.0)
+        s_plan, v_plan = constant_accel(veh.s_m, v, a, cfg.fallback_dt_s, cfg.fallback_steps)
+        out[int(k)] = Advice(veh.vehicle_id, int(k), a, v_plan[0], s_plan, v_plan,
+                             cfg.fallback_dt_s, "fallback", veh.seq)  # fmt: skip
+    return out
 
 
 def _stop_before(

@@ -37,7 +37,14 @@ import numpy as np
 from solver.geometry import IntersectionMap
 from solver.idm import IdmParams
 
-__all__ = ["CAV_FOLLOW", "CLEAR_SPEED_MPS", "Fallback", "leader_gap", "stop_before_next_zone"]
+__all__ = [
+    "CAV_FOLLOW",
+    "CLEAR_SPEED_MPS",
+    "Fallback",
+    "leader_gap",
+    "leader_of",
+    "stop_before_next_zone",
+]
 
 CLEAR_SPEED_MPS = 4.0  # a committed vehicle clears the box at this speed at least [m/s]
 # a connected automated car's following: 0.6 s headway, 1 m at a standstill, 3 m/s^2
@@ -65,8 +72,20 @@ def leader_gap(
 ) -> tuple[float, float] | None:
     """(bumper gap [m], speed [m/s]) of the nearest vehicle ahead of ``k`` in a lane it
     shares (the conflict table's follow rows), or None."""
+    lead = leader_of(imap, path_index, s_m, k)
+    return None if lead is None else (lead[1], float(v_mps[lead[0]]))
+
+
+def leader_of(
+    imap: IntersectionMap,
+    path_index: Sequence[int] | np.ndarray,
+    s_m: Sequence[float] | np.ndarray,
+    k: int,
+) -> tuple[int, float] | None:
+    """(index, bumper gap [m]) of the nearest vehicle ahead of ``k`` in a lane it shares
+    (the conflict table's follow rows), or None."""
     ct = imap.conflicts
-    best: tuple[float, float] | None = None
+    best: tuple[int, float] | None = None
     for o in range(len(s_m)):
         if o == k:
             continue
@@ -76,8 +95,8 @@ def leader_gap(
             if c_other <= c_me or not (ct.follow_lo[r] <= c_other <= ct.follow_hi[r]):
                 continue
             gap = c_other - c_me - imap.vehicle_length_m
-            if best is None or gap < best[0]:
-                best = (float(gap), float(v_mps[o]))
+            if best is None or gap < best[1]:
+                best = (o, float(gap))
     return best
 
 

@@ -140,6 +140,24 @@ def case_35_break(imap: IntersectionMap) -> tuple[list[VehicleSnapshot], tuple[f
     return snap, tuple(c for *_, c in rows)
 
 
+def case_14_guard(imap: IntersectionMap) -> list[VehicleSnapshot]:
+    """SUMO's case 14 (``sample_scenario`` seed 14, half CAVs) 4.8 s in, in real time
+    against ``apg rsu`` (``apg sumo --record``): CAV v4 (W->N) and human v3 (S->N, lane
+    0), 7 m and 5 m from the box at 6.6 and 5.6 m/s, head for the same exit lane.  The
+    plan sent v4 in first; v3, with the right of way by SUMO's rule, pulled away, and
+    the two met in the exit lane at 7.8 s, each at 9 m/s."""
+    rows = [("v0", "cav", ("N", "S", 1), 71.66, 5.01, -4.0),
+            ("v1", "cav", ("W", "N", 0), 64.42, 7.14, 0.63),
+            ("v2", "hdv", ("N", "S", 1), 56.33, 6.7, -3.22),
+            ("v3", "hdv", ("S", "N", 0), 79.65, 5.63, -4.5),
+            ("v4", "cav", ("W", "N", 0), 78.29, 6.6, 2.0),
+            ("v5", "hdv", ("S", "E", 1), 77.15, 10.04, -4.5),
+            ("v6", "cav", ("S", "N", 0), 59.7, 7.18, -1.56),
+            ("v7", "hdv", ("E", "N", 1), 83.46, 6.7, -4.5)]  # fmt: skip
+    return [VehicleSnapshot(vid, kind, imap.route_index(*route), s, v, a)
+            for vid, kind, route, s, v, a in rows]  # fmt: skip
+
+
 class HangingFactory:
     """Builds (in the worker) an APG planner whose solve never returns while a vehicle
     called ``hang`` is in it: a hung worker, picklable for the spawn."""

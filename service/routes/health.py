@@ -111,6 +111,10 @@ class Health(BaseModel):
         description="vehicles the last tick left to fallback advisories, over the planned cap"
     )
     unplanned_ticks: int = Field(description="those vehicles summed over every tick")
+    guarded_ticks: int = Field(
+        description="vehicle-ticks the human guard stopped at the box instead of following "
+        "a plan that sent them first ahead of a moving human"
+    )
     evicted: int = Field(
         description="tracked vehicles pushed out by a nearer one while the registry was full"
     )
@@ -179,6 +183,7 @@ class Health(BaseModel):
             rejects=m.reject_counts(),
             unplanned=m.unplanned,
             unplanned_ticks=m.unplanned_total,
+            guarded_ticks=m.guarded_total,
             evicted=m.evicted(),
             quarantined=m.quarantined(),
             stale_vehicles=m.stale(),

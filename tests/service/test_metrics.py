@@ -32,6 +32,7 @@ COUNTERS = {
     "publish_dropped": "apg_publish_dropped",
     "ws_dropped": "apg_ws_clients_dropped",
     "unplanned_ticks": "apg_unplanned_vehicle_ticks",
+    "guarded_ticks": "apg_human_guard_vehicle_ticks",
     "evicted": "apg_evicted_vehicles",
     "auth_failures": "apg_auth_failures",
 }
