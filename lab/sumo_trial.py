@@ -55,6 +55,8 @@ def _network() -> tuple[IntersectionMap, NetMap]:
 
 def sumo_case(trial: Trial) -> CaseRun:
     """Run the trial's case in SUMO with its planner, traces kept."""
+    if not trial.human_guard:
+        raise ValueError("a SUMO trial runs the decision step with its human guard on")
     imap, netmap = _network()
     wanted = parse_demand(trial.demand)
     scenario = wanted.scenario(imap, trial.case_seed, trial.penetration)

@@ -24,6 +24,7 @@ from clients.scenario import Scenario
 from clients.scenario import demand as parse_demand
 from clients.sensing import sensing
 from clients.world import RunResult, drivers_for, run_closed_loop
+from solver.advice import AdviceConfig
 from solver.apg import FOLLOWS
 from solver.geometry import IntersectionMap, default_map
 from solver.planning import METHODS, Planner, make_planner
@@ -124,6 +125,7 @@ class Trial:
     demand: str = "8"  # vehicles at once, or a flow (clients.scenario.demand)
     follow: str = "fixed"  # the APG's follow distance (solver.apg.FOLLOWS)
     sim: str = "builtin"  # the world: "builtin" or "sumo" (lab.sumo_trial)
+    human_guard: bool = True  # the decision step's human guard (solver.advice.human_guard)
 
     def __post_init__(self) -> None:
         if self.method not in (*METHODS, NO_RSU):
@@ -193,7 +195,8 @@ def replay(trial: Trial, planner: Planner | None = None) -> Replay:
                           cavs_guarded=trial.cavs == "guarded")  # fmt: skip
     planner = trial.planner(imap) if planner is None else planner
     result = run_closed_loop(imap, scenario, planner, drivers, sensing=sensing(trial.sensing),
-                             time_limit_s=wanted.time_limit_s)  # fmt: skip
+                             time_limit_s=wanted.time_limit_s,
+                             advice_config=AdviceConfig(human_guard=trial.human_guard))  # fmt: skip
     return Replay(imap, scenario, result, trial.method, trial.human)
 
 

@@ -19,8 +19,9 @@ RUN = """
 import json, sys
 from lab.trial import Trial, run_trial
 out = []
-for method, rate, seed, options, humans in json.loads(sys.argv[1]):
-    r = run_trial(Trial(method, rate, seed, tuple(map(tuple, options)), humans=humans))
+for method, rate, seed, options, humans, guard in json.loads(sys.argv[1]):
+    r = run_trial(Trial(method, rate, seed, tuple(map(tuple, options)), humans=humans,
+                        human_guard=guard))
     out.append({"success": r.success, "collided": r.collided, "cleared": r.cleared})
 print(json.dumps(out))
 """
@@ -30,8 +31,11 @@ def _outcomes(
     *trials: tuple[str, float, int, dict[str, bool]],
     humans: str = "lawful",
     env: dict[str, str] | None = None,
+    guard: bool = False,
 ) -> list[dict[str, Any]]:
-    args = json.dumps([[m, p, s, sorted(o.items()), humans] for m, p, s, o in trials])
+    """The trials' outcomes; by default without the human guard, as the committed tables
+    were run (they predate it)."""
+    args = json.dumps([[m, p, s, sorted(o.items()), humans, guard] for m, p, s, o in trials])
     done = subprocess.run([sys.executable, "-c", RUN, args], env=env or reference_env(),
                           capture_output=True, text=True, timeout=600, check=True)  # fmt: skip
     out: list[dict[str, Any]] = json.loads(done.stdout)
@@ -43,6 +47,10 @@ def test_case_71_collides_without_the_preference_update_and_clears_with_it() -> 
                               ("apg", 0.75, 71, {}))  # fmt: skip
     assert without["collided"] and not without["success"]
     assert full["success"] and not full["collided"]
+    # with the human guard (7e3b165) the CAV that BP kept back is held anyway: both clear
+    without, full = _outcomes(("apg", 0.75, 71, {"use_bp": False, "use_shapley": True}),
+                              ("apg", 0.75, 71, {}), guard=True)  # fmt: skip
+    assert without["success"] and full["success"]
 
 
 @pytest.mark.skipif(is_reference({}), reason="no reference numerics on this CPU")
@@ -61,6 +69,7 @@ def test_case_97_clears_in_the_reference_and_with_generic_blas_kernels() -> None
 def test_four_cavs_crawling_in_the_box_are_let_go() -> None:
     """Case 18 of the stress cell ``paper`` at 87.5 %: four CAVs crawled in the box
     from 10 s to the end under feasible plans (results/stress at 617e28d); the
-    mutual-wait break lets them out one crossing-free set at a time."""
+    mutual-wait break lets them out one crossing-free set at a time.  (With the human
+    guard it collides at 7.8 s instead: docs/results.md, "The human guard".)"""
     (case,) = _outcomes(("apg", 0.875, 18, {}), humans="paper")
     assert case["success"] and not case["collided"]
