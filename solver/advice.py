@@ -65,9 +65,8 @@ import numpy as np
 
 from solver.conflicts import ConflictTable
 from solver.fallback import (
-    CAV_FOLLOW,
-    CLEAR_SPEED_MPS,
     Fallback,
+    follow_cap,
     leader_gap,
     leader_of,
     stop_before_next_zone,
@@ -293,9 +292,11 @@ def human_guard(
         if me.kind == "hdv" or _stop_room(imap, me, cfg) < 0.0:
             continue
         for j in humans:
+            if j == i:
+                continue
             h = snapshot[j]
             for r in ct.zones_for(me.path_index, h.path_index):
-                if j == i or not _open(me, h, int(r), ct):
+                if not _open(me, h, int(r), ct):
                     continue
                 t_in = _reach(t, rows[i], float(ct.zone_a_in[r]))
                 if t_in == float("inf") or _reach(t, rows[j], float(ct.zone_b_in[r])) < t_in:
@@ -316,11 +317,15 @@ def human_guard(
     return out
 
 
+def _box_room(imap: IntersectionMap, v: VehicleSnapshot, cfg: AdviceConfig) -> float:
+    """How far [m] a vehicle is from its stop point, ``guard_stop_margin_m`` before the box."""
+    return imap.paths[v.path_index].box_entry_s - cfg.guard_stop_margin_m - v.s_m
+
+
 def _stop_room(imap: IntersectionMap, v: VehicleSnapshot, cfg: AdviceConfig) -> float:
-    """How far [m] short of its stop point (``margin_m`` before the box) a vehicle braking
-    at ``guard_brake_mps2`` would stand; negative: it cannot stop there."""
-    room = imap.paths[v.path_index].box_entry_s - cfg.guard_stop_margin_m - v.s_m
-    return room - v.v_mps * v.v_mps / (2.0 * cfg.guard_brake_mps2)
+    """How far [m] short of its stop point a vehicle braking at ``guard_brake_mps2`` would
+    stand; negative: it cannot stop there."""
+    return _box_room(imap, v, cfg) - v.v_mps * v.v_mps / (2.0 * cfg.guard_brake_mps2)
 
 
 def _stop_at_box(
@@ -331,18 +336,14 @@ def _stop_at_box(
     the constant deceleration that stops it ``guard_stop_margin_m`` before the box, held
     still once there, and behind the vehicle ahead in its lane (the fallback's cap)."""
     path, s_m = [v.path_index for v in snapshot], [v.s_m for v in snapshot]
-    v_m = [v.v_mps for v in snapshot]
+    v_m = [max(v.v_mps, 0.0) for v in snapshot]
     out = {}
     for k in np.flatnonzero(rows):
-        veh = snapshot[int(k)]
-        room = imap.paths[veh.path_index].box_entry_s - cfg.guard_stop_margin_m - veh.s_m
-        v = max(veh.v_mps, 0.0)
+        veh, v = snapshot[int(k)], v_m[int(k)]
+        room = _box_room(imap, veh, cfg)
         a = -(v * v) / (2.0 * room) if room > 0.05 and v > 0.0 else -2.0 * v / 0.5
-        lead = leader_gap(imap, path, s_m, v_m, int(k))
-        if lead is not None:
-            cap = CAV_FOLLOW.follow(v, lead[1], lead[0], max(v, CLEAR_SPEED_MPS, 0.1))
-            a = min(a, float(cap) if lead[0] > 0.0 else -6.0)
-        a = max(a, -6.0)
+        cap = follow_cap(imap, path, s_m, v_m, int(k))
+        a = max(a if cap is None else min(a, cap), -6.0)
         s_plan, v_plan = constant_accel(veh.s_m, v, a, cfg.fallback_dt_s, cfg.fallback_steps)
         out[int(k)] = Advice(veh.vehicle_id, int(k), a, v_plan[0], s_plan, v_plan,
                              cfg.fallback_dt_s, "fallback", veh.seq)  # fmt: skip
@@ -383,6 +384,10 @@ def _mutual_wait(
                        for r in ct.zones_for(me.path_index, other.path_index))  # fmt: skip
 
     region = np.array([in_region(v) for v in snapshot], dtype=bool)
+    granted[:] = region & np.array([v.vehicle_id in waits.released for v in snapshot], dtype=bool)
+    crawled = region & (np.asarray(waits.crawling_s, dtype=float) >= cfg.wait_s)
+    if not (granted | crawled).any():  # nobody let go before, nobody waiting long enough
+        return granted, holding
     speed = np.array([v.v_mps for v in snapshot])
     # a break hands every vehicle to the fallback, which drives the committed ones that
     # are moving through the box whatever the break lets go: they count as let go
@@ -392,7 +397,6 @@ def _mutual_wait(
     committed = _stop_before(imap, snapshot).committed  # with nobody let go
     human = np.array([v.kind != "cav" for v in snapshot], dtype=bool)
     going = (committed | human) & (speed >= cfg.crawl_mps)
-    granted[:] = region & np.array([v.vehicle_id in waits.released for v in snapshot], dtype=bool)
     # one let go on an earlier tick stays let go only while it crosses nobody who drives
     # through now, or while it can no longer stop before its zone: a human who stood
     # when it was let go may pull away (SUMO's case 11 in real time: a CAV let go while
@@ -401,8 +405,7 @@ def _mutual_wait(
         if any(_crosses(snapshot[int(k)], snapshot[int(g)], ct)
                for g in np.flatnonzero(going) if g != k):  # fmt: skip
             granted[k] = False
-    waiting = [int(i) for i in np.flatnonzero(region & ~granted)
-               if waits.crawling_s[i] >= cfg.wait_s and on_waiters(int(i))]  # fmt: skip
+    waiting = [int(i) for i in np.flatnonzero(crawled & ~granted) if on_waiters(int(i))]
     if waiting:
         fb = _stop_before(imap, snapshot, clearing=granted | np.isin(np.arange(n), waiting))
         free = [i for i in waiting if not np.isfinite(fb.stop_at_m[i])  # none stands ahead

@@ -41,6 +41,7 @@ __all__ = [
     "CAV_FOLLOW",
     "CLEAR_SPEED_MPS",
     "Fallback",
+    "follow_cap",
     "leader_gap",
     "leader_of",
     "stop_before_next_zone",
@@ -74,6 +75,30 @@ def leader_gap(
     shares (the conflict table's follow rows), or None."""
     lead = leader_of(imap, path_index, s_m, k)
     return None if lead is None else (lead[1], float(v_mps[lead[0]]))
+
+
+def follow_cap(
+    imap: IntersectionMap,
+    path_index: Sequence[int] | np.ndarray,
+    s_m: Sequence[float] | np.ndarray,
+    v_mps: Sequence[float] | np.ndarray,
+    k: int,
+    *,
+    follow: IdmParams = CAV_FOLLOW,
+    a_min_mps2: float = -6.0,
+    clear_speed_mps: float = CLEAR_SPEED_MPS,
+) -> float | None:
+    """The most [m/s^2] vehicle ``k`` may accelerate behind the vehicle ahead in its lane
+    (the car-following law ``follow``, towards at least ``clear_speed_mps``;
+    ``a_min_mps2`` when the two already overlap), or None with nobody ahead."""
+    lead = leader_gap(imap, path_index, s_m, v_mps, k)
+    if lead is None:
+        return None
+    gap, v_lead = lead
+    if gap <= 0.0:
+        return a_min_mps2
+    v = float(v_mps[k])
+    return float(follow.follow(v, v_lead, gap, max(v, clear_speed_mps, 0.1)))
 
 
 def leader_of(
@@ -164,11 +189,9 @@ def stop_before_next_zone(
     if holding is not None:
         accel = np.where(np.asarray(holding, dtype=bool), -2.0 * v / hold_s, accel)
     for k in range(n):  # behind the vehicle ahead in its lane
-        lead = leader_gap(imap, path, s, v, k)
-        if lead is not None:
-            gap, v_lead = lead
-            v0 = max(float(v[k]), clear_speed_mps, 0.1)
-            cap = float(follow.follow(float(v[k]), v_lead, gap, v0)) if gap > 0.0 else a_min_mps2
+        cap = follow_cap(imap, path, s, v, k, follow=follow, a_min_mps2=a_min_mps2,
+                         clear_speed_mps=clear_speed_mps)  # fmt: skip
+        if cap is not None:
             accel[k] = min(accel[k], cap)
     accel = np.maximum(accel, a_min_mps2)
     return Fallback(accel=accel, committed=committed, stop_at_m=stop_at - margin_m)
