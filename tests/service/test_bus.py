@@ -626,8 +626,11 @@ def test_forty_poison_entries_of_8_mb_neither_wedge_nor_flood_the_rsus_reader(
         bus = RedisBus(rsu_id, private_redis.url, block_ms=50)
         link = RedisLink(rsu_id, private_redis.url)
         states = Collector()
-        client = aioredis.Redis.from_url(private_redis.url)
-        async with running(bus, states, link):
+        # the test's own client writes 320 MB in one transaction: more than redis-py's
+        # default 5 s socket timeout on a loaded machine (closed however the test ends,
+        # or its socket would be collected inside a later test as an unraisable warning)
+        client = aioredis.Redis.from_url(private_redis.url, socket_timeout=120)
+        async with client, running(bus, states, link):
             await send_until(lambda: link.publish_state("v1", b"warm-up"), states, bool,
                              what="redis state")  # fmt: skip
             before = await _net_output_bytes(client)
@@ -642,7 +645,6 @@ def test_forty_poison_entries_of_8_mb_neither_wedge_nor_flood_the_rsus_reader(
             assert bus.stats.states_oversized == 40 and bus.state == "up"
             sent_out = await _net_output_bytes(client) - before
             assert sent_out < 9_000_000, sent_out  # at most the first one went out
-        await client.aclose()
 
     asyncio.run(body())
 

@@ -97,12 +97,17 @@ def test_a_flooding_id_is_held_to_its_rate(memory_rsu: MemoryRsu) -> None:
     """500 states of one id at once: the burst is taken, the rest refused as
     rate_limited; another vehicle at the same moment is not affected."""
     rsu, _ = memory_rsu(registry={"max_rate_hz": 20.0})
+    # at once: the clocks stand still (on a loaded machine the loop can stall for more
+    # than the registry's 1 s of freshness, and a state after it is refused as stale)
+    for part in (rsu.limits, rsu.registry):
+        stopped = part.clock()
+        part.clock = lambda stopped=stopped: stopped
     first = state("a", S_N, 50, 8, 1)
     for seq in range(1, 501):
         rsu.on_state(msg.encode(first.model_copy(update={"seq": seq})))
     limited = rsu.metrics.rejects.get("rate_limited", 0)
     assert rsu.metrics.states_accepted + limited == 500
-    assert 20 <= rsu.metrics.states_accepted <= 22  # the burst of 20, and what refilled
+    assert rsu.metrics.states_accepted == 20  # the burst
     rsu.on_state(msg.encode(state("b", W_E, 50, 8, 1)))
     assert rsu.registry.get("b") is not None
 
