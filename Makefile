@@ -16,10 +16,12 @@ $(STAMP): pyproject.toml
 demo: $(STAMP)
 	$(BIN)/apg demo --linger 60
 
-# two workers: most of the suite's wall time is real-time fleets waiting on loopback,
-# so the second core overlaps them with the CPU-bound tests (524 s -> 305 s, one run)
+# four workers on two cores, each taking the next test when it is done (worksteal): a
+# real-time fleet waiting on loopback leaves its core to a CPU-bound test (777 tests:
+# 807 s at -n 2 on a quiet machine, 647 s at -n 4, 677 s at -n 6, where the CPU is the
+# limit and a timing test broke; docs/performance.md)
 test: $(STAMP) lint
-	$(BIN)/pytest -q -n 2
+	$(BIN)/pytest -q -n 4 --dist worksteal
 
 lint: $(STAMP)
 	$(BIN)/ruff check .

@@ -367,8 +367,11 @@ def bench_fuzz(
     redis_url: str | None = None,
     case_s: float = 60.0,
     progress: Callable[[str], None] | None = None,
+    again_pass: bool = True,
 ) -> dict[str, Any]:
-    """Run the benchmark (see the module docstring); one JSON-able document."""
+    """Run the benchmark (see the module docstring); one JSON-able document.
+    ``again_pass=False`` leaves out the second baseline pass (a test that only pairs each
+    case alone with it under attack)."""
     say = progress or (lambda _: None)
     imap = default_map()
     rsu_id = f"fuzz{os.getpid()}"
@@ -400,7 +403,8 @@ def bench_fuzz(
         sampler.start()
         start = _health(rsu.url)
         baseline = drive_all("baseline")
-        again = drive_all("baseline again")  # what real time alone changes between runs
+        # what real time alone changes between runs
+        again = drive_all("baseline again") if again_pass else []
         before = _health(rsu.url)
         real_ids = sorted(
             {
@@ -446,7 +450,7 @@ def bench_fuzz(
         log,
     )
     doc["again"] = [vars(c) for c in again]
-    for p, a in zip(doc["paired"], again, strict=True):
+    for p, a in zip(doc["paired"], again, strict=again_pass):
         p["alone_again"] = {"cleared": a.cleared, "collisions": a.collisions,
                             "mean_delay_s": a.mean_delay_s,
                             "fallback_advisories": a.fallback_advisories}  # fmt: skip  # fmt: skip
@@ -537,7 +541,7 @@ def format_table(doc: dict[str, Any]) -> str:
         f"Memory (RSU + worker, after warm-up): first {doc['rss_first_mb']:.0f} MB, peak "
         f"{doc['rss_peak_mb']:.0f} MB, last {doc['rss_last_mb']:.0f} MB.",
         "",
-        "Each case alone, alone again, and under attack:",
+        "Each case alone, " + ("alone again, " if doc["again"] else "") + "and under attack:",
         "",
         "| case | cleared | collisions | mean delay [s] | fallback advisories |",
         "|---|---|---|---|---|",

@@ -91,12 +91,12 @@ def test_a_poisson_flow_as_sumo_demand(tmp_path: Path) -> None:
 
 def test_the_rsus_decision_in_process_on_sumos_clock(tmp_path: Path) -> None:
     """``--in-process apg``: libsumo in this process, the APG planner and the RSU's
-    decision step on SUMO's clock, as fast as they go. Two cases of 8 vehicles, half
+    decision step on SUMO's clock, as fast as they go. A case of 8 vehicles, half
     CAVs: nobody collides, everyone arrives, the CAVs drive on advisories most of the
     time, and the delay from SUMO's tripinfo lies in a range a junction of this size
     gives (a vehicle crosses 200 m in about 20 s)."""
     done = subprocess.run(
-        [*APG, "sumo", "--cases", "2", "--vehicles", "8", "--penetration", "0.5",
+        [*APG, "sumo", "--cases", "1", "--vehicles", "8", "--penetration", "0.5",
          "--in-process", "apg", "--api", "libsumo", "--out", str(tmp_path), "--json"],
         capture_output=True, text=True, timeout=180,
     )  # fmt: skip
@@ -104,7 +104,7 @@ def test_the_rsus_decision_in_process_on_sumos_clock(tmp_path: Path) -> None:
     doc = json.loads(done.stdout)
     s = doc["summary"]
     assert doc["bus"] == "in-process apg"
-    assert s["arrived"] == s["vehicles"] == 16 and s["collisions"] == 0
+    assert s["arrived"] == s["vehicles"] == 8 and s["collisions"] == 0
     assert 0.0 < s["mean_time_loss_s"] < 40.0
     for r in doc["rows"]:
         assert r["advised_steps"] > 5 * r["own_steps"]

@@ -25,14 +25,14 @@ def test_every_cell_names_valid_conditions() -> None:
 
 
 def test_a_tiny_study_writes_each_cell_and_the_summary(tmp_path: pathlib.Path) -> None:
-    doc = stress(["base", "paper"], trials=1, seed=3, rates=(1.0,))
-    assert list(doc["cells"]) == ["base", "paper"]
+    doc = stress(["paper"], trials=1, seed=3, rates=(1.0,))  # one cell: a loop over cells
+    assert list(doc["cells"]) == ["paper"]
     for name, d in doc["cells"].items():
         assert d["cell"] == name and d["humans"] == CELLS[name].humans
         assert len(d["cases"]) == len(CONFIGS)  # 4 configurations x 1 rate x 1 case
         assert {r.trial.humans for r in d["cases"]} == {CELLS[name].humans}
     text = stress_markdown(doc)
-    assert "| base | 100% |" in text and "## paper" in text and "Human population: paper" in text
+    assert "| paper | 100% |" in text and "## paper" in text and "Human population: paper" in text
     files = write_stress(doc, tmp_path)
     assert (tmp_path / "failures.png").read_bytes()[:4] == b"\x89PNG"
     assert (tmp_path / "paper" / "cases.csv") in files

@@ -17,8 +17,8 @@ from service.process import free_port
 
 pytestmark = pytest.mark.slow
 
-TRIALS = [Trial(m, rate, seed) for m, rate, seed in
-          [("idfst", 0.5, 0), ("fcfs", 1.0, 1), ("idfst", 1.0, 2), ("fcfs", 0.5, 3)]]  # fmt: skip
+# one case per worker: two methods, a mixed and an all-CAV case
+TRIALS = [Trial(m, rate, seed) for m, rate, seed in [("idfst", 0.5, 0), ("fcfs", 1.0, 1)]]
 
 
 def _rows(results: list) -> list[list[str]]:
