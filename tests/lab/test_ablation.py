@@ -10,12 +10,13 @@ import pytest
 from apg.cli import main
 from lab.ablation import ABLATION, ablation, apg_trial, results_markdown
 from lab.report import public, write_report
-from lab.trial import run_trial
+from lab.trial import Conditions, run_trial
 from lab.verify import verify_lines
 
 
 def test_a_tiny_ablation_writes_its_table_and_plots(tmp_path: pathlib.Path) -> None:
-    doc = ablation(trials=2, seed=0, workers=1, rates=(0.5, 1.0), configs=((True, True),))
+    doc = ablation(trials=2, seed=0, workers=1, rates=(0.5, 1.0), configs=((True, True),),
+                   conditions=Conditions(demand="4"))  # fmt: skip
     (cfg,) = doc["configs"]
     assert cfg["shapley"] and cfg["bp"] and [c["penetration"] for c in cfg["rates"]] == [0.5, 1.0]
     for cell in cfg["rates"]:
@@ -64,7 +65,8 @@ def test_verify_replays_a_written_row_and_catches_an_altered_one(
 
 def test_the_command_runs_a_one_rate_ablation(tmp_path: pathlib.Path, capsys) -> None:
     out = tmp_path / "abl"
-    args = ["experiment", "ablation", "--trials", "1", "--rates", "1.0", "--workers", "1"]
+    args = ["experiment", "ablation", "--trials", "1", "--rates", "1.0", "--workers", "1",
+            "--demand", "4"]  # four vehicles a case: the command, not the cases, is tested
     assert main([*args, "--out", str(out), "--json"]) == 0
     doc = json.loads(capsys.readouterr().out)
     assert len(doc["configs"]) == 4 and (out / "results.md").exists()

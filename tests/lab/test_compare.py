@@ -11,11 +11,12 @@ from apg.cli import main
 from clients.drivers import DriverParams
 from lab.compare import COMPARISON, compare, compare_markdown
 from lab.report import public, write_report
-from lab.trial import Trial, run_trial
+from lab.trial import Conditions, Trial, run_trial
 
 
 def test_a_tiny_comparison_writes_table_2_and_its_plots(tmp_path: pathlib.Path) -> None:
-    doc = compare(trials=1, seed=0, workers=1, rates=(0.5, 1.0), methods=("apg", "cgame"))
+    doc = compare(trials=1, seed=0, workers=1, rates=(0.5, 1.0), methods=("apg", "cgame"),
+                  conditions=Conditions(demand="4"))  # four vehicles a case  # fmt: skip
     assert [m["name"] for m in doc["methods"]] == ["apg", "cgame"]
     for m in doc["methods"]:
         assert [c["penetration"] for c in m["rates"]] == [0.5, 1.0]
@@ -61,9 +62,9 @@ def test_a_baseline_case_replays_as_the_comparison_ran_it(tmp_path: pathlib.Path
     assert any(v["end"]["standing_since_s"] is not None for v in stuck)
     assert all("end" not in v for v in doc["vehicles"] if v["box_exit_s"] is not None)
     out = tmp_path / "rep"
-    args = ["experiment", "replay", "--seed", "0", "--penetration", "0.5", "--planner", "mcts"]
-    assert main([*args, "--out", str(out)]) == 0
-    assert json.loads((out / "replay.json").read_text())["planner"] == "mcts"
+    args = ["experiment", "replay", "--seed", "0", "--penetration", "0.5", "--planner", "fcfs"]
+    assert main([*args, "--out", str(out)]) == 0  # the command takes the planner it is named
+    assert json.loads((out / "replay.json").read_text())["planner"] == "fcfs"
 
 
 def test_failures_replays_each_failed_case_and_names_its_shape(tmp_path: pathlib.Path) -> None:

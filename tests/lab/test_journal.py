@@ -77,7 +77,7 @@ def test_the_ablation_resumed_from_its_journal_writes_the_same_table(
     """The command end to end: a run with --journal, then the same run again, which
     runs no case and writes the same results (its time: the first run's, in 2 runs)."""
     args = ["experiment", "ablation", "--trials", "1", "--rates", "1.0", "--workers", "1",
-            "--journal", str(tmp_path / "abl.journal"), "--json"]  # fmt: skip
+            "--demand", "4", "--journal", str(tmp_path / "abl.journal"), "--json"]  # fmt: skip
     assert main([*args, "--out", str(tmp_path / "a")]) == 0
     first = json.loads(capsys.readouterr().out)
     assert first["journal"]["recorded"] == 4 and first["journal"]["reused"] == 0
