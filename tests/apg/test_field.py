@@ -18,17 +18,18 @@ def test_apg_field_writes_its_figures_and_json(
 ) -> None:
     out = tmp_path / "mixed"
     mixed = str(SCENARIOS / "field_mixed.json")
-    argv = ["field", "--scenario", mixed, "--planner", "apg", "--seeds", "1",
+    # the command, with a planner that costs little (tests/lab/test_field.py runs the APG)
+    argv = ["field", "--scenario", mixed, "--planner", "fcfs", "--seeds", "1",
             "--compliance", "0,1", "--out", str(out), "--json"]  # fmt: skip
     assert main(argv) == 0
     doc = json.loads(capsys.readouterr().out)
-    assert doc["name"] == "field_mixed.json" and doc["planners"] == ["apg"]
+    assert doc["name"] == "field_mixed.json" and doc["planners"] == ["fcfs"]
     assert [(c["compliance"], c["runs"]) for c in doc["cells"]] == [(0.0, 1), (1.0, 1)]
     assert "--compliance 0,1" in doc["command"]
-    for png in ("apg.png", "compliance.png"):
+    for png in ("fcfs.png", "compliance.png"):
         width, height = png_size(out / png)
         assert width > 400 and height > 300
-    assert json.loads((out / "field.json").read_text())["runs"]["apg"]["vehicles"]
+    assert json.loads((out / "field.json").read_text())["runs"]["fcfs"]["vehicles"]
     assert (out / "results.md").read_text().startswith("# field_mixed.json")
 
 
