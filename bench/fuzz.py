@@ -10,8 +10,8 @@ hostile messages at a fixed rate over all three transports:
   ids too long or not ASCII, other schema versions;
 * well-formed states of 10,000 distinct ids outside the cooperation zone (tracked, not
   planned: they fill the registry to its cap), then each again with an older ``seq``;
-* states dated an hour ahead or behind; a flood under one id, standing still (its
-  rate limit);
+* states dated an hour ahead or behind; a flood under one id, standing still, sent
+  back to back over Zenoh in one burst (its rate limit, however slowly the rest goes);
 * the real vehicles' ids put on other vehicles' Zenoh keys (``wrong_sender``).
 
 The hostile process runs at the lowest CPU priority, standing for senders on other
@@ -114,7 +114,8 @@ def hostile_messages(
 ) -> list[Message]:
     """``n`` hostile messages, each of a kind drawn by :data:`WEIGHTS` and a transport
     (60 % Zenoh, 35 % Redis, 5 % HTTP; a real vehicle's id on another key goes by
-    Zenoh, the one transport that vouches for its sender)."""
+    Zenoh, the one transport that vouches for its sender; the flood by Zenoh too, all
+    together where its first message fell, so that it goes as one burst)."""
     rng = random.Random(seed)
     out: list[Message] = []
     ghost = 0
@@ -165,10 +166,16 @@ def hostile_messages(
         elif kind == "flood":
             key = "flood"
             doc = {**flood, "seq": k + 1}
+            transport = "zenoh"
         elif kind == "wrong_sender":
             doc["vehicle_id"] = rng.choice(real_ids)
             transport = "zenoh"
         out.append(Message(transport, key, kind, raw, doc, t_offset))
+    floods = [m for m in out if m.kind == "flood"]
+    if floods:  # one burst, in seq order, where the first of them was drawn
+        at = out.index(floods[0])
+        rest = [m for m in out if m.kind != "flood"]
+        out = rest[:at] + floods + rest[at:]
     return out
 
 
@@ -192,7 +199,10 @@ def _send_zenoh(msgs: list[Message], rsu_id: str, endpoint: str, rate: float, st
     start = time.monotonic()
     try:
         for k, m in enumerate(msgs):
-            if not _pace(k, rate, start, stop):
+            if m.kind == "flood":  # back to back: a burst whatever the pacing does
+                if stop.is_set():
+                    break
+            elif not _pace(k, rate, start, stop):
                 break
             session.put(f"apg/{rsu_id}/state/{m.key}", m.render(time.time()))
             sent["zenoh"] += 1
@@ -424,6 +434,11 @@ def bench_fuzz(
             attacked += drive_all("under attack")
             if len(attacked) > 10 * cases:
                 break
+        # the report, or a clear error: a hostile process that died without one would
+        # leave recv() waiting for ever (this process holds the pipe's other end too)
+        if not ours.poll(3 * messages / rate_hz + 90.0):  # the hostile's own timeout, and 30 s
+            hostile.join(5)
+            raise RuntimeError(f"the hostile process sent no report (exit code {hostile.exitcode})")
         report = ours.recv()
         hostile.join(30)
         time.sleep(1.5)  # the last messages through the inbox

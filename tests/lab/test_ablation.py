@@ -64,9 +64,9 @@ def test_verify_replays_a_written_row_and_catches_an_altered_one(
 
 
 def test_the_command_runs_a_one_rate_ablation(tmp_path: pathlib.Path, capsys) -> None:
-    out = tmp_path / "abl"
+    out = tmp_path / "abl"  # four vehicles a case: the command, not the cases, is tested
     args = ["experiment", "ablation", "--trials", "1", "--rates", "1.0", "--workers", "1",
-            "--demand", "4"]  # four vehicles a case: the command, not the cases, is tested
+            "--demand", "4"]  # fmt: skip
     assert main([*args, "--out", str(out), "--json"]) == 0
     doc = json.loads(capsys.readouterr().out)
     assert len(doc["configs"]) == 4 and (out / "results.md").exists()
