@@ -254,10 +254,10 @@ def _send_http(msgs: list[Message], url: str, rate: float, stop: threading.Event
 
 def _hostile_main(conn: Any, spec: dict[str, Any]) -> None:
     """The hostile process: every message of ``spec``, paced per transport, then the
-    counts sent down ``conn``.  It runs at the lowest CPU priority: it stands for
+    counts sent down ``conn``.  It runs at the lowest CPU priority (by default): it stands for
     senders on other hosts, and on a machine of two cores it would otherwise take the
     RSU's planner's core (the RSU's host is the RSU's)."""
-    os.nice(19)
+    os.nice(spec.get("nice", 19))
     imap = default_map()
     msgs = hostile_messages(spec["messages"], spec["seed"], imap, spec["real_ids"], time.time())
     by: dict[str, list[Message]] = {"zenoh": [], "redis": [], "http": []}
@@ -378,10 +378,12 @@ def bench_fuzz(
     case_s: float = 60.0,
     progress: Callable[[str], None] | None = None,
     again_pass: bool = True,
+    hostile_nice: int = 19,
 ) -> dict[str, Any]:
     """Run the benchmark (see the module docstring); one JSON-able document.
     ``again_pass=False`` leaves out the second baseline pass (a test that only pairs each
-    case alone with it under attack)."""
+    case alone with it under attack); ``hostile_nice``: the hostile process's niceness
+    (19: it stands for senders on other hosts, see :func:`_hostile_main`)."""
     say = progress or (lambda _: None)
     imap = default_map()
     rsu_id = f"fuzz{os.getpid()}"
@@ -425,7 +427,8 @@ def bench_fuzz(
         )
         spec = {"messages": messages, "seed": seed, "real_ids": real_ids, "rsu_id": rsu_id,
                 "zenoh": rsu.zenoh_endpoint, "redis_url": redis_url, "http": rsu.url,
-                "rate_hz": rate_hz, "timeout_s": 3 * messages / rate_hz + 60}  # fmt: skip
+                "rate_hz": rate_hz, "timeout_s": 3 * messages / rate_hz + 60,
+                "nice": hostile_nice}  # fmt: skip
         ours, theirs = mp.get_context("spawn").Pipe()
         hostile = mp.get_context("spawn").Process(target=_hostile_main, args=(theirs, spec))
         hostile.start()

@@ -86,8 +86,10 @@ def test_bench_fuzz_survives_and_accounts_for_every_message(
     and the vehicles clear without a collision, as they did alone."""
     from bench.fuzz import bench_fuzz, format_table, plot_doc
 
+    # the hostile process at the normal priority: among the suite's workers a niced one
+    # barely ran, and the fleet drove case after case while it waited (116 s)
     doc = bench_fuzz(2000, vehicles=4, cases=1, rate_hz=800.0, redis_url=redis_url, case_s=40.0,
-                     again_pass=False)  # fmt: skip
+                     again_pass=False, hostile_nice=0)  # fmt: skip
     assert doc["rsu_alive"] and doc["exit_code"] == 0, doc["log_tail"]
     assert doc["offered"] == 2000 and doc["accounted"] == doc["reached"]
     assert not [c for c in doc["http_codes"] if c.startswith("5") or not c.isdigit()]
