@@ -32,6 +32,12 @@ def add_parser(sub: Any) -> None:
     solver.add_argument(
         "--closed-loop-cases", type=int, default=30, help="all-CAV closed-loop cases (0: skip)"
     )
+    solver.add_argument(
+        "--continuous",
+        action="store_true",
+        help="also ticks from the middle of long Poisson-flow runs, the zone holding each "
+        "size's count (their p99 against the fresh ticks')",
+    )
     solver.add_argument("--json", action="store_true", help="print one JSON document on stdout")
     solver.add_argument("--plot", metavar="PNG", help="also write the results as a PNG plot")
     pls = bench_sub.add_parser(
@@ -144,6 +150,7 @@ def _solver(args: argparse.Namespace) -> int:
             args.seed,
             closed_loop_cases=args.closed_loop_cases,
             progress=advance,
+            continuous=args.continuous,
         )
     if args.plot:
         plot_doc(doc, args.plot)

@@ -8,13 +8,26 @@ whole solve (all its starts); ``slsqp`` one solve from the warm start.  The wind
 ticks starts at the first tick with an interacting pair, so trivial ticks do not flatter
 either side.
 
+Beside the times, each size gives the cost of one compiled objective-and-gradient
+evaluation on the same problems (``solver.utility.objective``, the median of repeated
+calls), and the whole solve in those evaluations (``solve_in_evals``): what the
+arithmetic costs against what the solve around it does.
+
 The document also carries a closed-loop check: 30 seeded all-CAV cases of 8 vehicles,
 ideal obedience, every vehicle out of the junction box within 40 s and no zone
 co-occupancy.
+
+``--continuous`` adds ticks from the middle of long runs instead of fresh scenarios:
+Poisson arrivals on every approach (``clients.scenario.sample_flow``, all CAVs) in the
+project's closed loop (``clients.world.run_closed_loop``, the RSU's decision step),
+kept from 30 s on when the cooperation zone holds exactly the size's vehicle count,
+and timed as the fresh ones are (ours alone); the ratio of their p99 to the fresh
+ticks' p99 is what issue 18 holds to 1.5.
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
 import time
 from collections.abc import Sequence
@@ -24,12 +37,14 @@ from typing import Any
 import numpy as np
 
 from bench.closed_loop import run_ideal
-from clients.scenario import sample_scenario
+from clients.scenario import sample_flow, sample_scenario
+from clients.world import drivers_for, run_closed_loop
 from solver.apg import APGPlanner, PlannerConfig
 from solver.geometry import IntersectionMap, default_map
 from solver.optimize import minimize, solve_multistart
-from solver.planning import Plan
+from solver.planning import Plan, VehicleSnapshot
 from solver.problem import Problem
+from solver.utility import objective
 
 __all__ = ["bench_solver", "collect_ticks", "main_table", "plot_doc", "upstream_for"]
 
@@ -77,39 +92,106 @@ def collect_ticks(
     return ticks[:trials]
 
 
+# the flow per approach [veh/h] that keeps about this many vehicles in the zone
+CONTINUOUS_FLOW_VPH = {8: 400.0, 16: 800.0, 32: 1600.0}
+WARM_UP_S = 30.0  # continuous ticks are taken from this time of a run on
+
+
+def continuous_ticks(
+    imap: IntersectionMap, n_vehicles: int, trials: int, seed: int, config: PlannerConfig,
+    *, flow_vph: float | None = None, duration_s: float = 150.0, max_runs: int = 4,
+) -> list[Tick]:  # fmt: skip
+    """Up to ``trials`` ticks of long Poisson-flow runs (all CAVs, the closed loop with
+    the RSU's decision step) from :data:`WARM_UP_S` on whose snapshot holds exactly
+    ``n_vehicles`` vehicles; at most ``max_runs`` runs of ``duration_s``."""
+    flow = flow_vph or CONTINUOUS_FLOW_VPH.get(n_vehicles, 50.0 * n_vehicles)
+    ticks: list[Tick] = []
+
+    class Enough(Exception):
+        """Raised out of the closed loop once the ticks are in: the rest is not needed."""
+
+    class Grab(APGPlanner):
+        def plan(self, vehicles: Sequence[VehicleSnapshot], t_s: float,
+                 deadline_s: float | None = None) -> Plan:  # fmt: skip
+            out = super().plan(vehicles, t_s, deadline_s)
+            pr = self.last_problem
+            if (t_s >= WARM_UP_S and len(vehicles) == n_vehicles and pr is not None
+                    and pr.n_zone_rows and len(ticks) < trials):  # fmt: skip
+                ticks.append(Tick(pr, dict(self.last_starts), dict(self.last_start_options)))
+                if len(ticks) >= trials:
+                    raise Enough
+            return out
+
+    for k in range(max_runs):
+        if len(ticks) >= trials:
+            break
+        scenario = sample_flow(imap, seed + 1000 * k, flow, duration_s, penetration=1.0)
+        with contextlib.suppress(Enough):
+            run_closed_loop(imap, scenario, Grab(imap, config), drivers_for(scenario, seed + k),
+                            time_limit_s=duration_s)  # fmt: skip
+    return ticks
+
+
+def eval_ms(ticks: Sequence[Tick], repeats: int = 50) -> float:
+    """One compiled objective-and-gradient evaluation [ms]: the median over the ticks of
+    each one's median of ``repeats`` calls at its warm start."""
+    per = []
+    for tk in ticks:
+        a = tk.starts.get("shifted", tk.starts["free_flow"])
+        objective(tk.problem, a)  # compiled and warm
+        times = []
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            objective(tk.problem, a)
+            times.append(time.perf_counter() - t0)
+        per.append(float(np.median(times)) * 1e3)
+    return float(np.median(per))
+
+
 def _stats(ms: list[float], objective: list[float], viol: list[float]) -> dict[str, float]:
     return {
         "median_ms": float(np.median(ms)),
         "p90_ms": float(np.percentile(ms, 90)),
+        "p99_ms": float(np.percentile(ms, 99)),
         "objective": float(np.median(objective)),
         "max_violation": float(np.max(viol)),
     }
 
 
-def bench_case(
-    imap: IntersectionMap, n_vehicles: int, trials: int, seed: int, config: PlannerConfig
-) -> dict[str, Any]:
-    ticks = collect_ticks(imap, n_vehicles, trials, seed, config)
-    ours_ms, ours_obj, ours_viol = [], [], []
-    sl_ms, sl_obj, sl_viol, gaps = [], [], [], []
+def _time_ours(
+    ticks: Sequence[Tick], config: PlannerConfig
+) -> tuple[list[float], list[float], list[float]]:
+    ms, obj, viol = [], [], []
     for tk in ticks:
         t0 = time.perf_counter()
         best, _ = solve_multistart(
             tk.problem, tk.starts, "projected-newton", config.options, tk.start_options
         )
-        ours_ms.append((time.perf_counter() - t0) * 1e3)
+        ms.append((time.perf_counter() - t0) * 1e3)
+        obj.append(best.objective)
+        viol.append(best.max_violation)
+    return ms, obj, viol
+
+
+def bench_case(
+    imap: IntersectionMap, n_vehicles: int, trials: int, seed: int, config: PlannerConfig,
+    continuous: bool = False,
+) -> dict[str, Any]:  # fmt: skip
+    ticks = collect_ticks(imap, n_vehicles, trials, seed, config)
+    ours_ms, ours_obj, ours_viol = _time_ours(ticks, config)
+    sl_ms, sl_obj, sl_viol, gaps = [], [], [], []
+    for tk, best_obj in zip(ticks, ours_obj, strict=True):
         warm = tk.starts.get("shifted", tk.starts["free_flow"])
         t0 = time.perf_counter()
         sl = minimize(tk.problem, warm, "slsqp")
         sl_ms.append((time.perf_counter() - t0) * 1e3)
-        ours_obj.append(best.objective)
-        ours_viol.append(best.max_violation)
         sl_obj.append(sl.objective)
         sl_viol.append(sl.max_violation)
-        gaps.append((sl.objective - best.objective) / max(1.0, abs(sl.objective)))
+        gaps.append((sl.objective - best_obj) / max(1.0, abs(sl.objective)))
     ours = _stats(ours_ms, ours_obj, ours_viol)
     slsqp = _stats(sl_ms, sl_obj, sl_viol)
-    return {
+    one_eval = eval_ms(ticks)
+    out = {
         "vehicles": n_vehicles,
         "horizon": config.horizon.steps,
         "trials": len(ticks),
@@ -118,7 +200,19 @@ def bench_case(
         "speedup": slsqp["median_ms"] / ours["median_ms"],
         "objective_gap": float(np.median(gaps)),
         "zone_rows_median": float(np.median([t.problem.n_zone_rows for t in ticks])),
+        "eval_ms": one_eval,
+        "solve_in_evals": ours["median_ms"] / one_eval,
     }
+    if continuous:
+        cont = continuous_ticks(imap, n_vehicles, trials, seed, config)
+        if cont:
+            c_ms, c_obj, c_viol = _time_ours(cont, config)
+            stats = _stats(c_ms, c_obj, c_viol)
+            out["continuous"] = {"trials": len(cont), "ours": stats,
+                                 "p99_vs_fresh": stats["p99_ms"] / ours["p99_ms"]}  # fmt: skip
+        else:
+            out["continuous"] = {"trials": 0}
+    return out
 
 
 def closed_loop(
@@ -147,12 +241,13 @@ def bench_solver(
     closed_loop_cases: int = 30,
     config: PlannerConfig | None = None,
     progress: Any = None,
+    continuous: bool = False,
 ) -> dict[str, Any]:
     imap = default_map()
     config = config or PlannerConfig()
     cases = []
     for n in vehicles:
-        cases.append(bench_case(imap, n, trials, seed, config))
+        cases.append(bench_case(imap, n, trials, seed, config, continuous))
         if progress is not None:
             progress()
     doc: dict[str, Any] = {"cases": cases}
@@ -166,17 +261,35 @@ def bench_solver(
 def main_table(doc: dict[str, Any]) -> str:
     """The document as a Markdown table (what `apg bench solver` prints without --json)."""
     lines = [
-        "| vehicles | trials | ours median ms | ours p90 ms | SLSQP median ms | SLSQP p90 ms "
-        "| speedup | objective gap | ours max viol | SLSQP max viol |",
-        "|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
+        "| vehicles | trials | ours median ms | ours p90 ms | ours p99 ms | SLSQP median ms "
+        "| SLSQP p90 ms | SLSQP p99 ms | speedup | objective gap | ours max viol "
+        "| SLSQP max viol | one eval ms | solve in evals |",
+        "|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
     for c in doc["cases"]:
         o, s = c["ours"], c["slsqp"]
         lines.append(
             f"| {c['vehicles']} | {c['trials']} | {o['median_ms']:.1f} | {o['p90_ms']:.1f} "
-            f"| {s['median_ms']:.1f} | {s['p90_ms']:.1f} | {c['speedup']:.1f} "
-            f"| {c['objective_gap']:.2e} | {o['max_violation']:.3f} | {s['max_violation']:.3f} |"
+            f"| {o['p99_ms']:.1f} | {s['median_ms']:.1f} | {s['p90_ms']:.1f} "
+            f"| {s['p99_ms']:.1f} | {c['speedup']:.1f} | {c['objective_gap']:.2e} "
+            f"| {o['max_violation']:.3f} | {s['max_violation']:.3f} | {c['eval_ms']:.3f} "
+            f"| {c['solve_in_evals']:.0f} |"
         )
+    cont = [c for c in doc["cases"] if "continuous" in c]
+    if cont:
+        lines += ["", "Continuous traffic (ticks from 30 s on of Poisson-flow runs, the zone "
+                  "holding the size's count), ours:", "",
+                  "| vehicles | trials | median ms | p90 ms | p99 ms | p99 / fresh p99 |",
+                  "|---:|---:|---:|---:|---:|---:|"]  # fmt: skip
+        for c in cont:
+            k = c["continuous"]
+            if not k["trials"]:
+                lines.append(f"| {c['vehicles']} | 0 | - | - | - | - |")
+                continue
+            o = k["ours"]
+            lines.append(f"| {c['vehicles']} | {k['trials']} | {o['median_ms']:.1f} "
+                         f"| {o['p90_ms']:.1f} | {o['p99_ms']:.1f} "
+                         f"| {k['p99_vs_fresh']:.2f} |")  # fmt: skip
     cl = doc.get("closed_loop")
     if cl:
         lines.append("")

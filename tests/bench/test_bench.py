@@ -22,11 +22,34 @@ def test_bench_solver_json_document(
     (case,) = doc["cases"]
     assert case["vehicles"] == 4 and case["horizon"] == 8 and case["trials"] == 2
     for side in ("ours", "slsqp"):
-        assert set(case[side]) == {"median_ms", "p90_ms", "objective", "max_violation"}
+        assert set(case[side]) == {"median_ms", "p90_ms", "p99_ms", "objective", "max_violation"}
+        assert case[side]["median_ms"] <= case[side]["p90_ms"] <= case[side]["p99_ms"]
     assert case["speedup"] > 0 and "objective_gap" in case
+    # the solve in evaluations of the compiled objective, timed in the same run
+    assert 0 < case["eval_ms"] < case["ours"]["median_ms"]
+    assert case["solve_in_evals"] == pytest.approx(case["ours"]["median_ms"] / case["eval_ms"])
     cl = doc["closed_loop"]
     assert cl["cases"] == 1 and cl["cleared_all"] == 1 and cl["zone_conflicts"] == 0
     assert cl["median_tick_ms"] > 0
+
+
+def test_continuous_ticks_come_from_the_middle_of_a_flow_with_the_sizes_count() -> None:
+    """The continuous mode's ticks: from 30 s on of a Poisson-flow run, each problem
+    holding exactly the asked count of vehicles, with an interacting pair, and the
+    starts a tick races; each is timed as a fresh one is."""
+    from bench.solver import WARM_UP_S, _time_ours, continuous_ticks
+    from solver.apg import PlannerConfig
+    from solver.geometry import default_map
+
+    config = PlannerConfig()
+    ticks = continuous_ticks(default_map(), 8, 2, 0, config, max_runs=1)  # stops at 2
+    assert len(ticks) == 2
+    for tk in ticks:
+        assert tk.problem.n_vehicles == 8 and tk.problem.n_zone_rows > 0
+        assert "free_flow" in tk.starts
+    ms, _, viol = _time_ours(ticks, config)
+    assert all(m > 0 for m in ms) and max(viol) < 0.05
+    assert WARM_UP_S == 30.0
 
 
 def test_bench_solver_table_and_bad_arguments(capsys: pytest.CaptureFixture[str]) -> None:
