@@ -62,6 +62,7 @@ WEIGHTS = (1, 1, 1, 1, 1, 1, 1, 1, 1, 5, 2, 1, 3, 1)
 the flood enough to pass its rate limit."""
 
 GHOST_IDS = 10_000
+HOSTILE_NICE = 19  # the hostile process's niceness: it stands for senders on other hosts
 
 
 @dataclass(frozen=True)
@@ -254,10 +255,10 @@ def _send_http(msgs: list[Message], url: str, rate: float, stop: threading.Event
 
 def _hostile_main(conn: Any, spec: dict[str, Any]) -> None:
     """The hostile process: every message of ``spec``, paced per transport, then the
-    counts sent down ``conn``.  It runs at the lowest CPU priority (by default): it stands for
-    senders on other hosts, and on a machine of two cores it would otherwise take the
-    RSU's planner's core (the RSU's host is the RSU's)."""
-    os.nice(spec.get("nice", 19))
+    counts sent down ``conn``.  It runs at niceness ``spec["nice"]`` (:data:`HOSTILE_NICE`): it
+    stands for senders on other hosts, and on a machine of two cores it would otherwise
+    take the RSU's planner's core (the RSU's host is the RSU's)."""
+    os.nice(spec["nice"])
     imap = default_map()
     msgs = hostile_messages(spec["messages"], spec["seed"], imap, spec["real_ids"], time.time())
     by: dict[str, list[Message]] = {"zenoh": [], "redis": [], "http": []}
@@ -378,12 +379,12 @@ def bench_fuzz(
     case_s: float = 60.0,
     progress: Callable[[str], None] | None = None,
     again_pass: bool = True,
-    hostile_nice: int = 19,
+    hostile_nice: int = HOSTILE_NICE,
 ) -> dict[str, Any]:
     """Run the benchmark (see the module docstring); one JSON-able document.
     ``again_pass=False`` leaves out the second baseline pass (a test that only pairs each
     case alone with it under attack); ``hostile_nice``: the hostile process's niceness
-    (19: it stands for senders on other hosts, see :func:`_hostile_main`)."""
+    (see :func:`_hostile_main`)."""
     say = progress or (lambda _: None)
     imap = default_map()
     rsu_id = f"fuzz{os.getpid()}"
@@ -425,10 +426,10 @@ def bench_fuzz(
                 for v in sample_scenario(imap, s, vehicles, penetration=1.0).vehicles
             }
         )
+        timeout_s = 3 * messages / rate_hz + 60
         spec = {"messages": messages, "seed": seed, "real_ids": real_ids, "rsu_id": rsu_id,
                 "zenoh": rsu.zenoh_endpoint, "redis_url": redis_url, "http": rsu.url,
-                "rate_hz": rate_hz, "timeout_s": 3 * messages / rate_hz + 60,
-                "nice": hostile_nice}  # fmt: skip
+                "rate_hz": rate_hz, "timeout_s": timeout_s, "nice": hostile_nice}  # fmt: skip
         ours, theirs = mp.get_context("spawn").Pipe()
         hostile = mp.get_context("spawn").Process(target=_hostile_main, args=(theirs, spec))
         hostile.start()
@@ -439,7 +440,7 @@ def bench_fuzz(
                 break
         # the report, or a clear error: a hostile process that died without one would
         # leave recv() waiting for ever (this process holds the pipe's other end too)
-        if not ours.poll(3 * messages / rate_hz + 90.0):  # the hostile's own timeout, and 30 s
+        if not ours.poll(timeout_s + 30.0):  # the hostile's own timeout, and 30 s
             hostile.join(5)
             raise RuntimeError(f"the hostile process sent no report (exit code {hostile.exitcode})")
         report = ours.recv()

@@ -49,7 +49,7 @@ import httpx
 import numpy as np
 import websockets
 
-from bench.fuzz import _children, _hostile_main, _rss_mb
+from bench.fuzz import HOSTILE_NICE, _children, _hostile_main, _rss_mb
 from bench.tick import _stats
 from clients.fleet import Fleet
 from clients.scenario import sample_scenario
@@ -287,7 +287,7 @@ async def _soak(
     spec = {"messages": max(int(hostile_hz * seconds), 1), "seed": seed,
             "real_ids": [f"v{k}" for k in range(vehicles)], "rsu_id": rsu.rsu_id,
             "zenoh": rsu.zenoh_endpoint, "redis_url": redis_url, "http": rsu.url,
-            "rate_hz": hostile_hz, "timeout_s": seconds + 60}  # fmt: skip
+            "rate_hz": hostile_hz, "timeout_s": seconds + 60, "nice": HOSTILE_NICE}  # fmt: skip
     ctx = mp.get_context("spawn")
     ours, theirs = ctx.Pipe()
     hostile = ctx.Process(target=_hostile_main, args=(theirs, spec)) if hostile_hz > 0 else None

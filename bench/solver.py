@@ -92,8 +92,9 @@ def collect_ticks(
     return ticks[:trials]
 
 
-# the flow per approach [veh/h] that keeps about this many vehicles in the zone
-CONTINUOUS_FLOW_VPH = {8: 400.0, 16: 800.0, 32: 1600.0}
+# the flow per approach [veh/h], per vehicle the zone is to hold (not yet measured to
+# give 16 and 32: docs/performance.md)
+FLOW_VPH_PER_VEHICLE = 50.0
 WARM_UP_S = 30.0  # continuous ticks are taken from this time of a run on
 
 
@@ -104,7 +105,7 @@ def continuous_ticks(
     """Up to ``trials`` ticks of long Poisson-flow runs (all CAVs, the closed loop with
     the RSU's decision step) from :data:`WARM_UP_S` on whose snapshot holds exactly
     ``n_vehicles`` vehicles; at most ``max_runs`` runs of ``duration_s``."""
-    flow = flow_vph or CONTINUOUS_FLOW_VPH.get(n_vehicles, 50.0 * n_vehicles)
+    flow = flow_vph or FLOW_VPH_PER_VEHICLE * n_vehicles
     ticks: list[Tick] = []
 
     class Enough(Exception):

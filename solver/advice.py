@@ -65,6 +65,7 @@ import numpy as np
 
 from solver.conflicts import ConflictTable
 from solver.fallback import (
+    HOLD_S,
     Fallback,
     follow_cap,
     leader_gap,
@@ -341,7 +342,7 @@ def _stop_at_box(
     for k in np.flatnonzero(rows):
         veh, v = snapshot[int(k)], v_m[int(k)]
         room = _box_room(imap, veh, cfg)
-        a = -(v * v) / (2.0 * room) if room > 0.05 and v > 0.0 else -2.0 * v / 0.5
+        a = -(v * v) / (2.0 * room) if room > 0.05 and v > 0.0 else -2.0 * v / HOLD_S
         cap = follow_cap(imap, path, s_m, v_m, int(k))
         a = max(a if cap is None else min(a, cap), -6.0)
         s_plan, v_plan = constant_accel(veh.s_m, v, a, cfg.fallback_dt_s, cfg.fallback_steps)

@@ -40,6 +40,7 @@ from solver.idm import IdmParams
 __all__ = [
     "CAV_FOLLOW",
     "CLEAR_SPEED_MPS",
+    "HOLD_S",
     "Fallback",
     "follow_cap",
     "leader_gap",
@@ -48,6 +49,7 @@ __all__ = [
 ]
 
 CLEAR_SPEED_MPS = 4.0  # a committed vehicle clears the box at this speed at least [m/s]
+HOLD_S = 0.5  # a vehicle held where it is brakes at -2v/HOLD_S, standing within about it [s]
 # a connected automated car's following: 0.6 s headway, 1 m at a standstill, 3 m/s^2
 # comfortable braking (clients.drivers.CavDriver's own cruise control; a test holds the
 # two equal)
@@ -138,7 +140,7 @@ def stop_before_next_zone(
     follow: IdmParams = CAV_FOLLOW,
     clearing: Sequence[bool] | np.ndarray | None = None,
     holding: Sequence[bool] | np.ndarray | None = None,
-    hold_s: float = 0.5,
+    hold_s: float = HOLD_S,
 ) -> Fallback:
     """The fallback command of each vehicle among these (see the module's text).
 

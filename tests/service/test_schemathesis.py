@@ -28,7 +28,6 @@ def test_schemathesis_finds_no_server_error_and_nothing_undocumented(
     checks that a request without it, or with a wrong one, is refused)."""
     extra: list[str] = []
     header: list[str] = []
-    examples = "20" if tokens else "60"  # per operation; with tokens: who is refused
     if tokens:
         made = new_token("fuzzer", ["admin"])
         (tmp_path / "tokens.json").write_text(json.dumps({"tokens": [made["entry"]]}))
@@ -42,7 +41,7 @@ def test_schemathesis_finds_no_server_error_and_nothing_undocumented(
             [str(Path(sys.executable).parent / "schemathesis"), "--no-color", "run",
              f"{rsu.url}/openapi.json", "--checks", "all",
              "--exclude-checks", "negative_data_rejection,positive_data_acceptance",
-             "--max-examples", examples, "--generation-deterministic", *header],
+             "--max-examples", "60", "--generation-deterministic", *header],
             capture_output=True, text=True, timeout=300, cwd=tmp_path,
         )  # fmt: skip
         alive = rsu.proc is not None and rsu.proc.poll() is None
