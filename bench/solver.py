@@ -42,6 +42,7 @@ from clients.world import drivers_for, run_closed_loop
 from solver.apg import APGPlanner, PlannerConfig
 from solver.geometry import IntersectionMap, default_map
 from solver.optimize import minimize, solve_multistart
+from solver.optimize._compiled import evaluate_repeatedly, objective_args
 from solver.planning import Plan, VehicleSnapshot
 from solver.problem import Problem
 from solver.utility import objective
@@ -149,6 +150,22 @@ def eval_ms(ticks: Sequence[Tick], repeats: int = 50) -> float:
     return float(np.median(per))
 
 
+def kernel_eval_ms(ticks: Sequence[Tick], repeats: int = 200) -> float:
+    """One objective-and-gradient evaluation inside compiled code [ms], as the compiled
+    Newton loop pays it: the median over the ticks of ``repeats`` calls at the warm
+    start, timed around one compiled loop of them."""
+    per = []
+    for tk in ticks:
+        pr = tk.problem
+        a = np.ascontiguousarray(tk.starts.get("shifted", tk.starts["free_flow"]), dtype=float)
+        args = (a.ravel(), pr.n_vehicles, pr.horizon.steps, objective_args(pr))
+        evaluate_repeatedly(*args, 1)  # compiled and warm
+        t0 = time.perf_counter()
+        evaluate_repeatedly(*args, repeats)
+        per.append((time.perf_counter() - t0) * 1e3 / repeats)
+    return float(np.median(per))
+
+
 def _stats(ms: list[float], objective: list[float], viol: list[float]) -> dict[str, float]:
     return {
         "median_ms": float(np.median(ms)),
@@ -160,14 +177,16 @@ def _stats(ms: list[float], objective: list[float], viol: list[float]) -> dict[s
 
 
 def _time_ours(
-    ticks: Sequence[Tick], config: PlannerConfig
+    ticks: Sequence[Tick], config: PlannerConfig, compiled: bool = True
 ) -> tuple[list[float], list[float], list[float]]:
+    """Our whole solve per tick; ``compiled=False``: with the Python Newton loop (the
+    compiled loop's reference, what the solve was before it)."""
     ms, obj, viol = [], [], []
+    options = {**config.options, "compiled": compiled}
     for tk in ticks:
         t0 = time.perf_counter()
-        best, _ = solve_multistart(
-            tk.problem, tk.starts, "projected-newton", config.options, tk.start_options
-        )
+        best, _ = solve_multistart(tk.problem, tk.starts, "projected-newton", options,
+                                   tk.start_options)  # fmt: skip
         ms.append((time.perf_counter() - t0) * 1e3)
         obj.append(best.objective)
         viol.append(best.max_violation)
@@ -180,6 +199,7 @@ def bench_case(
 ) -> dict[str, Any]:  # fmt: skip
     ticks = collect_ticks(imap, n_vehicles, trials, seed, config)
     ours_ms, ours_obj, ours_viol = _time_ours(ticks, config)
+    py_ms, py_obj, py_viol = _time_ours(ticks, config, compiled=False)
     sl_ms, sl_obj, sl_viol, gaps = [], [], [], []
     for tk, best_obj in zip(ticks, ours_obj, strict=True):
         warm = tk.starts.get("shifted", tk.starts["free_flow"])
@@ -192,17 +212,22 @@ def bench_case(
     ours = _stats(ours_ms, ours_obj, ours_viol)
     slsqp = _stats(sl_ms, sl_obj, sl_viol)
     one_eval = eval_ms(ticks)
+    in_kernel = kernel_eval_ms(ticks)
     out = {
         "vehicles": n_vehicles,
         "horizon": config.horizon.steps,
         "trials": len(ticks),
         "ours": ours,
         "slsqp": slsqp,
+        "python_loop": _stats(py_ms, py_obj, py_viol),
         "speedup": slsqp["median_ms"] / ours["median_ms"],
+        "compiled_speedup": float(np.median(py_ms)) / ours["median_ms"],
         "objective_gap": float(np.median(gaps)),
         "zone_rows_median": float(np.median([t.problem.n_zone_rows for t in ticks])),
         "eval_ms": one_eval,
         "solve_in_evals": ours["median_ms"] / one_eval,
+        "kernel_eval_ms": in_kernel,
+        "solve_in_kernel_evals": ours["median_ms"] / in_kernel,
     }
     if continuous:
         cont = continuous_ticks(imap, n_vehicles, trials, seed, config)
@@ -264,8 +289,10 @@ def main_table(doc: dict[str, Any]) -> str:
     lines = [
         "| vehicles | trials | ours median ms | ours p90 ms | ours p99 ms | SLSQP median ms "
         "| SLSQP p90 ms | SLSQP p99 ms | speedup | objective gap | ours max viol "
-        "| SLSQP max viol | one eval ms | solve in evals |",
-        "|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
+        "| SLSQP max viol | one eval ms | solve in evals | one eval in kernel ms "
+        "| solve in kernel evals | Python loop median / p99 ms | compiled speedup |",
+        "|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"
+        "---:|---:|",
     ]
     for c in doc["cases"]:
         o, s = c["ours"], c["slsqp"]
@@ -274,7 +301,9 @@ def main_table(doc: dict[str, Any]) -> str:
             f"| {o['p99_ms']:.1f} | {s['median_ms']:.1f} | {s['p90_ms']:.1f} "
             f"| {s['p99_ms']:.1f} | {c['speedup']:.1f} | {c['objective_gap']:.2e} "
             f"| {o['max_violation']:.3f} | {s['max_violation']:.3f} | {c['eval_ms']:.3f} "
-            f"| {c['solve_in_evals']:.0f} |"
+            f"| {c['solve_in_evals']:.0f} | {c['kernel_eval_ms']:.4f} "
+            f"| {c['solve_in_kernel_evals']:.0f} | {c['python_loop']['median_ms']:.1f} / "
+            f"{c['python_loop']['p99_ms']:.1f} | {c['compiled_speedup']:.2f} |"
         )
     cont = [c for c in doc["cases"] if "continuous" in c]
     if cont:

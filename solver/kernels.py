@@ -97,7 +97,10 @@ def _objective_kernel(  # the problem's arrays, flat for the compiler (``shared`
     w3: np.ndarray,
     lin: np.ndarray,
     consts: np.ndarray,
+    stats: np.ndarray,
 ) -> tuple[float, np.ndarray]:
+    """``F = -S + rho * penalty`` and its gradient; ``stats`` gets (S, penalty, largest
+    residual, the TTCP term of S), what a result reports besides."""
     base_sub, ms_sub, base_v, mv_end, zi, zj, zone, w_pair, fi, fj, follow, substeps, prm = shared
     n, t = a.shape
     k_sub = ms_sub.shape[0]
@@ -109,6 +112,8 @@ def _objective_kernel(  # the problem's arrays, flat for the compiler (``shared`
     gv = np.zeros((n, t))  # d F / d v at step ends
     pot = consts[0] + consts[1]  # self-reward constant, the pairs' cap
     pen = 0.0
+    worst = 0.0  # the largest residual [m or m/s]
+    ttcp = consts[1]
     # self reward and speed residuals
     for i in range(n):
         for q in range(t):
@@ -121,8 +126,10 @@ def _objective_kernel(  # the problem's arrays, flat for the compiler (``shared`
             if over > 0.0:
                 pen += over * over
                 gv[i, q] += 2.0 * rho * over
+                worst = max(worst, over)
             if v[i, q] < 0.0:
                 pen += reverse_weight * v[i, q] * v[i, q]
+                worst = max(worst, -v[i, q])
                 gv[i, q] += 2.0 * rho * reverse_weight * v[i, q]
     # zone rows (in, out on i's path, in, out on j's, slack, cp_i, cp_j): co-occupancy on
     # the sub-grid, group reward at step ends
@@ -136,6 +143,7 @@ def _objective_kernel(  # the problem's arrays, flat for the compiler (``shared`
                 res = 2.0 * m_i * m_j / total - zone[r, 4]
                 if res > 0.0:
                     pen += res * res
+                    worst = max(worst, res)
                     gz = 2.0 * rho * res
                     gs[i, k] += gz * 2.0 * (m_j / total) ** 2 * slope_i
                     gs[j, k] += gz * 2.0 * (m_i / total) ** 2 * slope_j
@@ -148,6 +156,7 @@ def _objective_kernel(  # the problem's arrays, flat for the compiler (``shared`
             capm = cap * th - cap
             wt = w_pair[r, p]
             pot += wt * gg * capm
+            ttcp += wt * gg * capm
             dr_dx = wt * gg * (1.0 - th * th) * (x / sa)
             dx_i = dr_dx / den_i
             dx_j = -dr_dx / den_j
@@ -168,6 +177,7 @@ def _objective_kernel(  # the problem's arrays, flat for the compiler (``shared`
             res = gate * short - follow[r, 4]
             if res > 0.0:
                 pen += res * res
+                worst = max(worst, res)
                 gf = 2.0 * rho * res
                 sign = 1.0 if delta > 0.0 else (-1.0 if delta < 0.0 else 0.0)
                 g_gap = gf * gate * (1.0 if short > 0.0 else 0.0) * sign
@@ -187,6 +197,7 @@ def _objective_kernel(  # the problem's arrays, flat for the compiler (``shared`
             for k in range(k_sub):
                 acc += gs[i, k] * ms_sub[k, q]
             g[i, q] += acc
+    stats[0], stats[1], stats[2], stats[3] = pot, pen, worst, ttcp
     return -pot + pen * rho, g
 
 
@@ -211,9 +222,11 @@ def _shared(problem: Problem) -> tuple[Any, ...]:
 
 
 def objective_and_gradient(
-    problem: Problem, a: np.ndarray, constraints: bool = True
+    problem: Problem, a: np.ndarray, constraints: bool = True, stats: np.ndarray | None = None
 ) -> tuple[float, np.ndarray]:
-    """``F = -S + penalty`` (or ``-S`` alone) and its gradient (N, T), compiled."""
+    """``F = -S + penalty`` (or ``-S`` alone) and its gradient (N, T), compiled; a
+    ``stats`` array of 4 gets S, the unweighted penalty, the largest residual [m or
+    m/s] and the TTCP term of S."""
     f, g = _objective_kernel(
         np.ascontiguousarray(a, dtype=float),
         _shared(problem),
@@ -223,6 +236,7 @@ def objective_and_gradient(
         problem.w3_disc,
         problem.lin_self,
         np.array([problem.self_const, problem.ttcp_const]),
+        np.empty(4) if stats is None else stats,
     )
     return float(f), g
 

@@ -102,7 +102,10 @@ def evaluate(
     residual maximum are still reported.
     """
     a = np.asarray(a, dtype=float).reshape(problem.n_vehicles, problem.horizon.steps)
-    obj, g, pot, pen, maxv, ttcp = _core(problem, a, grad, constraints, want_max=True)
+    stats = np.empty(4)
+    obj, g = objective_and_gradient(problem, a, constraints, stats)
+    pot, pen, maxv, ttcp = (float(v) for v in stats)
+    pen *= problem.params.penalty
 
     h = problem.horizon
     s_end = problem.base_sub[:, h.substeps - 1 :: h.substeps] + a @ h.ms_end.T
@@ -116,7 +119,7 @@ def evaluate(
         "smoothness": float(-np.vdot(problem.wj_disc, da * da)),
         "ttcp": ttcp,
     }
-    return Evaluation(terms, pot, pen, obj, maxv, g)
+    return Evaluation(terms, pot, pen, obj, maxv, g if grad else None)
 
 
 class _DiffCache(dict[int, np.ndarray]):

@@ -31,6 +31,7 @@ import numpy as np
 from scipy.linalg.lapack import dpotrf, dpotrs
 
 from solver.curvature import hessian
+from solver.optimize._compiled import newton_exact
 from solver.optimize._options import coerce
 from solver.optimize._result import STATUS, OptimizeResult, result_at
 from solver.problem import Problem
@@ -90,6 +91,9 @@ class ProjectedNewtonOptions:
     polish_tol: float = 0.05  # [m or m/s] what "violating" means there
     polish_penalty: float = 10.0  # the polish runs with the penalty weight times this
     damping: float = 1e-3  # smallest eigenvalue of the BFGS seed blocks
+    # the exact-Hessian loop compiled whole (``_compiled``); False: this module's Python
+    # loop, the compiled one's reference (a callback always runs here)
+    compiled: bool = True
     # a BFGS matrix (N*T, N*T) to start from (the planner carries it across ticks)
     hess_inv0: Any = field(default=None, repr=False, compare=False)
 
@@ -99,7 +103,7 @@ class ProjectedNewtonOptions:
             ints=_INTS,
             floats=_FLOATS,
             optional_floats=("time_budget_s", "deadline"),
-            bools=("convex", "hold_outward"),
+            bools=("convex", "hold_outward", "compiled"),
         )
         if self.hessian not in ("exact", "bfgs"):
             raise ValueError("option hessian must be 'exact' or 'bfgs'")
@@ -422,6 +426,10 @@ def projected_newton(
     budget = opts.time_budget_s
     deadline = None if budget is None else t0 + budget
     x = np.clip(np.asarray(x0, dtype=float).ravel(), lo, hi)
+    if opts.hessian == "exact" and opts.compiled and callback is None:
+        x, nit, nfev, status, damp = newton_exact(problem, x, opts, t0)
+        res = result_at(problem, x, nit, nfev, status, STATUS[status], t0, METHOD)
+        return replace(res, damping=damp)
     f, g = objective(problem, x)
     nfev = 1
     model: _NewtonModel | _BfgsModel = (

@@ -31,15 +31,20 @@ def test_kernel_equals_the_numpy_reference(
 ) -> None:
     """Value and gradient agree to rounding on random problems near the box (zone and
     follow rows active, speeds driven below zero and above the limit by the range of
-    accelerations), with and without the penalty."""
+    accelerations), with and without the penalty; so do the potential, the penalty, the
+    largest residual and the TTCP term the kernel reports beside them."""
     rng = np.random.default_rng(seed)
     pr = random_problem(MAP, rng, n, equal_weights=equal, params=RSS if rss else None)
     a = rng.uniform(a_low, a_low + 3.0, (n, pr.horizon.steps))
-    ref, g_ref, *_ = _core(pr, a, True, constraints)
+    ref, g_ref, pot, pen, worst, ttcp = _core(pr, a, True, constraints, want_max=True)
     assert g_ref is not None
-    val, g = objective_and_gradient(pr, a, constraints)
+    stats = np.empty(4)
+    val, g = objective_and_gradient(pr, a, constraints, stats)
     assert abs(val - ref) <= 1e-9 * max(1.0, abs(ref))
     assert np.max(np.abs(g - g_ref)) <= 1e-9 * max(1.0, float(np.max(np.abs(g_ref))))
+    got = [stats[0], stats[1] * pr.params.penalty, stats[2], stats[3]]
+    for x, want in zip(got, [pot, pen, worst, ttcp], strict=True):
+        assert abs(x - want) <= 1e-9 * max(1.0, abs(want))
 
 
 def test_kernel_agrees_where_every_term_is_active() -> None:
