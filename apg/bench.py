@@ -66,7 +66,15 @@ def add_parser(sub: Any) -> None:
     )
     tick.add_argument("--vehicles", type=int_list, default=[8, 16, 32], help="e.g. 8,16,32")
     tick.add_argument("--seconds", type=float, default=30.0, help="per vehicle count")
-    tick.add_argument("--tick-hz", type=float, default=10.0, help="the RSU's planning rate")
+    tick.add_argument(
+        "--tick-hz",
+        type=float,
+        default=10.0,
+        help="the RSU's planning rate (with event re-planning its floor)",
+    )
+    tick.add_argument("--replan", type=_replans, default=["event", "periodic"],
+                      help="the RSU's --tick-replan per run, e.g. event,periodic (the "
+                      "first also runs the ingestion ramp)")  # fmt: skip
     tick.add_argument("--seed", type=int, default=0)
     tick.add_argument("--no-ingestion", action="store_true", help="skip the ingestion ramp")
     tick.add_argument("--json", action="store_true", help="print one JSON document on stdout")
@@ -185,6 +193,15 @@ def _planners(args: argparse.Namespace) -> int:
     return 0
 
 
+def _replans(text: str) -> list[str]:
+    """``event,periodic``: the RSU's ``--tick-replan`` per run, in order."""
+    out = [x.strip() for x in text.split(",") if x.strip()]
+    bad = [x for x in out if x not in ("event", "periodic")]
+    if not out or bad:
+        raise argparse.ArgumentTypeError(f"use event and/or periodic, comma-separated: {text!r}")
+    return out
+
+
 def _tick(args: argparse.Namespace) -> int:
 
     from bench.tick import bench_tick, format_table
@@ -200,6 +217,7 @@ def _tick(args: argparse.Namespace) -> int:
             seed=args.seed,
             ingestion=not args.no_ingestion,
             progress=news,
+            replans=args.replan,
         )
     print(json.dumps(doc, indent=2) if args.json else format_table(doc))
     return 0

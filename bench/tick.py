@@ -43,6 +43,7 @@ from solver.geometry import IntersectionMap, default_map
 __all__ = ["bench_tick", "format_table"]
 
 INGEST_RATES = (1000, 2000, 5000, 10_000, 20_000)  # offered states per second
+REPLANS = ("event", "periodic")  # the RSU's --tick-replan, the first the one measured
 
 
 @dataclass
@@ -206,36 +207,35 @@ def bench_tick(
     ingest_seconds: float = 3.0,
     ingest_at: int = 16,
     progress: Callable[[str], None] | None = None,
+    replans: Sequence[str] = REPLANS,
 ) -> dict[str, Any]:
-    """Run every vehicle count, and the ingestion ramp at the count nearest
-    ``ingest_at`` (the load the RSU is sized for); the document ``--json`` prints."""
+    """Run every vehicle count with each way of re-planning in ``replans`` (the RSU's
+    ``--tick-replan``: ``event``, then the periodic ticker as its baseline, in the same
+    run), and the ingestion ramp at the count nearest ``ingest_at`` (the load the RSU
+    is sized for) with the first; the document ``--json`` prints."""
     ingest_n = min(vehicles, key=lambda n: (abs(n - ingest_at), n))
     imap = default_map()
-    out: dict[str, Any] = {"seconds": seconds, "tick_hz": tick_hz, "runs": []}
+    out: dict[str, Any] = {"seconds": seconds, "tick_hz": tick_hz, "replans": list(replans),
+                           "runs": []}  # fmt: skip
     for n in vehicles:
-        if progress is not None:
-            progress(f"{n} vehicles for {seconds:g} s")
-        rsu = RsuProcess(f"bench{n}", http_port=free_port(), zenoh_port=free_port(),
-                         extra=["--tick-hz", str(tick_hz), "--log-interval-s", "5"])  # fmt: skip
-        rsu.start()
-        try:
-            rsu.wait_ready()
-            run = asyncio.run(
-                _one_run(
-                    imap,
-                    rsu,
-                    n,
-                    seconds,
-                    seed,
-                    ingestion and n == ingest_n,
-                    ingest_rates,
-                    ingest_seconds,
-                    progress,
-                )
-            )
-        finally:
-            rsu.close()
-        out["runs"].append(run)
+        for replan in replans:
+            if progress is not None:
+                progress(f"{n} vehicles for {seconds:g} s, re-planning {replan}")
+            rsu = RsuProcess(f"bench{n}", http_port=free_port(), zenoh_port=free_port(),
+                             extra=["--tick-hz", str(tick_hz), "--tick-replan", replan,
+                                    "--log-interval-s", "5"])  # fmt: skip
+            rsu.start()
+            try:
+                rsu.wait_ready()
+                run = asyncio.run(
+                    _one_run(imap, rsu, n, seconds, seed,
+                             ingestion and n == ingest_n and replan == replans[0],
+                             ingest_rates, ingest_seconds, progress)
+                )  # fmt: skip
+            finally:
+                rsu.close()
+            run["replan"] = replan
+            out["runs"].append(run)
     return out
 
 
@@ -282,7 +282,11 @@ async def _one_run(
                 if v > before["fallback_causes"].get(k, 0)
             },
             "late_ticks": after["late_ticks"] - before["late_ticks"],
-        }
+            # sent by the fleet and not taken by the RSU (dropped or refused)
+            "states_lost": max(fleet.states - (after["states_accepted"]
+                                               - before["states_accepted"]), 0),
+            "stages_ms": after["stages_ms"],
+        }  # fmt: skip
         if ingestion:
             run["ingestion"] = await _ingest(imap, rsu, fleet, link, ingest_rates,
                                              ingest_seconds, progress)  # fmt: skip
@@ -351,15 +355,51 @@ async def _ingest(
     return {"max_rate_per_s": best, "steps": steps}
 
 
+def _against_baseline(runs: Sequence[dict[str, Any]]) -> list[str]:
+    """Each count's state-to-advisory p99, event-driven against the periodic ticker of
+    the same run."""
+    by = {(r["vehicles"], r.get("replan")): r for r in runs}
+    rows = []
+    for (n, replan), r in by.items():
+        base = by.get((n, "periodic"))
+        if replan != "event" or base is None:
+            continue
+        ev, per = r["latency_ms"]["p99"], base["latency_ms"]["p99"]
+        rows.append(f"| {n} | {ev:.1f} | {per:.1f} | {per / ev:.2f} |")
+    if not rows:
+        return []
+    return ["", "State-to-advisory p99, event-driven against the periodic ticker:", "",
+            "| vehicles | event p99 ms | periodic p99 ms | periodic / event |",
+            "|---:|---:|---:|---:|", *rows]  # fmt: skip
+
+
+def _stages(runs: Sequence[dict[str, Any]]) -> list[str]:
+    """Where the time goes inside the RSU, per stage, p50 / p99 (its /v1/health)."""
+    staged = [r for r in runs if "stages_ms" in r]
+    if not staged:
+        return []
+    names = list(staged[0]["stages_ms"])
+    out = ["", "Inside the RSU, per stage, p50 / p99 ms (ingest: one state in 10; wait: a "
+           "state's arrival to the tick that plans it; trip: to the planner's process and "
+           "back, less the solve):", "",
+           "| vehicles | re-planning | " + " | ".join(names) + " |",
+           "|---:|---|" + "---:|" * len(names)]  # fmt: skip
+    for r in staged:
+        cells = [f"{r['stages_ms'][k]['p50']:.2f} / {r['stages_ms'][k]['p99']:.2f}" for k in names]
+        out.append(f"| {r['vehicles']} | {r.get('replan', 'periodic')} | " + " | ".join(cells)
+                   + " |")  # fmt: skip
+    return out
+
+
 def format_table(doc: dict[str, Any]) -> str:
     lines = [
-        f"apg bench tick: {doc['seconds']:g} s per run, RSU at {doc['tick_hz']:g} Hz, "
+        f"apg bench tick: {doc['seconds']:g} s per run, RSU floor {doc['tick_hz']:g} Hz, "
         "vehicles at 10 Hz over Zenoh",
         "",
-        "| vehicles | state-to-advisory median / p99 ms | tick-to-advisory median / p99 ms "
-        "| tick median / p99 ms | solve median / p99 ms | overruns | fallback ticks | late ticks "
-        "| exits |",
-        "|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
+        "| vehicles | re-planning | state-to-advisory median / p99 ms "
+        "| tick-to-advisory median / p99 ms | tick median / p99 ms | solve median / p99 ms "
+        "| overruns | fallback ticks | late ticks | states lost | exits |",
+        "|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
     for r in doc["runs"]:
         lat, t2a, tick, solve = (
@@ -369,11 +409,15 @@ def format_table(doc: dict[str, Any]) -> str:
             r["solve_ms"],
         )
         lines.append(
-            f"| {r['vehicles']} | {lat['median']:.1f} / {lat['p99']:.1f} "
+            f"| {r['vehicles']} | {r.get('replan', 'periodic')} "
+            f"| {lat['median']:.1f} / {lat['p99']:.1f} "
             f"| {t2a['median']:.1f} / {t2a['p99']:.1f} | {tick['median']:.1f} / {tick['p99']:.1f} "
             f"| {solve['median']:.1f} / {solve['p99']:.1f} | {r['overruns']} of {r['ticks']} "
-            f"| {r['fallback_ticks']} | {r['late_ticks']} | {r['respawns']} |"
+            f"| {r['fallback_ticks']} | {r['late_ticks']} | {r.get('states_lost', '-')} "
+            f"| {r['respawns']} |"
         )
+    lines += _against_baseline(doc["runs"])
+    lines += _stages(doc["runs"])
     for r in doc["runs"]:
         if "ingestion" in r:
             ing = r["ingestion"]

@@ -310,8 +310,19 @@ class TickSettings(_Section):
     """The planning loop: its rate, the solve's budget and deadline, what goes out."""
 
     hz: float = Field(
-        default=_DEFAULT_TICK_HZ, gt=0.0, le=50.0, description="Planning rate [Hz], 0 < rate <= 50."
+        default=_DEFAULT_TICK_HZ, gt=0.0, le=50.0,
+        description="Planning rate [Hz], 0 < rate <= 50: with replan=event the floor, the "
+        "rate the RSU plans at when no fresh state arrives.",
+    )  # fmt: skip
+    replan: Literal["event", "periodic"] = Field(
+        default="event",
+        description="event: plan as soon as a fresh state has arrived and the last plan is "
+        "out, at most max_hz times a second, and at least hz times; periodic: every 1/hz s.",
     )
+    max_hz: float = Field(
+        default=50.0, gt=0.0, le=200.0,
+        description="With replan=event, the highest planning rate [Hz], at least hz.",
+    )  # fmt: skip
     solve_budget_ms: float = Field(
         default=_DEFAULT_BUDGET_FRACTION * 1000.0 / _DEFAULT_TICK_HZ,
         gt=0.0,
@@ -401,6 +412,12 @@ class TickSettings(_Section):
                 "margin_too_long",
                 f"the deadline margin {self.deadline_margin_ms:g} ms must be at most half "
                 f"the solve budget {self.solve_budget_ms:g} ms",
+            )
+        if self.max_hz < self.hz:
+            raise PydanticCustomError(
+                "max_rate_below_floor",
+                f"the highest planning rate {self.max_hz:g} Hz must be at least the tick "
+                f"rate {self.hz:g} Hz, its floor",
             )
         if 1000.0 * self.planner_hang_s <= self.solve_budget_ms:
             raise PydanticCustomError(
@@ -649,6 +666,7 @@ _NAMES = {("zenoh", "enabled"): "zenoh"}  # the section's switch: --zenoh/--no-z
 # model-level errors have no field of their own: the knobs they are reported against
 _CHECK_KNOBS = {
     "solve_budget_too_long": ("tick_solve_budget_ms", "tick_hz"),
+    "max_rate_below_floor": ("tick_max_hz", "tick_hz"),
     "margin_too_long": ("tick_deadline_margin_ms", "tick_solve_budget_ms"),
     "no_transport": ("zenoh", "redis_url"),
     "insecure": ("insecure",),

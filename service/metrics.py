@@ -26,7 +26,7 @@ from __future__ import annotations
 import time
 from collections import deque
 from collections.abc import Callable, Iterator
-from typing import TYPE_CHECKING, Literal
+from typing import TYPE_CHECKING, Literal, get_args
 
 import numpy as np
 from prometheus_client import CollectorRegistry, Histogram, generate_latest
@@ -55,8 +55,20 @@ BUS_COUNTERS: dict[str, str] = {
 """Each transport's counters (:class:`service.bus.BusStats`), with their meaning."""
 
 _MS_BUCKETS = (1, 2, 5, 10, 20, 30, 50, 75, 100, 150, 250, 500, 1000)
+_FINE_MS_BUCKETS = (0.01, 0.02, 0.05, 0.1, 0.2, 0.5, 1, 2, 5, 10)  # the sub-ms stages
 
-Window = Literal["tick_ms", "solve_ms", "trip_ms"]
+Window = Literal[
+    "tick_ms", "solve_ms", "trip_ms", "wait_ms", "snapshot_ms", "publish_ms", "ingest_ms"
+]
+# the stages of a state's way to its advisory inside the RSU, as /v1/health names them
+STAGES: dict[str, Window] = {
+    "ingest": "ingest_ms",  # decode, check, map-match, keep (one state in 10)
+    "wait": "wait_ms",  # from its arrival to the start of the tick that plans it
+    "snapshot": "snapshot_ms",  # the registry's snapshot
+    "trip": "trip_ms",  # to the planner's process and back, less the solve
+    "solve": "solve_ms",
+    "publish": "publish_ms",  # encode (and sign) every message, into every outbox
+}
 
 
 class Metrics:
@@ -95,9 +107,7 @@ class Metrics:
         self.guarded_total = 0  # vehicle-ticks the human guard stopped at the box
         self.deadline_margin_s = 0.0
         self.windows: dict[Window, deque[float]] = {
-            "tick_ms": deque(maxlen=window),
-            "solve_ms": deque(maxlen=window),
-            "trip_ms": deque(maxlen=window),
+            name: deque(maxlen=window) for name in get_args(Window)
         }
         # ingestion and publishing
         self.states_accepted = 0
@@ -124,6 +134,22 @@ class Metrics:
             "trip_ms": Histogram(
                 "apg_trip_ms", "The snapshot's way to the planner's process and the plan's "
                 "way back [ms]", buckets=_MS_BUCKETS, registry=self.registry,
+            ),
+            "wait_ms": Histogram(
+                "apg_state_wait_ms", "A state's wait from its arrival to the start of the "
+                "tick that plans it [ms]", buckets=_MS_BUCKETS, registry=self.registry,
+            ),
+            "snapshot_ms": Histogram(
+                "apg_snapshot_ms", "The registry's snapshot for a tick [ms]",
+                buckets=_FINE_MS_BUCKETS, registry=self.registry,
+            ),
+            "publish_ms": Histogram(
+                "apg_publish_ms", "Encoding (and signing) a tick's messages into every "
+                "sink's outbox [ms]", buckets=_MS_BUCKETS, registry=self.registry,
+            ),
+            "ingest_ms": Histogram(
+                "apg_ingest_ms", "Decoding, checking, map-matching and keeping one state "
+                "(one in 10 timed) [ms]", buckets=_FINE_MS_BUCKETS, registry=self.registry,
             ),
         }  # fmt: skip
         self.registry.register(_Collector(self))

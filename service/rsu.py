@@ -37,6 +37,7 @@ from solver.planning import Planner
 __all__ = ["Rsu"]
 
 log = logging.getLogger("apg.rsu")
+_INGEST_SAMPLE = 10  # one state in this many is timed (apg_ingest_ms), to keep ingestion cheap
 
 
 class Rsu:
@@ -112,9 +113,12 @@ class Rsu:
             return_margin_s=None if margin is None else margin / 1e3,
             max_planned=reg.max_planned,
             sign=None if self.signer is None else self.signer.sign,
+            replan=tick.replan,
+            max_rate_hz=tick.max_hz,
         )
         self.tokens = _load_tokens(settings)
         self._warned: dict[tuple[str, str], float] = {}
+        self._ingested = 0  # states handed to on_state: one in _INGEST_SAMPLE is timed
         self._stop = asyncio.Event()
         self._task: asyncio.Task[None] | None = None
 
@@ -126,10 +130,15 @@ class Rsu:
         """A raw state payload from a transport, and the vehicle id the transport vouches
         for (None: it cannot tell): decode, check, map-match, keep; a bad one is counted
         and logged, never raised."""
+        self._ingested += 1
+        timed = self._ingested % _INGEST_SAMPLE == 0
+        started = time.perf_counter() if timed else 0.0
         try:
             self.take(raw, sender)
         except Rejected as exc:
             self.reject(exc)
+        if timed:
+            self.metrics.observe("ingest_ms", 1e3 * (time.perf_counter() - started))
 
     def take(self, raw: bytes, sender: str | None = None) -> Tracked:
         """:meth:`on_state`, raising :class:`Rejected`: a signed state (a JWS) is checked
@@ -173,6 +182,8 @@ class Rsu:
                            "average", state.vehicle_id)  # fmt: skip
         tracked = self.registry.ingest(state)
         self.metrics.states_accepted += 1
+        if tracked.in_zone:  # news for the plan (a vehicle outside it is not planned)
+            self.ticker.notify()
         return tracked
 
     def reject(self, exc: Rejected) -> None:
@@ -204,8 +215,13 @@ class Rsu:
         self._stop.clear()
         self._task = asyncio.create_task(self.run(self._stop), name="apg-rsu")
         s = self.settings
-        log.info("RSU %s up: bus %s, %.0f Hz, budget %.0f ms", s.rsu_id, self.bus.name,
-                 s.tick.hz, s.tick.solve_budget_ms)  # fmt: skip
+        when = (
+            f"on fresh states at most {s.tick.max_hz:g} Hz, at least {s.tick.hz:g} Hz"
+            if s.tick.replan == "event"
+            else f"every {1e3 / s.tick.hz:g} ms"
+        )
+        log.info("RSU %s up: bus %s, planning %s, budget %.0f ms", s.rsu_id, self.bus.name,
+                 when, s.tick.solve_budget_ms)  # fmt: skip
 
     async def stop(self) -> None:
         """Stop ticking, close the bus and the planner (the reverse of :meth:`start`)."""

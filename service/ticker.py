@@ -1,5 +1,12 @@
 """The RSU's tick: snapshot, solve off the event loop, one decision, publish.
 
+* **When**: ``replan="event"`` (the daemon's default) plans as soon as a fresh state
+  has arrived and the last tick's plan is out, at most ``max_rate_hz`` times a second
+  and at least once a period (the floor, for fallbacks and staleness when nothing
+  arrives); each plan is anchored at its own start, every state extrapolated to it
+  (:meth:`service.registry.Registry.snapshot`).  A state then waits for the solve in
+  progress, not for the next slot of a fixed clock.  ``replan="periodic"`` ticks
+  every period on a fixed schedule, as below.
 * **Drift-free**: tick ``k`` is due at ``start + k * period`` on the monotonic clock,
   whatever the previous ones took.  A tick that starts more than a period late is run
   at once and counted (``late_ticks``); the schedule then skips ahead to the next due
@@ -108,6 +115,8 @@ class Ticker:
         clock: Callable[[], float] = time.monotonic,
         wall: Callable[[], float] = time.time,
         sign: Callable[[bytes], bytes] | None = None,
+        replan: str = "periodic",
+        max_rate_hz: float = 50.0,
     ) -> None:
         """``budget_s`` [s] is how long a tick waits for its plan; ``advisory_valid_s``
         [s] how long an advisory stays valid; ``max_violation`` the largest residual a
@@ -117,7 +126,15 @@ class Ticker:
         fall behind before its oldest is dropped, ``send_timeout_s`` [s] how long one
         tick's sends to one sink may take; ``max_planned`` how many vehicles one tick
         plans (nearest the box first); ``sign`` turns each encoded advisory and plan
-        into its signed form (service/signing.py) before any sink gets it."""
+        into its signed form (service/signing.py) before any sink gets it; ``replan``
+        ``"periodic"`` ticks every ``period_s``, ``"event"`` as soon as :meth:`notify`
+        says a fresh state arrived, at most ``max_rate_hz`` times a second and at least
+        once a ``period_s``."""
+        if replan not in ("event", "periodic"):
+            raise ValueError("replan must be 'event' or 'periodic'")
+        self.replan = replan
+        self.min_gap_s = 1.0 / max_rate_hz
+        self._fresh: asyncio.Event | None = None  # made in run(), on its loop
         self.rsu_id = rsu_id
         self.sign = sign
         self.imap = imap
@@ -150,10 +167,69 @@ class Ticker:
         self.history: deque[msg.Plan] = deque(maxlen=plan_history)
         self._running: Future[Plan] | None = None
         self._down_logged = False
+        self._planned_seq: dict[str, int | None] = {}  # each vehicle's state last planned
 
     # -- the loop -----------------------------------------------------------------
+    def notify(self) -> None:
+        """A fresh state was taken (on the event loop): with ``replan="event"`` the next
+        tick starts as soon as the last one is out and the rate cap allows."""
+        if self._fresh is not None:
+            self._fresh.set()
+
     async def run(self, stop: asyncio.Event) -> None:
         """Tick until ``stop`` is set."""
+        if self.replan == "event":
+            await self._run_on_events(stop)
+        else:
+            await self._run_periodic(stop)
+
+    async def _run_on_events(self, stop: asyncio.Event) -> None:
+        """Plan when fresh states have come (see :meth:`notify`), no sooner than
+        ``min_gap_s`` after the last tick began, and at the latest ``period_s`` after it
+        (the floor: fallbacks and stale vehicles are noticed with nothing arriving).  A
+        tick that begins more than a period after its floor is late, as in the periodic
+        loop."""
+        fresh = self._fresh = asyncio.Event()
+        waker = asyncio.create_task(self._wake_on(stop, fresh), name="apg-ticker-stop")
+        last = -math.inf
+        try:
+            while not stop.is_set():
+                floor = last + self.period_s
+                now = self.clock()
+                if not fresh.is_set() and floor > now:
+                    with contextlib.suppress(TimeoutError):
+                        await asyncio.wait_for(fresh.wait(), timeout=floor - now)
+                if stop.is_set():
+                    break
+                now = self.clock()
+                if now < last + self.min_gap_s:  # the rate cap
+                    with contextlib.suppress(TimeoutError):
+                        await asyncio.wait_for(stop.wait(), timeout=last + self.min_gap_s - now)
+                    if stop.is_set():
+                        break
+                    now = self.clock()
+                if now - floor > self.period_s and math.isfinite(last):
+                    self.metrics.late_ticks += 1
+                    self.metrics.note("late_ticks")
+                fresh.clear()  # states from here on are the next tick's news
+                last = now
+                try:
+                    await self.tick()
+                except Exception:  # one bad tick must not stop the loop
+                    log.exception("tick %d failed", self.tick_no)
+        finally:
+            waker.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await waker
+            self._fresh = None
+
+    @staticmethod
+    async def _wake_on(stop: asyncio.Event, fresh: asyncio.Event) -> None:
+        await stop.wait()
+        fresh.set()
+
+    async def _run_periodic(self, stop: asyncio.Event) -> None:
+        """Tick every ``period_s``, drift-free (see the module's text)."""
         start = self.clock()
         k = 0
         while not stop.is_set():
@@ -187,6 +263,8 @@ class Ticker:
         snap, unplanned = self._capped(self.registry.snapshot(t0))
         self.tick_no += 1
         m = self.metrics
+        m.observe("snapshot_ms", 1e3 * (self.clock() - t0))
+        self._observe_waits(snap, t0)
         plan: Plan | None = None
         cause = ""
         self.solver.check()  # a hung worker is ended here, a dead one is restarting
@@ -236,6 +314,20 @@ class Ticker:
         m.sample_bus()
         m.vehicles = {kind: sum(v.kind == kind for v in (*snap, *unplanned)) for kind in KINDS}
         return message
+
+    def _observe_waits(self, snap: list[VehicleSnapshot], t0: float) -> None:
+        """How long each state new to this tick waited for it, from its arrival."""
+        get = getattr(self.registry, "get", None)
+        seen = self._planned_seq
+        now_seq: dict[str, int | None] = {}
+        for v in snap:
+            now_seq[v.vehicle_id] = v.seq
+            if get is None or v.seq is None or seen.get(v.vehicle_id) == v.seq:
+                continue
+            tracked = get(v.vehicle_id)
+            if tracked is not None:
+                self.metrics.observe("wait_ms", 1e3 * (t0 - tracked.received_s))
+        self._planned_seq = now_seq
 
     def _capped(
         self, snap: list[VehicleSnapshot]
@@ -303,6 +395,7 @@ class Ticker:
     async def _publish(self, message: msg.Plan) -> None:
         """Encode each advisory and the plan once; the same bytes go into every sink's
         outbox (sent by its own task: see the module's text)."""
+        started = self.clock()
         self.current = message
         self.history.append(message)
         sign = self.sign or (lambda payload: payload)
@@ -315,6 +408,7 @@ class Ticker:
             self.metrics.advisory(adv.mode)
         for outbox in self.outboxes:
             outbox.put(batch)
+        self.metrics.observe("publish_ms", 1e3 * (self.clock() - started))
 
     async def flush(self, timeout_s: float = 5.0) -> bool:
         """Wait until every outbox has sent what it holds (at most ``timeout_s`` [s]);

@@ -11,7 +11,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from service.bus import BusStats
 from service.deps import RsuDep
-from service.metrics import Metrics
+from service.metrics import STAGES, Metrics
 from service.worker import PlannerStatus
 
 __all__ = ["BusCounts", "Health", "PlannerHealth", "health", "router"]
@@ -151,6 +151,13 @@ class Health(BaseModel):
         description="the snapshot's way to the planner's process and the plan's way back, "
         "p99 of the recent window [ms]"
     )
+    stages_ms: dict[str, dict[str, float]] = Field(
+        description="where a state's way to its advisory goes inside the RSU, per stage "
+        "(ingest: decode, check, map-match, keep, one state in 10; wait: from its arrival "
+        "to the tick that plans it; snapshot; trip: to the planner's process and back; "
+        "solve; publish: encode and sign into every outbox), its p50 and p99 over the "
+        "recent window [ms]"
+    )
 
     @classmethod
     def of(
@@ -201,6 +208,10 @@ class Health(BaseModel):
             solve_ms_p50=m.percentile("solve_ms", 50),
             solve_ms_p99=m.percentile("solve_ms", 99),
             trip_ms_p99=m.percentile("trip_ms", 99),
+            stages_ms={
+                stage: {"p50": m.percentile(w, 50), "p99": m.percentile(w, 99)}
+                for stage, w in STAGES.items()
+            },
         )
 
 

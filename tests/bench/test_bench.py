@@ -65,20 +65,27 @@ def test_bench_solver_table_and_bad_arguments(capsys: pytest.CaptureFixture[str]
 
 def test_bench_tick_drives_a_real_rsu_process(capsys: pytest.CaptureFixture[str]) -> None:
     """A short run: an `apg rsu` child on loopback, three virtual CAVs over Zenoh, and a
-    two-step ingestion ramp."""
+    two-step ingestion ramp, with the RSU re-planning on events and then periodically."""
     from bench.tick import bench_tick, format_table
 
     doc = bench_tick([3], 3.0, ingest_rates=(500, 1000), ingest_seconds=1.0)
-    (run,) = doc["runs"]
+    run, periodic = doc["runs"]
+    assert (run["replan"], periodic["replan"]) == ("event", "periodic")
     assert run["vehicles"] == 3 and run["states_sent"] >= 60 and run["advisories"] >= 30
     # every advisory names the state it was planned from: latency is measured on them
     assert 0 < run["latency_ms"]["median"] <= run["latency_ms"]["p99"]
     assert 0 < run["tick_to_advisory_ms"]["median"] < run["latency_ms"]["p99"]
     assert run["ticks"] >= 20 and run["solve_ms"]["median"] > 0
+    # on events the RSU plans more often than its 10 Hz floor: three vehicles at 10 Hz
+    assert run["ticks"] > periodic["ticks"] and "ingestion" not in periodic
+    assert run["states_lost"] == 0 and set(run["stages_ms"]) >= {"wait", "solve", "publish"}
     steps = run["ingestion"]["steps"]
     assert steps[0]["offered"] == 500 and steps[0]["accepted"] > 0
-    assert "| vehicles |" in format_table(doc) and "Ingestion" in format_table(doc)
+    table = format_table(doc)
+    assert "| vehicles |" in table and "Ingestion" in table and "periodic / event" in table
     assert main(["bench", "tick", "--seconds", "0"]) == 2
+    with pytest.raises(SystemExit):
+        main(["bench", "tick", "--replan", "sometimes"])
 
 
 def test_bench_planners_times_every_tick_of_each_methods_runs(

@@ -156,6 +156,8 @@ def test_flags_override_environment(
         (["--no-zenoh", "--redis-url", "none"], "--redis-url", "no bus: enable Zenoh"),
         (["--tick-hz", "0"], "--tick-hz", "greater than 0"),
         (["--tick-hz", "60"], "--tick-hz", "less than or equal to 50"),
+        (["--tick-hz", "20", "--tick-max-hz", "10"], "--tick-max-hz", "at least the tick rate"),
+        (["--tick-replan", "sometimes"], "--tick-replan", "'event'"),
         (["--rsu-id", "rsu 1"], "--rsu-id", "pattern"),
         (["--planner", "greedy"], "--planner", "'apg'"),
         (["--redis-state-stream-maxlen", "10"], "--redis-state-stream-maxlen", "greater than"),

@@ -45,11 +45,13 @@ GAUGES = {
     "stale_vehicles": "apg_stale_vehicles",
 }
 HISTOGRAMS = {"tick_ms": "apg_tick_duration_ms", "solve_ms": "apg_solve_ms",
-              "trip_ms": "apg_trip_ms"}  # fmt: skip
+              "trip_ms": "apg_trip_ms", "wait_ms": "apg_state_wait_ms",
+              "snapshot_ms": "apg_snapshot_ms", "publish_ms": "apg_publish_ms",
+              "ingest_ms": "apg_ingest_ms"}  # fmt: skip
 # health fields that are sums, names or percentiles of the families above
 DERIVED = {"status", "degraded", "planner", "quarantined", "rsu_id", "transports", "vehicles",
            "fallback_ticks", "states_received", "states_dropped", "tick_ms_p50", "tick_ms_p99",
-           "solve_ms_p50", "solve_ms_p99", "trip_ms_p99", "bus",
+           "solve_ms_p50", "solve_ms_p99", "trip_ms_p99", "bus", "stages_ms",
            "open_ingresses"}  # fmt: skip  # open_ingresses: the settings', not a figure
 
 
@@ -106,6 +108,12 @@ def _flooded_rsu() -> tuple[dict[str, Any], dict[str, dict[tuple[str, ...], floa
 def test_health_and_metrics_show_the_same_figures() -> None:
     health, families = _flooded_rsu()
     assert set(health) == set(COUNTERS) | set(GAUGES) | DERIVED
+    # every stage of a state's way through the RSU was timed, in order of size
+    stages = health["stages_ms"]
+    assert list(stages) == ["ingest", "wait", "snapshot", "trip", "solve", "publish"]
+    timed = ("ingest", "snapshot", "solve", "publish")
+    assert all(0.0 < stages[k]["p50"] <= stages[k]["p99"] for k in timed)
+    assert stages["wait"]["p99"] > 0.0
     for field, family in {**COUNTERS, **GAUGES}.items():
         if field == "uptime_s":
             continue  # read at two instants

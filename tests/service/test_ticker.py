@@ -224,3 +224,60 @@ def test_over_the_planned_cap_the_nearest_are_planned_and_the_rest_fall_back() -
     assert metrics.unplanned == 8 and metrics.unplanned_total == 8
     assert "over_capacity" in metrics.degraded()
     assert sum(metrics.vehicles.values()) == 12
+
+
+def _ticks_on_events(notify_every_s: float | None, seconds: float, **kw: Any) -> Metrics:
+    """An event-driven ticker (floor 10 Hz) run for ``seconds`` while something calls
+    :meth:`Ticker.notify` every ``notify_every_s`` (None: never)."""
+    snap = [VehicleSnapshot("a", "cav", S_N, 60.0, 8.0, seq=3)]
+    metrics = Metrics()
+
+    async def main() -> None:
+        ticker = Ticker(rsu_id="t1", imap=MAP, registry=Snapshot(snap),  # type: ignore[arg-type]
+                        solver=ThreadSolver(APGPlanner(MAP)), bus=Recorder("bus"),
+                        metrics=metrics, period_s=0.1, budget_s=0.09, replan="event",
+                        **kw)  # fmt: skip
+        stop = asyncio.Event()
+        task = asyncio.create_task(ticker.run(stop))
+        loop = asyncio.get_running_loop()
+        end = loop.time() + seconds
+        while loop.time() < end:
+            await asyncio.sleep(notify_every_s or (end - loop.time()))
+            if notify_every_s is not None:
+                ticker.notify()
+        stop.set()
+        await asyncio.wait_for(task, timeout=5.0)
+        await ticker.aclose()
+
+    asyncio.run(main())
+    return metrics
+
+
+def test_with_nothing_arriving_the_event_ticker_keeps_its_floor() -> None:
+    """No fresh state in 0.55 s: the ticker still plans at its floor, once a period
+    (ticks at 0, 0.1, ... 0.5 s), so fallbacks and staleness are noticed."""
+    metrics = _ticks_on_events(None, 0.55)
+    assert 4 <= metrics.ticks <= 7
+    assert metrics.late_ticks == 0 and metrics.overruns == 0
+
+
+def test_fresh_states_start_a_tick_and_the_rate_cap_holds() -> None:
+    """States every 40 ms start a tick each (about 14 in 0.55 s, against 6 at the
+    floor); states every millisecond are held to the 50 Hz cap (at most one tick per
+    20 ms, and no tick stops the loop)."""
+    paced = _ticks_on_events(0.04, 0.55)
+    assert paced.ticks >= 10
+    flooded = _ticks_on_events(0.001, 0.55, max_rate_hz=50.0)
+    assert 10 <= flooded.ticks <= 0.55 * 50 + 2
+
+
+def test_the_daemon_plans_on_events_by_default(memory_rsu: MemoryRsu) -> None:
+    """``apg rsu`` plans on events unless told otherwise, and a state in the zone wakes
+    its ticker: the advisories answer each report of the crossing pair."""
+    rsu, hub = memory_rsu(thread_planner=APGPlanner(MAP))
+    assert rsu.ticker.replan == "event" and rsu.ticker.min_gap_s == pytest.approx(0.02)
+    got = crossing_pair_advisories(rsu, hub, wanted=6)
+    assert [a.state_seq for a in got][:6] == sorted(a.state_seq for a in got[:6])
+    assert all(a.mode == "optimal" for a in got[1:])
+    periodic, _ = memory_rsu(thread_planner=APGPlanner(MAP), tick={"replan": "periodic"})
+    assert periodic.ticker.replan == "periodic"
