@@ -333,7 +333,8 @@ def main_table(doc: dict[str, Any]) -> str:
 
 def plot_doc(doc: dict[str, Any], path: str) -> None:
     """The document as a PNG: solve time against vehicle count for both solvers (median
-    and p90, log scale, the 100 ms tick marked), and the objective gap per size."""
+    and p90, log scale, the 100 ms tick marked; ours also with its Python Newton loop),
+    and the objective gap per size."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -347,6 +348,9 @@ def plot_doc(doc: dict[str, Any], path: str) -> None:
             n, [c[key]["median_ms"] for c in cases], "o-", color=colour, label=f"{label} median"
         )
         ax_t.plot(n, [c[key]["p90_ms"] for c in cases], "o--", color=colour, alpha=0.6, label="p90")
+    if all("python_loop" in c for c in cases):  # the compiled loop's reference, same run
+        ax_t.plot(n, [c["python_loop"]["median_ms"] for c in cases], "s-", color="C1",
+                  alpha=0.8, label="ours, Python loop median")  # fmt: skip
     ax_t.axhline(100.0, color="grey", lw=1, ls=":", label="100 ms tick")
     ax_t.set_xscale("log", base=2)
     ax_t.set(yscale="log", xlabel="vehicles", ylabel="solve time per tick [ms]")
