@@ -171,6 +171,8 @@ def _objective_kernel(  # the problem's arrays, flat for the compiler (``shared`
         i, j = fi[r], fj[r]
         for k in range(k_sub):
             c_i, c_j = s[i, k] - follow[r, 0], s[j, k] - follow[r, 1]
+            if max(follow[r, 5] - abs(c_i - c_j), 0.0) <= follow[r, 4]:
+                continue  # the gap holds within the slack: gate <= 1 leaves no residual
             gate, dgate, delta, short = _follow_window(
                 c_i, c_j, follow[r, 2], follow[r, 3], inv_gate, follow[r, 5]
             )
@@ -418,6 +420,8 @@ def _hessian_kernel(  # the problem's arrays, flat for the compiler (``shared``:
         i, j = fi[r], fj[r]
         for k in range(k_sub):
             c_i, c_j = s[i, k] - follow[r, 0], s[j, k] - follow[r, 1]
+            if max(follow[r, 5] - abs(c_i - c_j), 0.0) <= follow[r, 4]:
+                continue  # the gap holds within the slack: gate <= 1 leaves no residual
             gate, dgate, delta, short = _follow_window(
                 c_i, c_j, follow[r, 2], follow[r, 3], inv_gate, follow[r, 5]
             )
