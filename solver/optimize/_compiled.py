@@ -115,28 +115,157 @@ def _lu_solve(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return b
 
 
+# a group of at least this many vehicles is factorised block by block in a
+# minimum-degree order of its vehicle graph (``_block_order``, ``_block_cholesky``):
+# a group is chains of followers joined by a few zone pairs, so eliminating 8 x 8
+# vehicle blocks costs a fraction of the dense factorisation; below it the dense loop
+_BLOCKED_FROM = 6
+
+
 @_jit
-def _modified_cholesky(hf: np.ndarray, idx: np.ndarray, shift0: float) -> tuple[np.ndarray, float]:
+def _block_order(hf: np.ndarray, idx: np.ndarray, nt: int) -> tuple[Any, Any, Any]:
+    """The group's vehicles (those of ``idx``, its free variables, vehicle by vehicle)
+    in a minimum-degree elimination order of the graph of their nonzero Hessian blocks:
+    the variables in that order, the block boundaries, and the filled pattern (which
+    blocks of the factor may be nonzero, in the new order)."""
+    n = idx.shape[0]
+    veh = np.empty(n, dtype=np.int64)
+    first = np.empty(n + 1, dtype=np.int64)  # each vehicle's first position in idx
+    m = 0
+    for p in range(n):
+        v = idx[p] // nt
+        if m == 0 or v != veh[m - 1]:
+            veh[m] = v
+            first[m] = p
+            m += 1
+    first[m] = n
+    adj = np.zeros((m, m), dtype=np.bool_)
+    for a in range(m):
+        for b in range(a):
+            nz = False
+            for p in range(first[a], first[a + 1]):
+                for q in range(first[b], first[b + 1]):
+                    if hf[idx[p], idx[q]] != 0.0:
+                        nz = True
+                        break
+                if nz:
+                    break
+            adj[a, b] = adj[b, a] = nz
+    gone = np.zeros(m, dtype=np.bool_)
+    order = np.empty(m, dtype=np.int64)
+    for step in range(m):
+        best, best_deg = -1, m + 1
+        for v in range(m):
+            if not gone[v]:
+                deg = 0
+                for u in range(m):
+                    deg += adj[v, u] and not gone[u]
+                if deg < best_deg:
+                    best, best_deg = v, deg
+        order[step] = best
+        gone[best] = True
+        for a in range(m):  # its remaining neighbours become a clique (the fill)
+            if adj[best, a] and not gone[a]:
+                for b in range(m):
+                    if b != a and adj[best, b] and not gone[b]:
+                        adj[a, b] = True
+    perm = np.empty(n, dtype=np.int64)
+    bptr = np.zeros(m + 1, dtype=np.int64)
+    for k in range(m):
+        v = order[k]
+        size = first[v + 1] - first[v]
+        for p in range(size):
+            perm[bptr[k] + p] = idx[first[v] + p]
+        bptr[k + 1] = bptr[k] + size
+    pattern = np.zeros((m, m), dtype=np.bool_)
+    for i in range(m):
+        for k in range(i):
+            pattern[i, k] = adj[order[i], order[k]]
+    return perm, bptr, pattern
+
+
+@_jit
+def _block_cholesky(a: np.ndarray, bptr: np.ndarray, pattern: np.ndarray) -> bool:
+    """``a`` (symmetric, its blocks cut by ``bptr``) replaced in its lower triangle by
+    its Cholesky factor, block by block, touching only the blocks ``pattern`` allows
+    (the filled pattern of the elimination, so every other block stays zero); False
+    when a pivot is not positive."""
+    m = bptr.shape[0] - 1
+    for k in range(m):
+        k0, k1 = bptr[k], bptr[k + 1]
+        # the diagonal block, updated already by the earlier columns
+        for j in range(k0, k1):
+            d = a[j, j]
+            for q in range(k0, j):
+                d -= a[j, q] * a[j, q]
+            if not d > 0.0:
+                return False
+            d = math.sqrt(d)
+            a[j, j] = d
+            for i in range(j + 1, k1):
+                acc = a[i, j]
+                for q in range(k0, j):
+                    acc -= a[i, q] * a[j, q]
+                a[i, j] = acc / d
+        # the blocks below it: L_ik = A_ik L_kk^-T
+        for ib in range(k + 1, m):
+            if not pattern[ib, k]:
+                continue
+            for r in range(bptr[ib], bptr[ib + 1]):
+                for j in range(k0, k1):
+                    acc = a[r, j]
+                    for q in range(k0, j):
+                        acc -= a[r, q] * a[j, q]
+                    a[r, j] = acc / a[j, j]
+        # the trailing blocks: A_ij -= L_ik L_jk^T, lower triangle
+        for ib in range(k + 1, m):
+            if not pattern[ib, k]:
+                continue
+            for jb in range(k + 1, ib + 1):
+                if not pattern[jb, k]:
+                    continue
+                for r in range(bptr[ib], bptr[ib + 1]):
+                    top = bptr[jb + 1] if jb < ib else r + 1
+                    for c in range(bptr[jb], top):
+                        acc = 0.0
+                        for q in range(k0, k1):
+                            acc += a[r, q] * a[c, q]
+                        a[r, c] -= acc
+    return True
+
+
+@_jit
+def _modified_cholesky(
+    hf: np.ndarray, idx: np.ndarray, shift0: float, nt: int
+) -> tuple[np.ndarray, np.ndarray, float]:
     """The lower Cholesky factor of ``hf[idx, idx] + shift I`` with the smallest shift,
     in x4 steps from ``shift0``, that makes it positive definite (the reference's
-    ``_modified_cholesky``)."""
+    ``_modified_cholesky``), and the order of ``idx`` it is in: a group of
+    ``_BLOCKED_FROM`` vehicles or more is reordered and factorised block by block.
+    Only the factor's lower triangle is meant (the solves read nothing else)."""
     n = idx.shape[0]
     scale = 0.0
     for p in range(n):
         scale += abs(hf[idx[p], idx[p]])
     scale = max(scale / n, 1e-8)
+    blocked = n > (_BLOCKED_FROM - 1) * nt
+    if blocked:
+        order, bptr, pattern = _block_order(hf, idx, nt)
+        blocked = bptr.shape[0] - 1 >= _BLOCKED_FROM
+    else:
+        order, bptr, pattern = idx, np.zeros(1, np.int64), np.zeros((0, 0), np.bool_)
     shift = shift0
     work = np.empty((n, n))
     for _ in range(60):
         for p in range(n):
             for q in range(p + 1):
-                work[p, q] = hf[idx[p], idx[q]]
+                work[p, q] = hf[order[p], order[q]]
             work[p, p] += shift
-        if _cholesky(work):
-            for p in range(n):  # the upper triangle is not the factor's
-                for q in range(p + 1, n):
-                    work[p, q] = 0.0
-            return work, shift
+        if blocked:
+            if _block_cholesky(work, bptr, pattern):
+                return work, order, shift
+        elif _cholesky(work):
+            return work, order, shift
         shift = max(4.0 * shift, 1e-6 * scale)
     raise np.linalg.LinAlgError("could not make the Hessian positive definite")
 
@@ -170,7 +299,8 @@ def _factorize(
     for gk in range(n_groups):
         size = fptr[gk + 1] - fptr[gk]
         if size:
-            lf, sh = _modified_cholesky(hf, fidx[fptr[gk] : fptr[gk + 1]], shift0)
+            lf, order, sh = _modified_cholesky(hf, fidx[fptr[gk] : fptr[gk + 1]], shift0, nt)
+            fidx[fptr[gk] : fptr[gk + 1]] = order  # the factor's order of the variables
             factors[foff[gk] : foff[gk + 1]] = lf.ravel()
             shift = max(shift, sh)
     return fidx[:m].copy(), fptr, (factors, foff), shift

@@ -6,6 +6,7 @@ from __future__ import annotations
 import time
 
 import numpy as np
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -87,3 +88,42 @@ def test_a_passed_deadline_stops_the_compiled_loop_before_its_first_iteration() 
         assert (past.nit, past.status) == (0, 2)
         now = minimize(pr, x0, options={"time_budget_s": 0.0, "compiled": compiled})
         assert (now.nit, now.status) == (1, 2)
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.integers(0, 2**31 - 1), st.integers(6, 24), st.floats(-2.0, 3.0))
+def test_the_block_factorisation_factors_the_reordered_group(
+    seed: int, m: int, lift: float
+) -> None:
+    """A group of ``m`` vehicles (8 steps each, some steps held) coupled as chains with a
+    few cross pairs, its matrix indefinite for a negative ``lift``: the factor the block
+    path returns, in the order it returns, is the Cholesky factor of the reordered,
+    shifted matrix, and the shift is the least of the x4 ladder that works (a quarter of
+    it does not)."""
+    from solver.optimize._compiled import _cholesky, _modified_cholesky
+
+    rng = np.random.default_rng(seed)
+    nt = 8
+    a = np.zeros((m * nt, m * nt))
+    pairs = [(k, k + 1) for k in range(m - 1) if rng.random() < 0.8]
+    pairs += [tuple(sorted(rng.choice(m, 2, replace=False))) for _ in range(m // 4)]
+    for i in range(m):
+        b = rng.normal(size=(nt, nt))
+        a[i * nt : (i + 1) * nt, i * nt : (i + 1) * nt] = b @ b.T + lift * np.eye(nt)
+    for i, j in pairs:
+        c = 0.3 * rng.normal(size=(nt, nt))
+        a[i * nt : (i + 1) * nt, j * nt : (j + 1) * nt] += c
+        a[j * nt : (j + 1) * nt, i * nt : (i + 1) * nt] += c.T
+    idx = np.flatnonzero(rng.random(m * nt) < 0.9)  # some variables held
+    if idx.size < 6 * nt:
+        return
+    lf, order, shift = _modified_cholesky(a, idx, 0.0, nt)
+    assert sorted(order) == sorted(idx)
+    low = np.tril(lf)
+    want = a[np.ix_(order, order)] + shift * np.eye(idx.size)
+    assert np.allclose(low @ low.T, want, rtol=0.0, atol=1e-9 * np.abs(want).max())
+    if shift > 0.0:  # the rung below did not factor
+        below = a[np.ix_(idx, idx)] + (shift / 4.0) * np.eye(idx.size)
+        assert shift == pytest.approx(1e-6 * np.mean(np.abs(np.diag(a)[idx]))) or not _cholesky(
+            below.copy()
+        )
