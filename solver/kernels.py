@@ -270,6 +270,27 @@ def _add_pair(
 
 
 @_jit
+def _add_pair4(
+    h: np.ndarray, i: int, j: int, m4: np.ndarray, us: np.ndarray, uv: np.ndarray, width: int
+) -> None:
+    """``H += R^T m4 R`` for the rows ``R = [us (s_i), uv (v_i), us (s_j), uv (v_j)]`` in
+    the blocks of vehicles ``i`` and ``j``: the sixteen outer products of the 4 x 4
+    matrix, each entry summed once (``m4`` symmetric), for rows zero beyond their first
+    ``width`` entries."""
+    t = us.shape[0]
+    for x in range(width):
+        sx, vx = us[x], uv[x]
+        for y in range(width):
+            sy, vy = us[y], uv[y]
+            ss, sv, vs, vv = sx * sy, sx * vy, vx * sy, vx * vy
+            h[i * t + x, i * t + y] += m4[0, 0] * ss + m4[0, 1] * (sv + vs) + m4[1, 1] * vv
+            h[j * t + x, j * t + y] += m4[2, 2] * ss + m4[2, 3] * (sv + vs) + m4[3, 3] * vv
+            c = m4[0, 2] * ss + m4[0, 3] * sv + m4[1, 2] * vs + m4[1, 3] * vv
+            h[i * t + x, j * t + y] += c
+            h[j * t + y, i * t + x] += c
+
+
+@_jit
 def _clip_psd4(m: np.ndarray, work: np.ndarray, vec: np.ndarray) -> None:
     """``m`` (4 x 4, symmetric) replaced by its positive eigen-part, in place.
 
@@ -409,12 +430,7 @@ def _hessian_kernel(  # the problem's arrays, flat for the compiler (``shared``:
                     m4[x1, y1] = m4[y1, x1]
             if convex:  # the pair's curvature clipped to its positive eigen-part
                 _clip_psd4(m4, work4, vec4)
-            rows = (ms_end[p], mv_end[p])
-            for x1 in range(4):
-                for y1 in range(4):
-                    veh_a = i if x1 < 2 else j
-                    veh_b = i if y1 < 2 else j
-                    _add_outer(h, veh_a, veh_b, m4[x1, y1], rows[x1 % 2], rows[y1 % 2], p + 1)
+            _add_pair4(h, i, j, m4, ms_end[p], mv_end[p], p + 1)
     # follow rows: Gauss-Newton (the soft window's own curvature dropped)
     for r in range(fi.shape[0]):
         i, j = fi[r], fj[r]
