@@ -94,9 +94,12 @@ def watched(rsu: RsuProcess, drive: Callable[[], Any]) -> Watched:
 def test_the_planner_killed_mid_run(record_property: Any) -> None:
     """SIGKILL of the planner's worker 2 s in: the RSU sends fallback advisories at once
     (cause planner_down) and says degraded with the reason while the worker is gone,
-    starts a new one by itself, and then plans again and says ok."""
+    starts a new one by itself, and then plans again and says ok.  (A solve starved of
+    the CPU for 2 s by the tests around it would be taken for a hang, a second failure
+    this test is not about: the hang time is 10 s here.)"""
     rsu = RsuProcess(new_rsu_id(), http_port=free_port(), zenoh_port=free_port(),
-                     extra=["--tick-degraded-window-s", "1"])  # fmt: skip
+                     extra=["--tick-degraded-window-s", "1",
+                            "--tick-planner-hang-s", "10"])  # fmt: skip
     rsu.start()
     killed_at: list[float] = []
 
@@ -118,8 +121,9 @@ def test_the_planner_killed_mid_run(record_property: Any) -> None:
     assert down, "health never showed the planner down"
     assert all(d["status"] == "degraded" and "planner_down" in d["degraded"] for d in down)
     assert all(d["status"] != "unreachable" for _, d in run.samples)  # the API kept serving
-    assert final["planner"]["state"] == "up" and final["planner"]["restarts"] == 1
-    assert final["planner"]["failures"] == {"died": 1}
+    planner = final["planner"]
+    assert planner["state"] == "up" and planner["restarts"] == 1, (planner, log)
+    assert planner["failures"] == {"died": 1}, (planner, log)
     assert final["fallback_causes"].get("planner_down", 0) > 0
     # ok again, or degraded only by what a loaded machine does (a late tick, an overrun)
     assert not [r for r in final["degraded"] if "planner" in r], final["degraded"]
