@@ -253,7 +253,7 @@ def _modified_cholesky(
         order, bptr, pattern = _block_order(hf, idx, nt)
         blocked = bptr.shape[0] - 1 >= _BLOCKED_FROM
     else:
-        order, bptr, pattern = idx, np.zeros(1, np.int64), np.zeros((0, 0), np.bool_)
+        order, bptr, pattern = idx.copy(), np.zeros(1, np.int64), np.zeros((0, 0), np.bool_)
     shift = shift0
     work = np.empty((n, n))
     for _ in range(60):
@@ -299,22 +299,28 @@ def _factorize(
     for gk in range(n_groups):
         size = fptr[gk + 1] - fptr[gk]
         if size:
-            lf, order, sh = _modified_cholesky(hf, fidx[fptr[gk] : fptr[gk + 1]], shift0, nt)
-            fidx[fptr[gk] : fptr[gk + 1]] = order  # the factor's order of the variables
-            factors[foff[gk] : foff[gk + 1]] = lf.ravel()
+            sub = fidx[fptr[gk] : fptr[gk + 1]].copy()  # contiguous: one specialisation
+            lf, order, sh = _modified_cholesky(hf, sub, shift0, nt)
+            # element by element: numba's generic slice assignment costs seconds to compile
+            for p in range(size):
+                fidx[fptr[gk] + p] = order[p]  # the factor's order of the variables
+                for q in range(size):
+                    factors[foff[gk] + p * size + q] = lf[p, q]
             shift = max(shift, sh)
-    return fidx[:m].copy(), fptr, (factors, foff), shift
+    out = np.empty(m, dtype=np.int64)
+    for p in range(m):
+        out[p] = fidx[p]
+    return out, fptr, (factors, foff), shift
 
 
 @_jit
 def _newton_direction(
-    g: np.ndarray, hf: np.ndarray, free: np.ndarray, hold: np.ndarray, use_hold: bool,
-    fac: Any,
-) -> np.ndarray:  # fmt: skip
+    g: np.ndarray, hf: np.ndarray, free: np.ndarray, hold: np.ndarray, fac: Any
+) -> np.ndarray:
     """The step ``-(H + shift I)^-1 g`` on the free variables (the reference's
-    ``_Factor.solve``): each uncoupled vehicle's own block solved on its free (and, with
-    ``use_hold``, not held) variables, each group through its factor, its held
-    variables fixed at zero by the bordered solve ``x = y + W lam``.  ``fac``: the
+    ``_Factor.solve``): each uncoupled vehicle's own block solved on its free and not
+    held variables, each group through its factor, its held variables fixed at zero by
+    the bordered solve ``x = y + W lam`` (none held: the plain Newton step).  ``fac``: the
     uncoupled vehicles, the steps, and the groups' factorisation (``_factorize``)."""
     singles, nt, fidx, fptr, factors, foff = fac
     d = np.zeros(g.shape[0])
@@ -323,7 +329,7 @@ def _newton_direction(
         cnt = 0
         sel = np.empty(nt, dtype=np.int64)
         for q in range(nt):
-            if free[base + q] and not (use_hold and hold[base + q]):
+            if free[base + q] and not hold[base + q]:
                 sel[cnt] = base + q
                 cnt += 1
         if cnt:
@@ -349,11 +355,10 @@ def _newton_direction(
         y = _cho_solve(lf, rhs)
         npos = 0
         pos = np.empty(size, dtype=np.int64)
-        if use_hold:
-            for p in range(size):
-                if hold[idx[p]]:
-                    pos[npos] = p
-                    npos += 1
+        for p in range(size):
+            if hold[idx[p]]:
+                pos[npos] = p
+                npos += 1
         if npos:
             w = np.empty((size, npos))
             e = np.zeros(size)
@@ -453,6 +458,10 @@ def _newton_loop(
     t_iter = t0
     free = np.empty(nvar, dtype=np.bool_)
     out = np.empty(nvar, dtype=np.bool_)
+    nohold = np.zeros(nvar, dtype=np.bool_)
+    # the line searches' tries: the Newton step's at most 3 (cut twice), the fallback's
+    # max_backtracks; read from one array so that both calls are one specialisation
+    tries = np.array([3, max_backtracks], dtype=np.int64)
     for it in range(1, maxiter + 1):
         nit = it
         t_last = t_iter
@@ -489,7 +498,7 @@ def _newton_loop(
         xn, fn, gn, cuts = x, f, g, 0
         fac = (singles, nt, fidx, fptr, factors, foff)
         for attempt in range(lm_retries + 1):
-            d = _newton_direction(g, hf, fac_free, out, False, fac)
+            d = _newton_direction(g, hf, fac_free, nohold, fac)
             any_out = False
             for p in range(nvar):
                 out[p] = fac_free[p] and (
@@ -497,9 +506,9 @@ def _newton_loop(
                 )
                 any_out = any_out or out[p]
             if hold_outward and any_out:
-                d = _newton_direction(g, hf, fac_free, out, True, fac)
+                d = _newton_direction(g, hf, fac_free, out, fac)
             found, xn, fn, gn, cuts, spent = _line_search(
-                x, f, g, d, lo, hi, 3, c1, max_step, n, nt, oargs
+                x, f, g, d, lo, hi, tries[0], c1, max_step, n, nt, oargs
             )
             nfev += spent
             if found or attempt == lm_retries:
@@ -521,7 +530,7 @@ def _newton_loop(
             for p in range(nvar):
                 sd[p] = -g[p] / scale[p] if free[p] else 0.0
             found, xn, fn, gn, cuts, spent = _line_search(
-                x, f, g, sd, lo, hi, max_backtracks, c1, max_step, n, nt, oargs
+                x, f, g, sd, lo, hi, tries[1], c1, max_step, n, nt, oargs
             )
             nfev += spent
         if not found:
