@@ -23,6 +23,7 @@ tick's hard deadline exactly as the Python loop does.
 from __future__ import annotations
 
 import math
+import sys
 from typing import Any
 
 import numpy as np
@@ -31,11 +32,14 @@ from numba import njit, types
 from solver.kernels import _hessian_kernel, _objective_kernel, _shared
 from solver.problem import Problem
 
-__all__ = ["evaluate_repeatedly", "newton_exact", "objective_args"]
+__all__ = ["AVAILABLE", "evaluate_repeatedly", "newton_exact", "objective_args"]
 
 _jit = njit(cache=True, nogil=True)
 
 _CLOCK_MONOTONIC = 1  # Linux: what time.perf_counter() reads
+# elsewhere the clock's number differs (and perf_counter may read another clock): the
+# Python loop runs there (``projected_newton`` asks ``AVAILABLE``)
+AVAILABLE = sys.platform.startswith("linux")
 _clock_gettime = types.ExternalFunction("clock_gettime", types.intc(types.intc, types.voidptr))
 
 

@@ -31,6 +31,7 @@ import numpy as np
 from scipy.linalg.lapack import dpotrf, dpotrs
 
 from solver.curvature import hessian
+from solver.optimize._compiled import AVAILABLE as compiled_loop
 from solver.optimize._compiled import newton_exact
 from solver.optimize._options import coerce
 from solver.optimize._result import STATUS, OptimizeResult, result_at
@@ -91,8 +92,8 @@ class ProjectedNewtonOptions:
     polish_tol: float = 0.05  # [m or m/s] what "violating" means there
     polish_penalty: float = 10.0  # the polish runs with the penalty weight times this
     damping: float = 1e-3  # smallest eigenvalue of the BFGS seed blocks
-    # the exact-Hessian loop compiled whole (``_compiled``); False: this module's Python
-    # loop, the compiled one's reference (a callback always runs here)
+    # the exact-Hessian loop compiled whole (``_compiled``, on Linux); False: this
+    # module's Python loop, the compiled one's reference (a callback always runs here)
     compiled: bool = True
     # a BFGS matrix (N*T, N*T) to start from (the planner carries it across ticks)
     hess_inv0: Any = field(default=None, repr=False, compare=False)
@@ -426,7 +427,7 @@ def projected_newton(
     budget = opts.time_budget_s
     deadline = None if budget is None else t0 + budget
     x = np.clip(np.asarray(x0, dtype=float).ravel(), lo, hi)
-    if opts.hessian == "exact" and opts.compiled and callback is None:
+    if opts.hessian == "exact" and opts.compiled and callback is None and compiled_loop:
         x, nit, nfev, status, damp = newton_exact(problem, x, opts, t0)
         res = result_at(problem, x, nit, nfev, status, STATUS[status], t0, METHOD)
         return replace(res, damping=damp)
