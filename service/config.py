@@ -315,9 +315,10 @@ class TickSettings(_Section):
         "rate the RSU plans at when no fresh state arrives.",
     )  # fmt: skip
     replan: Literal["event", "periodic"] = Field(
-        default="event",
-        description="event: plan as soon as a fresh state has arrived and the last plan is "
-        "out, at most max_hz times a second, and at least hz times; periodic: every 1/hz s.",
+        default="periodic",
+        description="periodic: plan every 1/hz s; event: plan as soon as a fresh state has "
+        "arrived and the last plan is out, at most max_hz times a second, and at least hz "
+        "times (experimental: the game still learns once per plan).",
     )
     max_hz: float = Field(
         default=50.0, gt=0.0, le=200.0,

@@ -1,12 +1,12 @@
 """The RSU's tick: snapshot, solve off the event loop, one decision, publish.
 
-* **When**: ``replan="event"`` (the daemon's default) plans as soon as a fresh state
+* **When**: ``replan="event"`` (``--tick-replan event``) plans as soon as a fresh state
   has arrived and the last tick's plan is out, at most ``max_rate_hz`` times a second
   and at least once a period (the floor, for fallbacks and staleness when nothing
   arrives); each plan is anchored at its own start, every state extrapolated to it
   (:meth:`service.registry.Registry.snapshot`).  A state then waits for the solve in
-  progress, not for the next slot of a fixed clock.  ``replan="periodic"`` ticks
-  every period on a fixed schedule, as below.
+  progress, not for the next slot of a fixed clock.  ``replan="periodic"`` (the
+  daemon's default) ticks every period on a fixed schedule, as below.
 * **Drift-free**: tick ``k`` is due at ``start + k * period`` on the monotonic clock,
   whatever the previous ones took.  A tick that starts more than a period late is run
   at once and counted (``late_ticks``); the schedule then skips ahead to the next due

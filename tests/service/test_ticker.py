@@ -271,13 +271,14 @@ def test_fresh_states_start_a_tick_and_the_rate_cap_holds() -> None:
     assert 10 <= flooded.ticks <= 0.55 * 50 + 2
 
 
-def test_the_daemon_plans_on_events_by_default(memory_rsu: MemoryRsu) -> None:
-    """``apg rsu`` plans on events unless told otherwise, and a state in the zone wakes
-    its ticker: the advisories answer each report of the crossing pair."""
-    rsu, hub = memory_rsu(thread_planner=APGPlanner(MAP))
+def test_the_daemon_plans_on_events_when_told(memory_rsu: MemoryRsu) -> None:
+    """``apg rsu --tick-replan event``: a state in the zone wakes its ticker, and the
+    advisories answer each report of the crossing pair; periodic is the default (the
+    game's learning is written for the 0.1 s step: docs/service.md)."""
+    rsu, hub = memory_rsu(thread_planner=APGPlanner(MAP), tick={"replan": "event"})
     assert rsu.ticker.replan == "event" and rsu.ticker.min_gap_s == pytest.approx(0.02)
     got = crossing_pair_advisories(rsu, hub, wanted=6)
     assert [a.state_seq for a in got][:6] == sorted(a.state_seq for a in got[:6])
     assert all(a.mode == "optimal" for a in got[1:])
-    periodic, _ = memory_rsu(thread_planner=APGPlanner(MAP), tick={"replan": "periodic"})
-    assert periodic.ticker.replan == "periodic"
+    default, _ = memory_rsu(thread_planner=APGPlanner(MAP))
+    assert default.ticker.replan == "periodic"
