@@ -218,8 +218,9 @@ def test_an_over_budget_planner_turns_the_vehicles_to_fallback_and_raises_the_ba
         page.wait_for_selector("#banner:not([hidden])", timeout=10_000)
         banner = page.inner_text("#banner")
         assert "fallback" in banner.lower() or "overrun" in banner.lower(), banner
-        modes = page.eval_on_selector_all("#advisories tbody td.mode-fallback", "tds => tds.length")
-        assert modes >= 1
+        # the advisories table says so too (waited for: the table re-renders each
+        # message, so an instant's count can fall between two renders under load)
+        page.wait_for_selector("#advisories tbody td.mode-fallback", timeout=10_000)
         assert page.inner_text("#status") == "degraded"
         page.screenshot(path=str(shots(tmp_path) / "dashboard-fallback.png"), full_page=True)
     finally:
