@@ -51,27 +51,6 @@ def _now(buf: np.ndarray) -> float:
 
 
 @_jit
-def _cholesky(a: np.ndarray) -> bool:
-    """``a`` (symmetric) replaced in its lower triangle by its Cholesky factor, in
-    place; False (``a`` spoilt) when it is not positive definite."""
-    n = a.shape[0]
-    for j in range(n):
-        d = a[j, j]
-        for k in range(j):
-            d -= a[j, k] * a[j, k]
-        if not d > 0.0:  # also NaN, as LAPACK's potrf
-            return False
-        d = math.sqrt(d)
-        a[j, j] = d
-        for i in range(j + 1, n):
-            acc = a[i, j]
-            for k in range(j):
-                acc -= a[i, k] * a[j, k]
-            a[i, j] = acc / d
-    return True
-
-
-@_jit
 def _cho_solve(lf: np.ndarray, b: np.ndarray) -> np.ndarray:
     """``(L L^T)^-1 b`` for the lower factor ``lf`` (what LAPACK's potrs does)."""
     n = b.shape[0]
@@ -252,12 +231,10 @@ def _modified_cholesky(
     for p in range(n):
         scale += abs(hf[idx[p], idx[p]])
     scale = max(scale / n, 1e-8)
-    blocked = n > (_BLOCKED_FROM - 1) * nt
-    if blocked:
+    if n > (_BLOCKED_FROM - 1) * nt:  # more variables than five vehicles have
         order, bptr, pattern = _block_order(hf, idx, nt)
-        blocked = bptr.shape[0] - 1 >= _BLOCKED_FROM
-    else:
-        order, bptr, pattern = idx.copy(), np.zeros(1, np.int64), np.zeros((0, 0), np.bool_)
+    else:  # one dense block, in the group's own order
+        order, bptr, pattern = idx.copy(), np.array([0, n]), np.zeros((1, 1), np.bool_)
     shift = shift0
     work = np.empty((n, n))
     for _ in range(60):
@@ -265,10 +242,7 @@ def _modified_cholesky(
             for q in range(p + 1):
                 work[p, q] = hf[order[p], order[q]]
             work[p, p] += shift
-        if blocked:
-            if _block_cholesky(work, bptr, pattern):
-                return work, order, shift
-        elif _cholesky(work):
+        if _block_cholesky(work, bptr, pattern):
             return work, order, shift
         shift = max(4.0 * shift, 1e-6 * scale)
     raise np.linalg.LinAlgError("could not make the Hessian positive definite")

@@ -100,7 +100,7 @@ def test_the_block_factorisation_factors_the_reordered_group(
     path returns, in the order it returns, is the Cholesky factor of the reordered,
     shifted matrix, and the shift is the least of the x4 ladder that works (a quarter of
     it does not)."""
-    from solver.optimize._compiled import _cholesky, _modified_cholesky
+    from solver.optimize._compiled import _block_cholesky, _modified_cholesky
 
     rng = np.random.default_rng(seed)
     nt = 8
@@ -124,6 +124,6 @@ def test_the_block_factorisation_factors_the_reordered_group(
     assert np.allclose(low @ low.T, want, rtol=0.0, atol=1e-9 * np.abs(want).max())
     if shift > 0.0:  # the rung below did not factor
         below = a[np.ix_(idx, idx)] + (shift / 4.0) * np.eye(idx.size)
-        assert shift == pytest.approx(1e-6 * np.mean(np.abs(np.diag(a)[idx]))) or not _cholesky(
-            below.copy()
-        )
+        one_block = (np.array([0, idx.size]), np.zeros((1, 1), dtype=bool))
+        factors = _block_cholesky(below.copy(), *one_block)
+        assert shift == pytest.approx(1e-6 * np.mean(np.abs(np.diag(a)[idx]))) or not factors
