@@ -317,14 +317,13 @@ class Ticker:
 
     def _observe_waits(self, snap: list[VehicleSnapshot], t0: float) -> None:
         """How long each state new to this tick waited for it, from its arrival."""
-        get = getattr(self.registry, "get", None)
         seen = self._planned_seq
         now_seq: dict[str, int | None] = {}
         for v in snap:
             now_seq[v.vehicle_id] = v.seq
-            if get is None or v.seq is None or seen.get(v.vehicle_id) == v.seq:
+            if v.seq is None or seen.get(v.vehicle_id) == v.seq:
                 continue
-            tracked = get(v.vehicle_id)
+            tracked = self.registry.get(v.vehicle_id)
             if tracked is not None:
                 self.metrics.observe("wait_ms", 1e3 * (t0 - tracked.received_s))
         self._planned_seq = now_seq

@@ -98,13 +98,17 @@ class Recorder:
 
 
 class Snapshot:
-    """The registry's one duty to the ticker: the tick's snapshot."""
+    """The registry's duties to the ticker: the tick's snapshot, and each vehicle's
+    tracked state (none here: no arrival times to time the waits by)."""
 
     def __init__(self, snap: list[VehicleSnapshot]) -> None:
         self.snap = snap
 
     def snapshot(self, now_s: float | None = None) -> list[VehicleSnapshot]:
         return self.snap
+
+    def get(self, vehicle_id: str) -> None:
+        return None
 
 
 def _one_tick(*sinks: Recorder) -> tuple[msg.Plan, Metrics]:
